@@ -1,0 +1,571 @@
+"""Typed, frozen configuration for every part of mjxnav, with presets and validation.
+
+One source of truth for defaults: each field's default lives here, once. Presets are functions
+that build a fresh config (`preset("gpu")`); the CLI (`python -m mjxnav.train`) overrides any
+field with `--section.field value`. `validate(config)` raises a `ConfigError` (a `ValueError`)
+whose one-line message names the field and the allowed range.
+
+Where a value comes from the paper (shared/paper, Tables 1-2) or from PX4 / the Iris model
+(shared/FACTS.md), the field's docstring says so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+class ConfigError(ValueError):
+    """An out-of-range or unknown configuration value; the message names the field."""
+
+
+SCENARIOS = ("6x6", "9x9", "12x12", "open", "random", "env1", "env2", "env3", "env4")
+"""Names accepted by `mjxnav.arena.scenario` and by `EnvConfig.arena`."""
+
+Backend = Literal["mjx", "rigid"]
+"""Physics backend: `mjx` steps `mujoco.mjx` (the reference); `rigid` is a hand-written free
+rigid body that reproduces MJX's Euler step for this contact-free vehicle, much faster."""
+
+
+@dataclass(frozen=True)
+class ArenaConfig:
+    """Procedural arenas: capacity of the compiled model and the randomized environment."""
+
+    max_walls: int = 8
+    """Wall-box slots in the compiled model; every layout has exactly this many (some parked)."""
+    max_cylinders: int = 8
+    """Cylinder slots in the compiled model."""
+    wall_thickness_m: float = 0.2
+    """Thickness of enclosure and interior walls."""
+    wall_height_m: float = 2.5
+    """Height of walls and cylinders (they must cross the flight height)."""
+    cylinder_radius_m: float = 0.3
+    """Radius of random cylinders (Table 3: obstacles r = 0.3 m)."""
+    vehicle_radius_m: float = 0.25
+    """Radius of the vehicle's collision footprint (the vehicle is about 0.45 m x 0.45 m)."""
+    interior_wall_x_m: float = 1.0
+    """x of the interior wall in the fixed arenas (Figure 7)."""
+    gap_y_m: tuple[float, float] = (0.5, 2.0)
+    """y extent of the opening in the fixed arenas' interior wall (Figure 7)."""
+    open_span_m: float = 6.0
+    """Length of the interior wall and side of the start/goal region in the open arena."""
+    open_bounds_m: float = 20.0
+    """Side of the square flight region of the open arena; leaving it counts as a collision."""
+    random_size_range_m: tuple[float, float] = (6.0, 12.0)
+    """Range of each side of the randomized enclosure (Figure 10), sampled independently."""
+    random_gap_width_range_m: tuple[float, float] = (1.0, 2.0)
+    """Range of the gap width in the randomized environment's interior wall."""
+    random_num_cylinders: int = 4
+    """The randomized environment draws 0..random_num_cylinders cylinders."""
+    side_margin_m: float = 1.5
+    """Least room between the interior wall and the enclosure in the randomized environment."""
+    clearance_m: float = 0.4
+    """Least free space between the vehicle footprint at start or goal and any obstacle."""
+    min_start_goal_distance_m: float = 2.0
+    """Least distance between start and goal."""
+    placement_tries: int = 16
+    """Candidate positions drawn per start, goal or cylinder before a slot is left empty."""
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """The 2-D scanning LiDAR (Section 3.1: 270 degrees, rear 90 excluded, 5 m, 417 beams)."""
+
+    num_beams: int = 417
+    """Beams per scan, evenly spaced over the field of view, both ends included."""
+    fov_deg: float = 270.0
+    """Field of view centered on the body's forward axis."""
+    range_m: float = 5.0
+    """Maximum range; a beam that hits nothing reads this."""
+    noise_std_m: float = 0.0
+    """Standard deviation of Gaussian range noise (off by default)."""
+    dropout_prob: float = 0.0
+    """Probability that a beam drops out and reads the maximum range (off by default)."""
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Cascaded PX4-like controller: velocity 50 Hz -> attitude 250 Hz -> body rate 1 kHz.
+
+    Gains start from PX4's multicopter defaults (FACTS.md) and are tuned for the Iris-like
+    vehicle in assets/quadrotor.xml (see tests/test_control.py for the responses they give).
+    """
+
+    flight_height_m: float = 1.0
+    """Altitude held by the vertical loop; the LiDAR scans at this height."""
+    velocity_rate_hz: float = 50.0
+    """Rate of the velocity loop (paper Section 2.1)."""
+    attitude_rate_hz: float = 250.0
+    """Rate of the attitude loop (paper Section 2.1)."""
+    rate_rate_hz: float = 1000.0
+    """Rate of the body-rate loop (paper Section 2.1); equal to the physics rate."""
+    vel_p_xy: float = 4.0
+    """Horizontal velocity P gain, m/s^2 per m/s (PX4 MPC_XY_VEL_P_ACC 1.8, raised so a 1 m/s
+    step settles within 5 % in about 0.5 s)."""
+    vel_i_xy: float = 0.2
+    """Horizontal velocity I gain, m/s^2 per m (PX4 0.4). The vehicle has no drag, so the
+    integrator only charges during transients and then bleeds off with time constant P / I;
+    0.2 keeps that tail under 2 % of the command."""
+    vel_d_xy: float = 0.3
+    """Horizontal velocity D gain on the measured acceleration, m/s^2 per m/s^2 (PX4 0.2,
+    raised to damp the higher P: overshoot about 2 %)."""
+    vel_i_limit_mps2: float = 2.0
+    """Anti-windup clamp of each horizontal integrator's output, m/s^2."""
+    pos_p_z: float = 1.0
+    """Altitude P gain, m/s per m (PX4 MPC_Z_P 1.0)."""
+    vel_p_z: float = 4.0
+    """Vertical velocity P gain, m/s^2 per m/s (PX4 MPC_Z_VEL_P_ACC 4.0)."""
+    vel_i_z: float = 2.0
+    """Vertical velocity I gain, m/s^2 per m (PX4 MPC_Z_VEL_I_ACC 2.0)."""
+    vel_i_limit_z_mps2: float = 3.0
+    """Anti-windup clamp of the vertical integrator's output, m/s^2."""
+    max_vz_mps: float = 1.0
+    """Limit of the vertical velocity setpoint."""
+    max_tilt_deg: float = 45.0
+    """Tilt limit of the thrust vector (PX4 MPC_TILTMAX_AIR 45)."""
+    att_p: tuple[float, float, float] = (6.5, 6.5, 2.8)
+    """Attitude P gains roll, pitch, yaw, rad/s per rad (PX4 MC_ROLL_P 6.5 in current releases)."""
+    rate_p: tuple[float, float, float] = (0.2, 0.2, 0.26)
+    """Body-rate P gains, normalized torque per rad/s: PX4's 0.15 and yaw 0.2 times 1.3. In PX4's
+    Iris SITL a unit of motor output is 1000 rad/s of rotor speed, i.e. 2 k_f w 1000 = 9.3 N
+    per unit at hover, 1.3 times the linear 7.07 N per unit (f_max) of this model's rotors; so
+    the same normalized gains here give the torque per rad/s that PX4's defaults give there."""
+    rate_i: tuple[float, float, float] = (0.26, 0.26, 0.13)
+    """Body-rate I gains, normalized torque per rad: PX4's 0.2 and yaw 0.1 times 1.3 (rate_p)."""
+    rate_d: tuple[float, float, float] = (0.004, 0.004, 0.0)
+    """Body-rate D gains on the measured rate, normalized torque per rad/s^2: PX4's 0.003 times
+    1.3 (rate_p)."""
+    rate_i_limit: float = 0.3
+    """Anti-windup clamp of each rate integrator, normalized torque (PX4 MC_RR_INT_LIM 0.3)."""
+    max_rate_dps: tuple[float, float, float] = (220.0, 220.0, 200.0)
+    """Body-rate setpoint limits, deg/s (PX4 MC_ROLLRATE_MAX 220, yaw 200)."""
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Weights of the five reward terms of Equation 2 (Table 2).
+
+    k_v and k_a are printed positive in Table 2, but the text calls both penalties; they are
+    stored negative here and each term is `weight * magnitude`.
+    """
+
+    k_dis: float = 2.5
+    """Per metre of progress toward the goal (Eq. 3)."""
+    k_v: float = -0.1
+    """Per m/s of horizontal speed above speed_max (Eq. 4)."""
+    k_a: float = -0.01
+    """Per m/s of |dvx| + |dvy| between consecutive steps (Eq. 5)."""
+    k_goal: float = 10.0
+    """On first entering the goal radius (Eq. 6)."""
+    k_leave: float = -3.0
+    """On leaving the goal radius after having reached it (Eq. 6)."""
+    k_obs: float = -5.0
+    """On collision (Eq. 7)."""
+    k_step: float = -3.0
+    """On reaching the episode's last step without ever reaching the goal (Eq. 7)."""
+    speed_max_mps: float = 3.0
+    """Speed above which R_v applies (Section 3.5: 3 m/s)."""
+    distance_mode: Literal["approach", "signed"] = "approach"
+    """R_dis as printed ("approach": progress pays, retreat is free) or "signed" (retreat costs
+    as much as progress pays: potential-based shaping, no reward for leaving and re-entering
+    the goal; see mjxnav.rewards)."""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The navigation task: arena, sensor, controller, reward and episode."""
+
+    arena: str = "random"
+    """A scenario name (6x6, 9x9, 12x12, open, random, env1..env4) or a weighted mix such as
+    "6x6:1,random:3"; every reset draws from it."""
+    backend: Backend = "mjx"
+    """Physics backend: "mjx" (mujoco.mjx, the reference) or "rigid" (hand-written, faster)."""
+    episode_steps: int = 800
+    """Control steps per episode before truncation (Table 1: 800)."""
+    control_period_s: float = 0.02
+    """Policy period (Table 1: 0.02 s, 50 Hz)."""
+    physics_dt_s: float = 0.001
+    """Physics timestep (1 ms); must match the MJCF's option timestep."""
+    max_speed_cmd_mps: float = 3.0
+    """Action scale: each action component in [-1, 1] maps to a velocity command of up to this."""
+    goal_radius_m: float = 1.0
+    """Radius of the goal region (Section 3.5: 1 m)."""
+    goal_scale_m: float = 15.0
+    """Observation scale of dx, dy to the goal (clipped to [-1, 1] beyond it)."""
+    velocity_scale_mps: float = 5.0
+    """Observation scale of vx, vy (clipped to [-1, 1] beyond it)."""
+    exact_final_obs: bool = False
+    """Rescan the LiDAR for info["final_obs"] on the step an episode ends, instead of reusing
+    the previous step's scan (a second scan per step, for exact truncation bootstraps)."""
+    min_altitude_m: float = 0.2
+    """Below this the vehicle has hit the floor: a collision."""
+    max_altitude_m: float = 3.0
+    """Above this the vehicle has left the arena: a collision."""
+    arena_config: ArenaConfig = field(default_factory=ArenaConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+    @property
+    def substeps(self) -> int:
+        """Physics substeps per control period."""
+        return int(round(self.control_period_s / self.physics_dt_s))
+
+    @property
+    def observation_size(self) -> int:
+        """dx, dy, vx, vy, the LiDAR ranges and the previous action."""
+        return 4 + self.lidar.num_beams + 2
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO with GAE, separate actor and critic MLPs (Section 3.4, Table 1)."""
+
+    num_envs: int = 256
+    """Environments stepped in parallel."""
+    unroll_length: int = 32
+    """Steps per environment per iteration; a batch is num_envs * unroll_length steps."""
+    num_minibatches: int = 4
+    """Minibatches per epoch (1 = full-batch updates, as in the paper's code)."""
+    num_epochs: int = 4
+    """Passes over each batch (Table 1: 20 parameter updates per iteration)."""
+    learning_rate: float = 3e-4
+    """Adam learning rate (Table 1: 3e-3)."""
+    max_grad_norm: float = 0.5
+    """Global gradient-norm clip; 0 turns it off."""
+    gamma: float = 0.99
+    """Discount (Table 1: 0.99)."""
+    gae_lambda: float = 0.95
+    """GAE lambda; 1.0 gives Monte-Carlo returns as in the paper's code."""
+    clip_epsilon: float = 0.2
+    """Clip range of the surrogate objective (Table 1: 0.2)."""
+    value_coef: float = 0.5
+    """Weight of the value loss."""
+    entropy_coef: float = 0.0
+    """Weight of the entropy bonus (0 in the paper's code; it has no effect with a fixed std)."""
+    normalize_advantages: bool = True
+    """Normalize advantages per minibatch."""
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    """Hidden widths of the actor and of the critic (not given by the paper; FACTS.md)."""
+    action_std: Literal["fixed", "learned"] = "fixed"
+    """"fixed": covariance action_variance * I (Eq. 1); "learned": a state-independent log-std."""
+    action_variance: float = 0.6
+    """Variance of each action component (Eq. 1: 0.6 I, so std ~0.775); initial value if learned."""
+    total_timesteps: int = 2_000_000
+    """Environment steps to train for (Table 1: 2e8)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run needs; saved whole in every run directory."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    seed: int = 0
+    """Seed of every random draw of the run."""
+    run_dir: str = ""
+    """Where logs, checkpoints and the final policy go; empty picks runs/<preset>-<time>."""
+    iterations_per_chunk: int = 10
+    """PPO iterations compiled into one device call; logs and checkpoints happen between chunks."""
+    checkpoint_every_chunks: int = 5
+    """Write a checkpoint every this many chunks (and always at the end)."""
+    eval_every_chunks: int = 0
+    """Evaluate on held-out layouts every this many chunks; 0 only evaluates at the end."""
+    eval_arena: str = "6x6"
+    """Scenario of the periodic and final evaluation."""
+    eval_trials: int = 100
+    """Trials of each evaluation."""
+    eval_seed: int = 12345
+    """Seed of the held-out evaluation layouts (disjoint from training draws)."""
+    progress: bool = True
+    """Show a live progress line."""
+    num_devices: int = 0
+    """Devices to split the environments over (data parallel); 0 uses every device JAX sees."""
+    distributed: bool = False
+    """Call jax.distributed.initialize() first, for multi-host runs (coordinator from the
+    cluster environment, e.g. SLURM or JAX_COORDINATOR_ADDRESS)."""
+
+
+# ----------------------------------------------------------------------------------- presets
+
+
+def _paper() -> TrainConfig:
+    """Table 1 as printed: 4056 steps per batch, 20 full-batch updates, lr 3e-3, MC returns."""
+    return TrainConfig(
+        env=EnvConfig(arena="6x6"),
+        ppo=PPOConfig(
+            num_envs=8,
+            unroll_length=507,  # 8 * 507 = 4056 timesteps per batch
+            num_minibatches=1,
+            num_epochs=20,
+            learning_rate=3e-3,
+            max_grad_norm=0.0,
+            gamma=0.99,
+            gae_lambda=1.0,
+            clip_epsilon=0.2,
+            value_coef=1.0,
+            action_std="fixed",
+            action_variance=0.6,
+            total_timesteps=200_000_000,
+        ),
+        iterations_per_chunk=1,
+        checkpoint_every_chunks=500,
+    )
+
+
+def _gpu() -> TrainConfig:
+    """Thousands of MJX environments on one accelerator, the randomized environment, 2e8 steps."""
+    return TrainConfig(
+        env=EnvConfig(arena="random", backend="mjx", reward=RewardConfig(distance_mode="signed")),
+        ppo=PPOConfig(
+            num_envs=16384,
+            unroll_length=32,
+            num_minibatches=8,
+            num_epochs=4,
+            learning_rate=3e-4,
+            gae_lambda=0.95,
+            action_std="learned",
+            action_variance=0.25,
+            total_timesteps=200_000_000,
+        ),
+        iterations_per_chunk=10,
+        checkpoint_every_chunks=5,
+        eval_arena="random",
+        eval_trials=1000,
+    )
+
+
+def _cpu() -> TrainConfig:
+    """The default without an accelerator: the 6x6 arena, the rigid backend, about 10 minutes."""
+    return TrainConfig(
+        env=EnvConfig(arena="6x6", backend="rigid", reward=RewardConfig(distance_mode="signed")),
+        ppo=PPOConfig(
+            num_envs=256,
+            unroll_length=32,
+            num_minibatches=4,
+            num_epochs=4,
+            learning_rate=3e-4,
+            action_std="learned",
+            action_variance=0.25,
+            total_timesteps=10_000_000,
+        ),
+        iterations_per_chunk=10,
+    )
+
+
+def _tiny() -> TrainConfig:
+    """Seconds on a CPU: for tests and notebooks."""
+    return TrainConfig(
+        env=EnvConfig(arena="6x6", backend="rigid", episode_steps=100),
+        ppo=PPOConfig(
+            num_envs=16,
+            unroll_length=16,
+            num_minibatches=2,
+            num_epochs=2,
+            learning_rate=1e-3,
+            hidden_sizes=(32, 32),
+            total_timesteps=16 * 16 * 4,
+        ),
+        iterations_per_chunk=2,
+        checkpoint_every_chunks=1,
+        eval_trials=8,
+        progress=False,
+    )
+
+
+PRESETS = {"paper": _paper, "gpu": _gpu, "cpu": _cpu, "tiny": _tiny}
+"""Preset name -> function building a fresh TrainConfig."""
+
+
+def preset(name: str) -> TrainConfig:
+    """A fresh TrainConfig for a preset name (paper, gpu, cpu, tiny)."""
+    if name not in PRESETS:
+        raise ConfigError(f"preset must be one of {', '.join(PRESETS)} (got {name!r})")
+    return PRESETS[name]()
+
+
+# -------------------------------------------------------------------------------- validation
+
+
+def _check(ok: bool, name: str, allowed: str, value) -> None:
+    if not ok:
+        raise ConfigError(f"{name} must be {allowed} (got {value!r})")
+
+
+def _positive(obj, prefix: str, *names: str) -> None:
+    for n in names:
+        v = getattr(obj, n)
+        _check(v > 0 and math.isfinite(v), f"{prefix}{n}", "> 0", v)
+
+
+def _range_pair(value, name: str, low: float = 0.0) -> None:
+    ok = len(value) == 2 and low < value[0] <= value[1] and all(map(math.isfinite, value))
+    _check(ok, name, f"a pair low <= high with low > {low}", value)
+
+
+def parse_arena_mix(spec: str) -> tuple[tuple[str, ...], tuple[float, ...]]:
+    """Parse "6x6" or "6x6:1,random:3" into scenario names and normalized weights."""
+    names, weights = [], []
+    for part in spec.split(","):
+        name, _, w = part.strip().partition(":")
+        if name not in SCENARIOS:
+            raise ConfigError(
+                f"env.arena must name scenarios from {', '.join(SCENARIOS)}, optionally "
+                f"weighted as name:weight (got {spec!r})"
+            )
+        try:
+            weight = float(w) if w else 1.0
+        except ValueError:
+            weight = -1.0
+        _check(weight > 0 and math.isfinite(weight), "env.arena weight", "> 0", w)
+        names.append(name)
+        weights.append(weight)
+    total = sum(weights)
+    return tuple(names), tuple(w / total for w in weights)
+
+
+def validate_arena(cfg: ArenaConfig, prefix: str = "arena.") -> None:
+    """Raise ValueError naming the first out-of-range field of an ArenaConfig."""
+    _check(cfg.max_walls >= 6, f"{prefix}max_walls", ">= 6 (enclosure and interior wall)", cfg.max_walls)
+    _check(cfg.max_cylinders >= 2, f"{prefix}max_cylinders", ">= 2 (Table 3 env1)", cfg.max_cylinders)
+    _positive(cfg, prefix, "wall_thickness_m", "wall_height_m", "cylinder_radius_m",
+              "vehicle_radius_m", "open_span_m", "open_bounds_m", "side_margin_m",
+              "min_start_goal_distance_m")
+    _check(cfg.clearance_m >= 0, f"{prefix}clearance_m", ">= 0", cfg.clearance_m)
+    _check(0 <= cfg.random_num_cylinders <= cfg.max_cylinders, f"{prefix}random_num_cylinders",
+           f"in [0, max_cylinders={cfg.max_cylinders}]", cfg.random_num_cylinders)
+    _check(cfg.placement_tries >= 1, f"{prefix}placement_tries", ">= 1", cfg.placement_tries)
+    _range_pair(cfg.random_size_range_m, f"{prefix}random_size_range_m")
+    _range_pair(cfg.random_gap_width_range_m, f"{prefix}random_gap_width_range_m")
+    _range_pair(cfg.gap_y_m, f"{prefix}gap_y_m", low=-math.inf)
+    min_gap = 2 * cfg.vehicle_radius_m
+    _check(cfg.random_gap_width_range_m[0] > min_gap, f"{prefix}random_gap_width_range_m",
+           f"wider than the vehicle (low > {min_gap:g} m)", cfg.random_gap_width_range_m)
+    _check(cfg.gap_y_m[1] - cfg.gap_y_m[0] > min_gap, f"{prefix}gap_y_m",
+           f"an opening wider than the vehicle (> {min_gap:g} m)", cfg.gap_y_m)
+    room = 2 * cfg.side_margin_m + cfg.wall_thickness_m
+    _check(cfg.random_size_range_m[0] > room, f"{prefix}random_size_range_m",
+           f"able to hold the interior wall and two sides (low > {room:g} m)", cfg.random_size_range_m)
+    _check(cfg.open_bounds_m > cfg.open_span_m, f"{prefix}open_bounds_m",
+           f"> open_span_m={cfg.open_span_m}", cfg.open_bounds_m)
+
+
+def validate_lidar(cfg: LidarConfig, prefix: str = "lidar.") -> None:
+    """Raise ValueError naming the first out-of-range field of a LidarConfig."""
+    _check(cfg.num_beams >= 1, f"{prefix}num_beams", ">= 1", cfg.num_beams)
+    _check(0 < cfg.fov_deg <= 360, f"{prefix}fov_deg", "in (0, 360]", cfg.fov_deg)
+    _positive(cfg, prefix, "range_m")
+    _check(cfg.noise_std_m >= 0, f"{prefix}noise_std_m", ">= 0", cfg.noise_std_m)
+    _check(0 <= cfg.dropout_prob < 1, f"{prefix}dropout_prob", "in [0, 1)", cfg.dropout_prob)
+
+
+def validate_control(cfg: ControlConfig, physics_dt_s: float = 0.001, prefix: str = "control.") -> None:
+    """Raise ValueError naming the first out-of-range field of a ControlConfig."""
+    _positive(cfg, prefix, "flight_height_m", "velocity_rate_hz", "attitude_rate_hz", "rate_rate_hz",
+              "max_vz_mps")
+    _check(0 < cfg.max_tilt_deg < 90, f"{prefix}max_tilt_deg", "in (0, 90)", cfg.max_tilt_deg)
+    physics_hz = 1.0 / physics_dt_s
+    for name in ("velocity_rate_hz", "attitude_rate_hz", "rate_rate_hz"):
+        hz = getattr(cfg, name)
+        ratio = physics_hz / hz
+        _check(hz <= physics_hz and abs(ratio - round(ratio)) < 1e-6, f"{prefix}{name}",
+               f"a divisor of the physics rate {physics_hz:g} Hz", hz)
+    for name in ("vel_p_xy", "vel_i_xy", "vel_d_xy", "vel_i_limit_mps2", "pos_p_z", "vel_p_z",
+                 "vel_i_z", "vel_i_limit_z_mps2", "rate_i_limit"):
+        v = getattr(cfg, name)
+        _check(v >= 0 and math.isfinite(v), f"{prefix}{name}", ">= 0", v)
+    for name in ("att_p", "rate_p", "rate_i", "rate_d", "max_rate_dps"):
+        v = getattr(cfg, name)
+        _check(len(v) == 3 and all(x >= 0 and math.isfinite(x) for x in v), f"{prefix}{name}",
+               "three values >= 0 (roll, pitch, yaw)", v)
+
+
+def validate_env(cfg: EnvConfig, prefix: str = "env.") -> None:
+    """Raise ValueError naming the first out-of-range field of an EnvConfig."""
+    parse_arena_mix(cfg.arena)
+    _check(cfg.backend in ("mjx", "rigid"), f"{prefix}backend", "one of mjx, rigid", cfg.backend)
+    _check(cfg.episode_steps >= 1, f"{prefix}episode_steps", ">= 1", cfg.episode_steps)
+    _positive(cfg, prefix, "control_period_s", "physics_dt_s", "max_speed_cmd_mps", "goal_radius_m",
+              "goal_scale_m", "velocity_scale_mps", "max_altitude_m")
+    ratio = cfg.control_period_s / cfg.physics_dt_s
+    _check(abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1, f"{prefix}control_period_s",
+           f"a whole multiple of physics_dt_s={cfg.physics_dt_s}", cfg.control_period_s)
+    _check(0 <= cfg.min_altitude_m < cfg.control.flight_height_m < cfg.max_altitude_m,
+           f"{prefix}control.flight_height_m", "between min_altitude_m and max_altitude_m",
+           cfg.control.flight_height_m)
+    validate_arena(cfg.arena_config, prefix + "arena_config.")
+    validate_lidar(cfg.lidar, prefix + "lidar.")
+    validate_control(cfg.control, cfg.physics_dt_s, prefix + "control.")
+    for name in ("velocity_rate_hz", "attitude_rate_hz"):
+        period = (1.0 / getattr(cfg.control, name)) / cfg.physics_dt_s
+        _check(cfg.substeps % round(period) == 0, f"{prefix}control.{name}",
+               f"a rate whose period divides control_period_s={cfg.control_period_s}",
+               getattr(cfg.control, name))
+    _positive(cfg.reward, prefix + "reward.", "speed_max_mps")
+    _check(cfg.reward.distance_mode in ("approach", "signed"), f"{prefix}reward.distance_mode",
+           "approach or signed", cfg.reward.distance_mode)
+
+
+def validate_ppo(cfg: PPOConfig, prefix: str = "ppo.") -> None:
+    """Raise ValueError naming the first out-of-range field of a PPOConfig."""
+    for name in ("num_envs", "unroll_length", "num_minibatches", "num_epochs", "total_timesteps"):
+        _check(getattr(cfg, name) >= 1, f"{prefix}{name}", ">= 1", getattr(cfg, name))
+    batch = cfg.num_envs * cfg.unroll_length
+    _check(batch % cfg.num_minibatches == 0, f"{prefix}num_minibatches",
+           f"a divisor of num_envs * unroll_length = {batch}", cfg.num_minibatches)
+    _positive(cfg, prefix, "learning_rate", "clip_epsilon", "action_variance")
+    _check(0 < cfg.gamma <= 1, f"{prefix}gamma", "in (0, 1]", cfg.gamma)
+    _check(0 <= cfg.gae_lambda <= 1, f"{prefix}gae_lambda", "in [0, 1]", cfg.gae_lambda)
+    for name in ("max_grad_norm", "value_coef", "entropy_coef"):
+        v = getattr(cfg, name)
+        _check(v >= 0 and math.isfinite(v), f"{prefix}{name}", ">= 0", v)
+    _check(len(cfg.hidden_sizes) >= 1 and all(h >= 1 for h in cfg.hidden_sizes),
+           f"{prefix}hidden_sizes", "one or more widths >= 1", cfg.hidden_sizes)
+    _check(cfg.action_std in ("fixed", "learned"), f"{prefix}action_std", "fixed or learned",
+           cfg.action_std)
+
+
+def validate(cfg: TrainConfig) -> TrainConfig:
+    """Check every field of a TrainConfig; return it unchanged or raise a one-line ValueError."""
+    validate_env(cfg.env)
+    validate_ppo(cfg.ppo)
+    for name in ("iterations_per_chunk", "checkpoint_every_chunks", "eval_trials"):
+        _check(getattr(cfg, name) >= 1, name, ">= 1", getattr(cfg, name))
+    _check(cfg.eval_every_chunks >= 0, "eval_every_chunks", ">= 0", cfg.eval_every_chunks)
+    _check(cfg.num_devices >= 0, "num_devices", ">= 0 (0: every device)", cfg.num_devices)
+    _check(cfg.eval_arena in SCENARIOS, "eval_arena", f"one of {', '.join(SCENARIOS)}", cfg.eval_arena)
+    _check(0 <= cfg.seed < 2**31, "seed", "in [0, 2**31)", cfg.seed)
+    return cfg
+
+
+def to_dict(cfg) -> dict:
+    """A JSON-ready dict of any config dataclass."""
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(cls, data: dict):
+    """Rebuild a config dataclass from `to_dict` output, tuples restored; unknown keys rejected."""
+    kwargs = {}
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key, value in data.items():
+        if key not in fields:
+            raise ConfigError(f"{cls.__name__} has no field {key!r}")
+        sub = _DATACLASS_FIELDS.get((cls, key))
+        if sub is not None:
+            kwargs[key] = from_dict(sub, value)
+        elif isinstance(value, list):
+            kwargs[key] = tuple(value)
+        else:
+            kwargs[key] = value
+    return cls(**kwargs)
+
+
+_DATACLASS_FIELDS = {
+    (TrainConfig, "env"): EnvConfig,
+    (TrainConfig, "ppo"): PPOConfig,
+    (EnvConfig, "arena_config"): ArenaConfig,
+    (EnvConfig, "lidar"): LidarConfig,
+    (EnvConfig, "control"): ControlConfig,
+    (EnvConfig, "reward"): RewardConfig,
+}
