@@ -1,0 +1,394 @@
+"""The quadrotor: parameters read from its MJCF, two physics backends, the substep loop.
+
+`VehicleParams.from_model` reads mass, inertia, rotor geometry, thrust limits and motor lag
+from a compiled `mujoco.MjModel` by name (assets/quadrotor.xml is the single source of truth;
+the model may also hold an arena). `Quadrotor(mj_model, env_config)` picks the physics backend
+once (STYLE point 7):
+
+- "mjx": `mujoco.mjx.step`, the reference; the state is an `mjx.Data`.
+- "rigid": a hand-written free rigid body that repeats MJX's semi-implicit Euler step for this
+  contact-free vehicle operation for operation; the state is a small `RigidState`.
+
+`Quadrotor.control_period` advances one policy period of 1 ms substeps, each running the
+controller loops that are due (mjxnav.control: velocity 50 Hz, attitude 250 Hz, rate 1 kHz) and
+one physics step. All of it is single-vehicle code; batch it with `jax.vmap`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from mjxnav import control
+from mjxnav.arena import asset_path
+from mjxnav.config import EnvConfig, validate_env
+
+VEHICLE_BODY = "quadrotor"
+"""Name of the vehicle's free body in the MJCF."""
+
+MJX_DISABLED = (
+    mujoco.mjtDisableBit.mjDSBL_CONSTRAINT,
+    mujoco.mjtDisableBit.mjDSBL_EQUALITY,
+    mujoco.mjtDisableBit.mjDSBL_FRICTIONLOSS,
+    mujoco.mjtDisableBit.mjDSBL_LIMIT,
+    mujoco.mjtDisableBit.mjDSBL_EULERDAMP,
+    mujoco.mjtDisableBit.mjDSBL_WARMSTART,
+    mujoco.mjtDisableBit.mjDSBL_SENSOR,
+)
+"""Stages a free body without contacts, joints limits, damping or sensors does not use. Turning
+them off leaves the result unchanged (EULERDAMP with zero damping refactors the same mass
+matrix) and lets MJX skip building an empty constraint problem and a second factorization."""
+
+
+def quadrotor_xml_path() -> Path:
+    """Path of the vehicle MJCF, assets/quadrotor.xml (honours MJXNAV_ASSETS)."""
+    return asset_path("quadrotor.xml")
+
+
+def load_model(path: str | Path | None = None) -> mujoco.MjModel:
+    """Compile an MJCF file (default: the bare vehicle, `quadrotor_xml_path()`)."""
+    return mujoco.MjModel.from_xml_path(str(path or quadrotor_xml_path()))
+
+
+def prepare_model(mj_model: mujoco.MjModel) -> mujoco.MjModel:
+    """A copy of mj_model with the unused stages of MJX_DISABLED turned off."""
+    model = mj_model.__copy__()
+    for flag in MJX_DISABLED:
+        model.opt.disableflags |= int(flag)
+    return model
+
+
+# ------------------------------------------------------------------------------- parameters
+
+
+def _vehicle_ids(mj_model: mujoco.MjModel, body_name: str) -> tuple[int, int, np.ndarray]:
+    """Body id, free joint id and the ids (4,) of the actuators on the body's sites."""
+    body = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_BODY, body_name)
+    if body < 0:
+        raise ValueError(f"the model has no body named {body_name!r}")
+    joint = int(mj_model.body_jntadr[body])
+    if mj_model.body_jntnum[body] != 1 or mj_model.jnt_type[joint] != mujoco.mjtJoint.mjJNT_FREE:
+        raise ValueError(f"body {body_name!r} must have exactly one free joint")
+    on_site = mj_model.actuator_trntype == mujoco.mjtTrn.mjTRN_SITE
+    site_body = mj_model.site_bodyid[np.clip(mj_model.actuator_trnid[:, 0], 0, None)]
+    actuators = np.flatnonzero(on_site & (site_body == body))
+    if actuators.size != 4:
+        raise ValueError(f"body {body_name!r} must carry 4 site actuators (found {actuators.size})")
+    return body, joint, actuators
+
+
+@struct.dataclass
+class VehicleParams:
+    """Physical parameters of the vehicle, in the body frame (x forward, y left, z up)."""
+
+    mass_kg: jax.Array  # ()
+    inertia_kgm2: jax.Array  # (3,) principal moments about the body axes
+    rotor_pos_m: jax.Array  # (4, 3) rotor hub positions relative to the centre of mass
+    yaw_coef_m: jax.Array  # (4,) yaw moment per newton of thrust, signed by spin direction
+    f_max_n: jax.Array  # (4,) most thrust per rotor
+    motor_tau_s: jax.Array  # (4,) first-order motor time constants
+    gravity_mps2: jax.Array  # (3,) world gravity vector
+    timestep_s: float = struct.field(pytree_node=False)  # physics step
+
+    @classmethod
+    def from_model(cls, mj_model: mujoco.MjModel, body_name: str = VEHICLE_BODY) -> VehicleParams:
+        """Read the parameters of the body `body_name` and its 4 site actuators (in actuator
+        order) from a compiled model, checking the assumptions the controller and the rigid
+        backend make: centre of mass at the body origin on principal axes, thrust along each
+        site's z axis with unit gain, a `filterexact` lag and matching ctrl and act ranges
+        starting at 0. Raises ValueError naming the first assumption that fails."""
+        m = mj_model
+        body, _, act = _vehicle_ids(m, body_name)
+        if not np.allclose(m.body_ipos[body], 0.0, atol=1e-9):
+            raise ValueError(f"body {body_name!r}: the inertial pos must be 0 0 0")
+        if not np.allclose(m.body_iquat[body], [1, 0, 0, 0], atol=1e-9):
+            raise ValueError(f"body {body_name!r}: the inertia must be diagonal in the body frame")
+        sites = m.actuator_trnid[act, 0]
+        if not np.allclose(m.site_quat[sites], [1, 0, 0, 0], atol=1e-9):
+            raise ValueError("rotor sites must not be rotated (thrust along body z)")
+        gear = m.actuator_gear[act]
+        if not np.allclose(gear[:, :3], [0, 0, 1]) or not np.allclose(gear[:, 3:5], 0):
+            raise ValueError("rotor gear must be 0 0 1 0 0 c (thrust and yaw moment on site z)")
+        if (np.any(m.actuator_dyntype[act] != mujoco.mjtDyn.mjDYN_FILTEREXACT)
+                or np.any(m.actuator_gaintype[act] != mujoco.mjtGain.mjGAIN_FIXED)
+                or not np.allclose(m.actuator_gainprm[act, 0], 1.0)
+                or np.any(m.actuator_biastype[act] != mujoco.mjtBias.mjBIAS_NONE)
+                or np.any(m.actuator_actearly[act])):
+            raise ValueError("rotors must be filterexact actuators with gain 1, no bias and "
+                             "actearly off")
+        ctrl, act_range = m.actuator_ctrlrange[act], m.actuator_actrange[act]
+        if (not np.all(m.actuator_ctrllimited[act]) or not np.all(m.actuator_actlimited[act])
+                or not np.allclose(ctrl, act_range) or not np.allclose(ctrl[:, 0], 0.0)):
+            raise ValueError("rotor ctrlrange and actrange must both be [0, f_max]")
+        if not np.allclose(m.opt.gravity[:2], 0.0) or m.opt.gravity[2] >= 0:
+            raise ValueError("gravity must point down the world z axis")
+        f32 = lambda x: jnp.asarray(np.asarray(x), jnp.float32)
+        return cls(
+            mass_kg=f32(m.body_mass[body]),
+            inertia_kgm2=f32(m.body_inertia[body]),
+            rotor_pos_m=f32(m.site_pos[sites]),
+            yaw_coef_m=f32(gear[:, 5]),
+            f_max_n=f32(ctrl[:, 1]),
+            motor_tau_s=f32(m.actuator_dynprm[act, 0]),
+            gravity_mps2=f32(m.opt.gravity),
+            timestep_s=float(m.opt.timestep),
+        )
+
+    def hover_thrust_n(self) -> jax.Array:
+        """Thrust per rotor (4,) N that holds the vehicle still: m g shared with zero torque."""
+        allocation = jnp.stack([jnp.ones(4), self.rotor_pos_m[:, 1], -self.rotor_pos_m[:, 0],
+                                self.yaw_coef_m])
+        weight = self.mass_kg * jnp.linalg.norm(self.gravity_mps2)
+        return jnp.linalg.pinv(allocation) @ jnp.stack([weight, 0.0, 0.0, 0.0])
+
+
+# ------------------------------------------------------------------------------ rigid body
+
+
+@struct.dataclass
+class RigidState:
+    """State of the hand-written rigid-body backend (MJX's qpos, qvel and act for the vehicle)."""
+
+    position: jax.Array  # (3,) m world, of the centre of mass
+    quat: jax.Array  # (4,) attitude (w, x, y, z), body -> world
+    velocity: jax.Array  # (3,) m/s world
+    body_rates: jax.Array  # (3,) rad/s body frame
+    rotor_thrust: jax.Array  # (4,) N, the motors' actual thrust (the filter's act)
+
+
+@struct.dataclass
+class Kinematics:
+    """What either backend's state says about the vehicle, in the same units and frames."""
+
+    position: jax.Array  # (3,) m world
+    quat: jax.Array  # (4,) attitude (w, x, y, z), body -> world
+    velocity: jax.Array  # (3,) m/s world
+    body_rates: jax.Array  # (3,) rad/s body frame
+    rotor_thrust: jax.Array  # (4,) N actual rotor thrust
+
+
+def quat_integrate(quat: jax.Array, body_rates: jax.Array, dt: float) -> jax.Array:
+    """Attitude (4,) after turning at body_rates (3,) rad/s for dt s: mjx math.quat_integrate,
+    written out so the rigid backend rounds like MJX (same formula, same guard at zero)."""
+    norm = jnp.sqrt(jnp.sum(body_rates * body_rates))
+    is_zero = jnp.all(jnp.abs(body_rates) <= 1e-8)
+    norm = jnp.where(is_zero, 0.0, norm)
+    axis = body_rates / (norm + 1e-6 * (norm == 0.0))
+    half = 0.5 * dt * norm
+    turn = jnp.concatenate([jnp.cos(half)[None], axis * jnp.sin(half)])
+    q = control.quat_mul(quat, turn)
+    norm_q = jnp.sqrt(jnp.sum(q * q))
+    return q / (norm_q + 1e-6 * (norm_q == 0.0))
+
+
+def rigid_step(params: VehicleParams, state: RigidState, rotor_cmd: jax.Array) -> RigidState:
+    """One physics step of dt = params.timestep_s with rotor thrust commands (4,) N.
+
+    Mirrors mjx.step (forward.py) for this model: forces come from the current rotor thrust
+    (act), the body torque is sum r x T z + c T z, the bias is gravity plus w x I w, velocities
+    advance first and positions use the new ones (semi-implicit Euler), the attitude turns by
+    the new body rates (quat_integrate), and the motors follow the clamped command exactly:
+    act += (ctrl - act)(1 - exp(-dt / tau)), clipped to [0, f_max].
+    """
+    dt = params.timestep_s
+    thrust = state.rotor_thrust
+    r = params.rotor_pos_m
+    force_world = control.quat_rotate(state.quat, jnp.stack([0.0, 0.0, jnp.sum(thrust)]))
+    torque = jnp.stack([r[:, 1] @ thrust, -(r[:, 0] @ thrust), params.yaw_coef_m @ thrust])
+    w = state.body_rates
+    inertia = params.inertia_kgm2
+    accel = force_world / params.mass_kg + params.gravity_mps2
+    ang_accel = (torque - jnp.cross(w, inertia * w)) / inertia
+
+    velocity = state.velocity + dt * accel
+    body_rates = w + dt * ang_accel
+    ctrl = jnp.clip(rotor_cmd, 0.0, params.f_max_n)
+    tau = params.motor_tau_s
+    act_dot = (ctrl - thrust) / tau
+    rotor_thrust = thrust + act_dot * tau * (1.0 - jnp.exp(-dt / tau))
+    rotor_thrust = jnp.clip(rotor_thrust, 0.0, params.f_max_n)
+    return RigidState(
+        position=state.position + dt * velocity,
+        quat=quat_integrate(state.quat, body_rates, dt),
+        velocity=velocity,
+        body_rates=body_rates,
+        rotor_thrust=rotor_thrust,
+    )
+
+
+# -------------------------------------------------------------------------------- vehicle
+
+
+def _uncommitted(tree):
+    """The tree with its arrays copied to uncommitted ones (on the default device).
+
+    put_model and make_data commit their arrays to a device; what init and the caller build
+    is not. jit keys its cache on commitment and commits the outputs of a call with any
+    committed input, so a state born uncommitted would compile control_period a second time
+    when its own outputs come back. Handing out only uncommitted arrays keeps one compilation.
+    """
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)), tree)
+
+
+def _repeat(block, count: int, carry):
+    """Apply block to carry count times: a lax.scan, or one plain call when count is 1."""
+    if count == 1:
+        return block(carry)
+    return jax.lax.scan(lambda c, _: (block(c), None), carry, None, length=count)[0]
+
+
+class Quadrotor:
+    """The vehicle with its controller and physics backend, built once from a compiled model.
+
+    Attributes:
+      backend: "mjx" or "rigid" (env_config.backend), fixed at build time.
+      params: VehicleParams read from the model.
+      gains: control.Gains from env_config.control and params.
+      mj_model: the model with MJX_DISABLED applied (a copy; the caller's is not changed).
+      mjx_model: mjx.put_model(mj_model). A per-environment model passed to control_period
+        should be derived from it (e.g. `mjx_model.tree_replace({"geom_pos": ...})`).
+      substeps: physics steps per control period.
+
+    The physics state is an `mjx.Data` ("mjx") or a `RigidState` ("rigid"); `kinematics(state)`
+    reads either the same way. The methods are pure functions of their arguments: jit and vmap
+    them (the model constants are closed over).
+    """
+
+    def __init__(self, mj_model: mujoco.MjModel, env_config: EnvConfig):
+        validate_env(env_config)
+        if not np.isclose(mj_model.opt.timestep, env_config.physics_dt_s, rtol=1e-9, atol=0):
+            raise ValueError(f"env.physics_dt_s={env_config.physics_dt_s} must equal the model "
+                             f"timestep {mj_model.opt.timestep}")
+        self.backend = env_config.backend
+        self.substeps = env_config.substeps
+        self.mj_model = prepare_model(mj_model)
+        self.params = VehicleParams.from_model(self.mj_model)
+        self.gains = g = control.Gains.create(env_config.control, self.params)
+        if (g.attitude_period % g.rate_period or g.velocity_period % g.attitude_period
+                or self.substeps % g.velocity_period):
+            raise ValueError("each loop's period must divide the next slower one's (rate | "
+                             "attitude | velocity | control period); got "
+                             f"{g.rate_period}, {g.attitude_period}, {g.velocity_period}, "
+                             f"{self.substeps} physics steps")
+        _, joint, actuators = _vehicle_ids(self.mj_model, VEHICLE_BODY)
+        self._qpos = int(self.mj_model.jnt_qposadr[joint])
+        self._dof = int(self.mj_model.jnt_dofadr[joint])
+        self._ctrl = actuators
+        self._act = self.mj_model.actuator_actadr[actuators]
+        self.mjx_model = _uncommitted(mjx.put_model(self.mj_model))
+        match self.backend:
+            case "mjx":
+                self._data0 = _uncommitted(mjx.make_data(self.mjx_model))
+                self._make_state, self._read, self._step = (
+                    self._mjx_state, self._mjx_kinematics, self._mjx_step)
+            case "rigid":
+                if self.mj_model.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER:
+                    raise ValueError("the rigid backend reproduces the Euler integrator only")
+                self._make_state, self._read, self._step = (
+                    self._rigid_state, self._rigid_kinematics, self._rigid_step)
+
+    # Backends: state construction, read-out and one physics step of each.
+
+    def _rigid_state(self, position, quat, rotor_thrust) -> RigidState:
+        zeros3 = jnp.zeros(3, jnp.float32)
+        return RigidState(position=position, quat=quat, velocity=zeros3, body_rates=zeros3,
+                          rotor_thrust=rotor_thrust)
+
+    def _mjx_state(self, position, quat, rotor_thrust) -> mjx.Data:
+        d, q, v = self._data0, self._qpos, self._dof
+        # Every leaf keeps its strong float32 type: a weak-typed time would recompile jit.
+        return d.replace(
+            qpos=d.qpos.at[q:q + 3].set(position).at[q + 3:q + 7].set(quat),
+            qvel=d.qvel.at[v:v + 6].set(0.0),
+            act=d.act.at[self._act].set(rotor_thrust),
+            ctrl=d.ctrl.at[self._ctrl].set(rotor_thrust),
+            time=jnp.zeros((), jnp.float32),
+        )
+
+    def _rigid_kinematics(self, state: RigidState) -> Kinematics:
+        return Kinematics(position=state.position, quat=state.quat, velocity=state.velocity,
+                          body_rates=state.body_rates, rotor_thrust=state.rotor_thrust)
+
+    def _mjx_kinematics(self, state: mjx.Data) -> Kinematics:
+        q, v = self._qpos, self._dof
+        return Kinematics(position=state.qpos[q:q + 3], quat=state.qpos[q + 3:q + 7],
+                          velocity=state.qvel[v:v + 3], body_rates=state.qvel[v + 3:v + 6],
+                          rotor_thrust=state.act[self._act])
+
+    def _rigid_step(self, state: RigidState, rotor_cmd, model) -> RigidState:
+        return rigid_step(self.params, state, rotor_cmd)
+
+    def _mjx_step(self, state: mjx.Data, rotor_cmd, model) -> mjx.Data:
+        state = state.replace(ctrl=state.ctrl.at[self._ctrl].set(rotor_cmd))
+        return mjx.step(self.mjx_model if model is None else model, state)
+
+    # Public API.
+
+    def init(self, position: jax.Array, yaw_rad: jax.Array):
+        """A vehicle hovering at rest at position (3,) m with heading yaw_rad, rotors already at
+        hover thrust, and the matching controller state: (physics state, ControllerState).
+
+        For "mjx" the Data's derived fields (xpos, ...) are those of the model's initial pose
+        until the first step; read the vehicle through `kinematics`.
+        """
+        position = jnp.asarray(position, jnp.float32)
+        quat = control.quat_from_yaw(yaw_rad)
+        state = self._make_state(position, quat, self.params.hover_thrust_n())
+        return state, control.ControllerState.create(self.gains, yaw_rad)
+
+    def kinematics(self, state) -> Kinematics:
+        """The vehicle's Kinematics from either backend's state."""
+        return self._read(state)
+
+    def physics_step(self, state, rotor_cmd: jax.Array, model: mjx.Model | None = None):
+        """One physics step with rotor thrust commands (4,) N; `model` overrides mjx_model."""
+        return self._step(state, rotor_cmd, model)
+
+    def control_period(self, state, ctrl_state: control.ControllerState, velocity_cmd: jax.Array,
+                       model: mjx.Model | None = None):
+        """Advance one control period (env_config.substeps physics steps of 1 ms) under a
+        horizontal velocity command (2,) m/s world. Returns (physics state, ControllerState).
+
+        The multi-rate schedule is nested scans: each velocity period opens with the velocity
+        stage and holds p_v / p_a attitude periods, each opening with the attitude stage and
+        holding p_a / p_r rate periods, each opening with the rate stage (rate loop and mixer)
+        and holding p_r physics steps (p = a loop's period in physics steps: 20, 4 and 1 by
+        default). So every loop runs exactly at the substeps where substep % p == 0, reading
+        the kinematics of that substep, as in a single 1 ms scan that selects the due loops on
+        the substep index (tests/test_quadrotor.py checks the two agree), but no substep
+        computes, then discards, a slower loop's update: on the CPU the rigid backend runs 4
+        times faster this way, mjx 16 % faster.
+
+        `model` is a per-environment mjx.Model (obstacle geometry written into it); the vehicle
+        ignores obstacles since contacts are off, and the rigid backend ignores `model`.
+        """
+        g = self.gains
+        velocity_cmd = jnp.asarray(velocity_cmd, jnp.float32)
+
+        def physics(carry):
+            phys, ctrl = carry
+            return self.physics_step(phys, ctrl.rotor_cmd, model), ctrl
+
+        def rate_period(carry):
+            phys, ctrl = carry
+            ctrl = control.rate_stage(g, ctrl, self.kinematics(phys).body_rates)
+            return _repeat(physics, g.rate_period, (phys, ctrl))
+
+        def attitude_period(carry):
+            phys, ctrl = carry
+            ctrl = control.attitude_stage(g, ctrl, self.kinematics(phys).quat)
+            return _repeat(rate_period, g.attitude_period // g.rate_period, (phys, ctrl))
+
+        def velocity_period(carry):
+            phys, ctrl = carry
+            kin = self.kinematics(phys)
+            ctrl = control.velocity_stage(g, ctrl, kin.position, kin.velocity, velocity_cmd)
+            return _repeat(attitude_period, g.velocity_period // g.attitude_period, (phys, ctrl))
+
+        return _repeat(velocity_period, self.substeps // g.velocity_period, (state, ctrl_state))
