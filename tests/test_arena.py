@@ -1,0 +1,174 @@
+"""Arenas: determinism, bounds, start/goal placement, MJCF export and the batched model."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from mjxnav import arena
+from mjxnav.config import SCENARIOS, ArenaConfig
+
+CFG = ArenaConfig()
+RANDOMIZED = ("6x6", "9x9", "12x12", "open", "random")
+
+
+def _batch(name, n, seed):
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    return jax.jit(jax.vmap(lambda k: arena.scenario(name, k, CFG)))(keys)
+
+
+@pytest.fixture(scope="module")
+def seed():
+    s = int(np.random.default_rng().integers(2**31))
+    print(f"arena test seed {s}")
+    return s
+
+
+@pytest.mark.parametrize("name", RANDOMIZED)
+def test_same_key_same_layout(name):
+    a = arena.scenario(name, jax.random.PRNGKey(7))
+    b = arena.scenario(name, jax.random.PRNGKey(7))
+    c = arena.scenario(name, jax.random.PRNGKey(8))
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(x, y)
+    assert not np.allclose(a.start, c.start)
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_shapes_and_dtypes(name):
+    lay = arena.scenario(name, jax.random.PRNGKey(0))
+    assert lay.wall_center.shape == (CFG.max_walls, 2)
+    assert lay.cyl_center.shape == (CFG.max_cylinders, 2)
+    assert lay.wall_valid.dtype == jnp.bool_ and lay.start.dtype == jnp.float32
+    assert all(np.isfinite(np.asarray(x, float)).all() for x in jax.tree_util.tree_leaves(lay))
+
+
+@pytest.mark.parametrize("name", RANDOMIZED)
+def test_placement_rules(name, seed):
+    lays = _batch(name, 512, seed)
+    dist = jax.vmap(arena.distance_to_obstacles)
+    margin = CFG.vehicle_radius_m + CFG.clearance_m - 1e-4
+    assert np.all(dist(lays, lays.start) >= margin), "start too close to an obstacle"
+    assert np.all(dist(lays, lays.goal) >= margin), "goal too close to an obstacle"
+    assert np.all(jax.vmap(arena.in_bounds)(lays, lays.start))
+    assert np.all(jax.vmap(arena.in_bounds)(lays, lays.goal))
+    # Opposite sides of the interior wall.
+    assert np.all(lays.start[:, 0] < lays.gap[:, 0]) and np.all(lays.goal[:, 0] > lays.gap[:, 0])
+    sep = np.linalg.norm(lays.goal - lays.start, axis=-1)
+    assert np.all(sep >= CFG.min_start_goal_distance_m - 1e-4)
+    # The opening is wider than the vehicle.
+    assert np.all(lays.gap[:, 2] - lays.gap[:, 1] > 2 * CFG.vehicle_radius_m)
+    # Valid walls lie within the flight region grown by one wall thickness.
+    lo = lays.bounds[:, 0][:, None] - CFG.wall_thickness_m - 1e-4
+    hi = lays.bounds[:, 1][:, None] + CFG.wall_thickness_m + 1e-4
+    w_lo, w_hi = lays.wall_center - lays.wall_half, lays.wall_center + lays.wall_half
+    inside = np.all((w_lo >= lo) & (w_hi <= hi), axis=-1)
+    assert np.all(inside | ~np.asarray(lays.wall_valid))
+
+
+def test_random_cylinders_and_sizes(seed):
+    lays = _batch("random", 512, seed + 1)
+    n = lays.cyl_valid.sum(-1)
+    assert n.min() >= 0 and n.max() <= CFG.random_num_cylinders and len(np.unique(n)) > 1
+    size = lays.bounds[:, 1] - lays.bounds[:, 0]
+    lo, hi = CFG.random_size_range_m
+    assert np.all(size >= lo - 1e-4) and np.all(size <= hi + 1e-4)
+    assert np.ptp(size) > 2.0, "enclosure sizes should vary"
+    # Cylinders keep a passage wider than the vehicle to each other and clear the gap's wall.
+    c, v = np.asarray(lays.cyl_center), np.asarray(lays.cyl_valid)
+    for i in range(len(c)):
+        pts = c[i][v[i]]
+        d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts)) * 1e9
+        assert np.all(d >= 2 * CFG.cylinder_radius_m + 2 * CFG.vehicle_radius_m)
+        assert np.all(np.abs(pts[:, 0] - lays.gap[i, 0]) > CFG.cylinder_radius_m + 2 * CFG.vehicle_radius_m)
+
+
+def test_table3_as_printed():
+    e1 = arena.scenario("env1")
+    np.testing.assert_allclose(e1.start, [-2.0, 0.0])
+    np.testing.assert_allclose(e1.goal, [2.0, 0.0])
+    np.testing.assert_allclose(e1.cyl_center[e1.cyl_valid], [[0.25, 0.0], [0.25, 0.6]])
+    np.testing.assert_allclose(e1.cyl_radius[e1.cyl_valid], 0.3)
+    assert not bool(e1.has_gap) and int(e1.wall_valid.sum()) == 4
+    for name, x, lo, hi in (("env2", 0.5, -0.5, 1.0), ("env3", 0.5, -0.5, 1.0), ("env4", 0.25, -1.5, 0.0)):
+        lay = arena.scenario(name)
+        np.testing.assert_allclose(lay.gap, [x, lo, hi])
+        # A point in the opening is free, a point on the wall beside it is not.
+        assert float(arena.distance_to_obstacles(lay, jnp.array([x, (lo + hi) / 2]))) > 0.5
+        assert float(arena.distance_to_obstacles(lay, jnp.array([x, hi + 0.3]))) < 0
+    np.testing.assert_allclose(arena.scenario("env2").start, [-1.5, -1.0])
+    np.testing.assert_allclose(arena.scenario("env4").goal, [2.0, 0.0])
+
+
+def test_figure7_opening():
+    for name, half in (("6x6", 3.0), ("9x9", 4.5), ("12x12", 6.0)):
+        lay = arena.scenario(name)
+        np.testing.assert_allclose(lay.bounds, [[-half, -half], [half, half]])
+        np.testing.assert_allclose(lay.gap, [1.0, 0.5, 2.0])
+        assert float(arena.distance_to_obstacles(lay, jnp.array([1.0, 1.25]))) > 0.7
+        assert float(arena.distance_to_obstacles(lay, jnp.array([1.0, 0.0]))) < 0
+    open_ = arena.scenario("open")
+    assert int(open_.wall_valid.sum()) == 2
+    assert float(open_.bounds[1, 0]) == CFG.open_bounds_m / 2
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_mjcf_loads_in_c_mujoco(name):
+    lay = arena.scenario(name, jax.random.PRNGKey(1))
+    model = mujoco.MjModel.from_xml_string(arena.to_mjcf(lay))
+    ids = arena.obstacle_geom_ids(model)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    pos, size, _ = (np.asarray(a) for a in arena.geom_arrays(lay))
+    np.testing.assert_allclose(data.geom_xpos[ids], pos, atol=1e-5)
+    # The vehicle starts at the layout's start, at the flight height.
+    body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, arena.VEHICLE_BODY)
+    np.testing.assert_allclose(data.xpos[body], [*np.asarray(lay.start), 1.0], atol=1e-6)
+    n_cyl = int(lay.cyl_valid.sum())
+    cyl_ids = ids[CFG.max_walls:]
+    assert int((data.geom_xpos[cyl_ids, 2] > 0).sum()) == n_cyl
+
+
+def test_batched_model_carries_each_layout(seed):
+    base = mujoco.MjModel.from_xml_string(arena.to_mjcf(arena.empty_layout()))
+    ids = arena.obstacle_geom_ids(base)
+    model = mjx.put_model(base)
+    lays = _batch("random", 4, seed + 2)
+    batched, in_axes = arena.batched_model(model, lays, ids)
+    assert batched.geom_pos.shape == (4, base.ngeom, 3)
+    data = mjx.make_data(model)
+    xpos = jax.jit(jax.vmap(lambda m: mjx.kinematics(m, data).geom_xpos, in_axes=(in_axes,)))(batched)
+    for i in range(4):
+        lay = jax.tree_util.tree_map(lambda x: x[i], lays)
+        pos, size, quat = arena.geom_arrays(lay)
+        np.testing.assert_allclose(xpos[i][ids], pos, atol=1e-5)
+        np.testing.assert_allclose(batched.geom_size[i][ids], size)
+        # The C model built from the same layout agrees with the batched one.
+        c_model = mujoco.MjModel.from_xml_string(arena.to_mjcf(lay))
+        np.testing.assert_allclose(c_model.geom_size[ids], size, atol=1e-5)
+
+
+def test_mixture_sampler():
+    draw = jax.jit(jax.vmap(arena.sampler("6x6:1,12x12:1")))
+    lays = draw(jax.random.split(jax.random.PRNGKey(0), 64))
+    sides = np.round(np.asarray(lays.bounds[:, 1, 0] * 2))
+    assert set(sides) == {6.0, 12.0}
+
+
+@pytest.mark.parametrize("kwargs,field", [
+    (dict(max_cylinders=2, random_num_cylinders=4), "random_num_cylinders"),
+    (dict(cylinder_radius_m=0.0), "cylinder_radius_m"),
+    (dict(wall_thickness_m=-1.0), "wall_thickness_m"),
+    (dict(random_size_range_m=(2.0, 3.0)), "random_size_range_m"),
+    (dict(random_gap_width_range_m=(0.3, 1.0)), "random_gap_width_range_m"),
+])
+def test_bad_config_names_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        arena.scenario("random", jax.random.PRNGKey(0), ArenaConfig(**kwargs))
+
+
+def test_unknown_scenario():
+    with pytest.raises(ValueError, match="scenario must be one of"):
+        arena.scenario("7x7")
