@@ -1,0 +1,269 @@
+"""`NavEnv`: the paper's navigation task as a brax environment.
+
+Single-environment code (batch it with `jax.vmap`): `reset(key) -> State`,
+`step(state, action) -> State`, `observation_size == 423`, `action_size == 2`.
+
+Action: two numbers, clipped to [-1, 1] (NaN read as 0), times `max_speed_cmd_mps` (3 m/s):
+the horizontal velocity command (vx, vy) in the world frame that the cascaded controller
+tracks for one 0.02 s control period (20 physics substeps of 1 ms).
+
+Observation (423 values, each in [-1, 1]):
+- [0:2]   (goal - position) / goal_scale_m (15 m), world frame, clipped;
+- [2:4]   (vx, vy) / velocity_scale_mps (5 m/s), world frame, clipped;
+- [4:421] LiDAR ranges r as 2 r / range_m - 1 (so -1 is contact and +1 is nothing in 5 m);
+- [421:423] the previous action (the clipped policy output, zero after a reset).
+
+Episodes end on collision (termination: the footprint of radius
+`ArenaConfig.vehicle_radius_m` touches a wall or cylinder, the vehicle leaves the arena's
+flight region, drops below `min_altitude_m` or climbs above `max_altitude_m`) or after
+`episode_steps` steps (truncation: `info["truncation"] == 1`, and learners should bootstrap
+from `info["final_obs"]`). The environment resets itself on the step an episode ends, drawing a
+*fresh* layout, start and goal; brax's AutoResetWrapper would replay the first one forever and
+must not be used. `state.obs` is then the new episode's first observation, and
+`info["final_obs"]` the last observation of the episode that ended (its LiDAR part is the
+scan of the step before, which saves a second scan per step; set `EnvConfig.exact_final_obs`
+to rescan). On other steps `final_obs` equals `obs`. Likewise `info["final_position"]` and
+`info["final_velocity"]` (3,) hold the vehicle's state at the end of the step, before any reset.
+
+Metrics: `reward/<term>` for the five terms of Eq. 2 every step; `episode/done` marks the step
+an episode ended, and on that step `episode/*` describe it: return, length, success (the goal
+was reached and the vehicle is inside its radius at the end), collision, timeout, reached,
+time_to_goal_s (of the first reach; 0 if never), path_length_m, mean_speed_mps,
+lidar_utilization (share of beams under 5 m, averaged over the episode) and
+min_clearance_m (least distance between the footprint and any obstacle).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from brax.envs.base import Env, State
+
+from mjxnav import arena, lidar, rewards
+from mjxnav.config import EnvConfig, validate_env
+from mjxnav.control import quat_yaw
+from mjxnav.quadrotor import Quadrotor
+
+EPISODE_METRICS = ("return", "length", "success", "collision", "timeout", "reached",
+                   "time_to_goal_s", "path_length_m", "mean_speed_mps", "lidar_utilization",
+                   "min_clearance_m")
+"""Per-episode figures, logged as episode/<name> on the step the episode ends."""
+
+
+class NavEnv(Env):
+    """Mapless LiDAR navigation of a quadrotor to a goal (see the module docstring)."""
+
+    def __init__(self, config: EnvConfig | None = None):
+        self.config = config or EnvConfig()
+        validate_env(self.config)
+        cfg = self.config
+        self._sample_layout = arena.sampler(cfg.arena, cfg.arena_config)
+        # One model with every wall and cylinder slot, compiled once; each environment writes
+        # its own layout into its copy of the geom arrays.
+        mj_model = mujoco.MjModel.from_xml_string(
+            arena.to_mjcf(arena.empty_layout(cfg.arena_config), cfg.arena_config,
+                          cfg.control.flight_height_m, cfg.goal_radius_m))
+        self.vehicle = Quadrotor(mj_model, cfg)
+        self.geom_ids = arena.obstacle_geom_ids(self.vehicle.mj_model, cfg.arena_config)
+
+    # --------------------------------------------------------------------- brax interface
+
+    @property
+    def observation_size(self) -> int:
+        return self.config.observation_size
+
+    @property
+    def action_size(self) -> int:
+        return 2
+
+    @property
+    def backend(self) -> str:
+        return self.config.backend
+
+    @property
+    def dt(self) -> float:
+        """Control period, s."""
+        return self.config.control_period_s
+
+    def reset(self, rng: jax.Array) -> State:
+        """A new episode in a layout drawn from the configured arena."""
+        k_layout, k_episode = jax.random.split(rng)
+        return self.reset_to(self._sample_layout(k_layout), k_episode)
+
+    def reset_to(self, layout: arena.Layout, rng: jax.Array) -> State:
+        """A new episode in the given layout (evaluation uses this for held-out layouts)."""
+        k_scan, k_next = jax.random.split(rng)
+        phys, kin, info = self._begin(layout, k_next)
+        obs = self._observe(layout, kin, info["prev_action"], self._scan(layout, kin, k_scan))
+        info["final_obs"] = obs
+        f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+        metrics = {f"reward/{t}": f32(0.0) for t in rewards.TERMS}
+        metrics["episode/done"] = f32(0.0)
+        metrics.update({f"episode/{m}": f32(0.0) for m in EPISODE_METRICS})
+        return State(pipeline_state=phys, obs=obs, reward=f32(0.0), done=f32(0.0),
+                     metrics=metrics, info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One 0.02 s control period under the velocity command `action` (see module doc)."""
+        cfg = self.config
+        info = state.info
+        layout = info["layout"]
+        k_layout, k_begin, k_scan, k_final, k_next = jax.random.split(info["rng"], 5)
+
+        action = jnp.clip(jnp.nan_to_num(jnp.asarray(action, jnp.float32), nan=0.0), -1.0, 1.0)
+        command = action * cfg.max_speed_cmd_mps
+        model = (arena.write_geoms(self.vehicle.mjx_model, layout, self.geom_ids, cfg.arena_config)
+                 if cfg.backend == "mjx" else None)
+        phys, ctrl = self.vehicle.control_period(state.pipeline_state, info["ctrl"], command, model)
+        kin = self.vehicle.kinematics(phys)
+
+        xy, velocity = kin.position[:2], kin.velocity[:2]
+        dist = jnp.linalg.norm(layout.goal - xy)
+        inside = dist < cfg.goal_radius_m
+        entered_first = inside & ~info["reached"]
+        left = ~inside & info["inside"] & info["reached"]
+        reached = info["reached"] | inside
+        step = info["step"] + 1
+        clearance = self._clearance(layout, kin)
+        altitude = kin.position[2]
+        finite = jnp.all(jnp.isfinite(kin.position)) & jnp.all(jnp.isfinite(kin.velocity))
+        collided = ((clearance < 0) | ~arena.in_bounds(layout, xy) | (altitude < cfg.min_altitude_m)
+                    | (altitude > cfg.max_altitude_m) | ~finite)
+        truncated = (step >= cfg.episode_steps) & ~collided
+        done = collided | truncated
+
+        terms = rewards.reward_terms(
+            cfg.reward, prev_dist_m=info["prev_dist"], dist_m=dist, velocity_xy=velocity,
+            prev_velocity_xy=info["prev_velocity"], entered_first=entered_first, left=left,
+            collided=collided, timed_out_unreached=truncated & ~reached)
+        terms = {k: jnp.nan_to_num(v) for k, v in terms.items()}
+        reward = sum(terms.values())
+
+        first_reach = jnp.where(entered_first & (info["first_reach_step"] < 0), step,
+                                info["first_reach_step"])
+        stepped_info = {
+            **info,
+            "ctrl": ctrl,
+            "step": step,
+            "prev_action": action,
+            "prev_xy": jnp.nan_to_num(xy),
+            "prev_velocity": jnp.nan_to_num(velocity),
+            "prev_dist": jnp.nan_to_num(dist),
+            "inside": inside,
+            "reached": reached,
+            "first_reach_step": first_reach,
+            "episode_return": info["episode_return"] + reward,
+            "path_length": info["path_length"] + jnp.nan_to_num(jnp.linalg.norm(xy - info["prev_xy"])),
+            "speed_sum": info["speed_sum"] + jnp.nan_to_num(jnp.linalg.norm(velocity)),
+            "min_clearance": jnp.minimum(info["min_clearance"], clearance),
+        }
+
+        # Auto-reset with a fresh layout, start and goal, computed for every environment and
+        # selected where done, so the traced step stays branch-free under vmap. One LiDAR scan
+        # then serves the continuing episodes and the new ones alike.
+        fresh_phys, fresh_kin, fresh_info = self._begin(self._sample_layout(k_layout), k_begin)
+        pick = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
+            lambda a, b: jnp.where(done, a, b), new, old)
+        next_info = pick(fresh_info, stepped_info)
+        next_kin = pick(fresh_kin, kin)
+        ranges = self._scan(next_info["layout"], next_kin, k_scan)
+        obs = self._observe(next_info["layout"], next_kin, next_info["prev_action"], ranges)
+
+        # The ended episode's last observation, for bootstrapping truncations. By default its
+        # LiDAR part is the previous step's scan (the vehicle moved at most 8.5 cm since),
+        # which saves a second scan per step; EnvConfig.exact_final_obs rescans instead.
+        if cfg.exact_final_obs:
+            final_ranges = self._scan(layout, kin, k_final)
+        else:
+            final_ranges = jnp.where(done, self._ranges_of(state.obs), ranges)
+        final_obs = jnp.where(done, self._observe(layout, kin, action, final_ranges), obs)
+
+        utilization = info["utilization_sum"] + lidar.utilization(final_ranges, cfg.lidar)
+        next_info["utilization_sum"] = jnp.where(done, 0.0, utilization)
+        next_info["rng"] = k_next
+        next_info["truncation"] = truncated.astype(jnp.float32)
+        next_info["final_obs"] = final_obs
+        next_info["final_position"] = jnp.nan_to_num(kin.position)
+        next_info["final_velocity"] = jnp.nan_to_num(kin.velocity)
+
+        steps_f = step.astype(jnp.float32)
+        metrics = {f"reward/{t}": v for t, v in terms.items()}
+        metrics.update({
+            "episode/done": done.astype(jnp.float32),
+            "episode/return": stepped_info["episode_return"],
+            "episode/length": steps_f,
+            "episode/success": (truncated & inside).astype(jnp.float32),
+            "episode/collision": collided.astype(jnp.float32),
+            "episode/timeout": (truncated & ~inside).astype(jnp.float32),
+            "episode/reached": reached.astype(jnp.float32),
+            "episode/time_to_goal_s": jnp.maximum(first_reach, 0).astype(jnp.float32)
+            * cfg.control_period_s,
+            "episode/path_length_m": stepped_info["path_length"],
+            "episode/mean_speed_mps": stepped_info["speed_sum"] / steps_f,
+            "episode/lidar_utilization": utilization / steps_f,
+            "episode/min_clearance_m": stepped_info["min_clearance"],
+        })
+        return state.replace(
+            pipeline_state=pick(fresh_phys, phys),
+            obs=obs,
+            reward=reward,
+            done=done.astype(jnp.float32),
+            metrics=metrics,
+            info=next_info,
+        )
+
+    def _begin(self, layout: arena.Layout, rng: jax.Array):
+        """Physics state, kinematics and info of a new episode in `layout`, before any scan."""
+        cfg = self.config
+        start = jnp.concatenate([layout.start, jnp.array([cfg.control.flight_height_m])])
+        phys, ctrl = self.vehicle.init(start, layout.start_yaw)
+        kin = self.vehicle.kinematics(phys)
+        dist = jnp.linalg.norm(layout.goal - kin.position[:2])
+        inside = dist < cfg.goal_radius_m
+        f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+        info = {
+            "rng": rng,
+            "layout": layout,
+            "ctrl": ctrl,
+            "step": jnp.zeros((), jnp.int32),
+            "prev_action": jnp.zeros(2, jnp.float32),
+            "prev_xy": kin.position[:2],
+            "prev_velocity": kin.velocity[:2],
+            "prev_dist": dist,
+            "inside": inside,
+            "reached": inside,
+            "first_reach_step": jnp.where(inside, 0, -1).astype(jnp.int32),
+            "episode_return": f32(0.0),
+            "path_length": f32(0.0),
+            "speed_sum": f32(0.0),
+            "utilization_sum": f32(0.0),
+            "min_clearance": self._clearance(layout, kin),
+            "truncation": f32(0.0),
+            "final_obs": jnp.zeros(self.observation_size, jnp.float32),
+            "final_position": kin.position,
+            "final_velocity": kin.velocity,
+        }
+        return phys, kin, info
+
+    # ------------------------------------------------------------------------- internals
+
+    def _scan(self, layout, kin, key):
+        return lidar.scan(layout, kin.position[:2], quat_yaw(kin.quat), self.config.lidar, key)
+
+    def _clearance(self, layout, kin):
+        """Distance between the footprint and the nearest obstacle (negative: overlapping)."""
+        return (arena.distance_to_obstacles(layout, kin.position[:2])
+                - self.config.arena_config.vehicle_radius_m)
+
+    def _ranges_of(self, obs):
+        """The LiDAR ranges (m) held in an observation."""
+        return (obs[4:4 + self.config.lidar.num_beams] + 1.0) * (self.config.lidar.range_m / 2)
+
+    def _observe(self, layout, kin, prev_action, ranges):
+        cfg = self.config
+        goal = (layout.goal - kin.position[:2]) / cfg.goal_scale_m
+        velocity = kin.velocity[:2] / cfg.velocity_scale_mps
+        scan = 2.0 * ranges / cfg.lidar.range_m - 1.0
+        obs = jnp.concatenate([goal, velocity, scan, prev_action])
+        return jnp.clip(jnp.nan_to_num(obs), -1.0, 1.0)

@@ -1,0 +1,72 @@
+"""The five reward terms of the paper's Equation 2, as named terms times named weights.
+
+Each term is a pure jittable function of scalars; `reward_terms` returns them all by name so
+the environment can log `reward/<term>` and sum them. Weights come from `RewardConfig`
+(Table 2, with k_v and k_a stored negative: the text calls them penalties).
+
+Choices where the paper is silent:
+- R_goal pays k_goal on the *first* entry into the goal radius only; paying it on every entry
+  would let a policy farm +10 - 3 = +7 per in-and-out cycle. Leaving after having reached the
+  goal costs k_leave each time.
+- `RewardConfig.distance_mode = "approach"` is Eq. 3 as printed. It pays every approach and
+  never charges a retreat, so flying out of the goal radius and back in earns
+  k_dis * excursion + k_leave, positive beyond 1.2 m: a policy that maximizes it leaves the
+  goal again and again (and before the goal, zig-zagging farms it). "signed" charges retreats
+  too, which makes hovering at the goal optimal; the `cpu` and `gpu` presets use it, the
+  `paper` preset keeps Eq. 3.
+- R_ng pays k_obs on collision and k_step on the episode's last step if the goal was never
+  reached; a collision on the last step counts as a collision only.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from mjxnav.config import RewardConfig
+
+TERMS = ("dis", "v", "a", "goal", "ng")
+"""Names of the terms, logged as reward/<name>."""
+
+
+def distance_reward(k_dis, prev_dist_m, dist_m, signed: bool = False):
+    """Eq. 3: k_dis * (Dis_{t-1} - Dis_t) while approaching the goal, else 0.
+
+    With `signed`, moving away costs as much as approaching pays (potential-based shaping,
+    Ng et al. 1999): the episode's total is then k_dis * (Dis_0 - Dis_T) whatever the path.
+    """
+    progress = prev_dist_m - dist_m
+    return k_dis * progress if signed else jnp.where(progress > 0, k_dis * progress, 0.0)
+
+
+def speed_reward(k_v, speed_mps, speed_max_mps):
+    """Eq. 4: k_v * (v - speed_max) when the horizontal speed exceeds speed_max, else 0."""
+    return jnp.where(speed_mps > speed_max_mps, k_v * (speed_mps - speed_max_mps), 0.0)
+
+
+def acceleration_reward(k_a, velocity_xy, prev_velocity_xy):
+    """Eq. 5: k_a * (|vx(t) - vx(t-1)| + |vy(t) - vy(t-1)|); velocities (2,) in m/s."""
+    return k_a * jnp.sum(jnp.abs(velocity_xy - prev_velocity_xy), axis=-1)
+
+
+def goal_reward(k_goal, k_leave, entered_first, left):
+    """Eq. 6: k_goal on first entering the goal radius, k_leave on leaving it after a reach."""
+    return jnp.where(entered_first, k_goal, 0.0) + jnp.where(left, k_leave, 0.0)
+
+
+def failure_reward(k_obs, k_step, collided, timed_out_unreached):
+    """Eq. 7: k_obs on collision; k_step at the step limit if the goal was never reached."""
+    return jnp.where(collided, k_obs, jnp.where(timed_out_unreached, k_step, 0.0))
+
+
+def reward_terms(cfg: RewardConfig, *, prev_dist_m, dist_m, velocity_xy, prev_velocity_xy,
+                 entered_first, left, collided, timed_out_unreached) -> dict[str, jax.Array]:
+    """All five terms by name (`TERMS`); their sum is the step's reward (Eq. 2)."""
+    speed = jnp.linalg.norm(velocity_xy, axis=-1)
+    return {
+        "dis": distance_reward(cfg.k_dis, prev_dist_m, dist_m, cfg.distance_mode == "signed"),
+        "v": speed_reward(cfg.k_v, speed, cfg.speed_max_mps),
+        "a": acceleration_reward(cfg.k_a, velocity_xy, prev_velocity_xy),
+        "goal": goal_reward(cfg.k_goal, cfg.k_leave, entered_first, left),
+        "ng": failure_reward(cfg.k_obs, cfg.k_step, collided, timed_out_unreached),
+    }

@@ -1,0 +1,207 @@
+"""NavEnv: shapes, bounds, auto-reset, scripted reward and termination cases, brax tooling."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.wrappers.training import VmapWrapper
+from brax.training import acting
+
+from mjxnav import arena, lidar
+from mjxnav.config import EnvConfig
+from mjxnav.env import EPISODE_METRICS, NavEnv
+
+
+@functools.lru_cache(maxsize=None)
+def make_env(**kwargs):
+    return NavEnv(EnvConfig(**kwargs))
+
+
+@functools.lru_cache(maxsize=None)
+def rollout_fn(env):
+    """Jitted (states, actions [T, B, 2]) -> (final states, per-step states)."""
+
+    def run(states, actions):
+        def body(s, a):
+            s = jax.vmap(env.step)(s, a)
+            return s, s
+
+        return jax.lax.scan(body, states, actions)
+
+    return jax.jit(run)
+
+
+def batch_reset_to(env, layouts, seed=0):
+    keys = jax.random.split(jax.random.PRNGKey(seed), len(layouts))
+    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *layouts)
+    return jax.jit(jax.vmap(env.reset_to))(stacked, keys)
+
+
+def with_start(layout, start, goal=None):
+    goal = layout.goal if goal is None else jnp.asarray(goal, jnp.float32)
+    return layout.replace(start=jnp.asarray(start, jnp.float32), goal=goal)
+
+
+def test_shapes_bounds_and_no_nan_over_1000_steps():
+    env = make_env(arena="random", backend="rigid")
+    assert env.observation_size == 423 and env.action_size == 2
+    n, steps = 64, 1000
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+    assert states.obs.shape == (n, 423)
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (steps, n, 2), minval=-1.5, maxval=1.5)
+    actions = actions.at[::97, ::5].set(jnp.nan)  # bad commands must be harmless
+    final, traj = rollout_fn(env)(states, actions)
+    obs = np.asarray(traj.obs)
+    assert np.isfinite(obs).all() and obs.min() >= -1.0 and obs.max() <= 1.0
+    for leaf in jax.tree_util.tree_leaves((traj.reward, traj.metrics, final.info, final.pipeline_state)):
+        assert np.isfinite(np.asarray(leaf, float)).all()
+    assert float(traj.done.sum()) > 0, "random flight should end some episodes"
+    assert set(traj.metrics) >= {f"episode/{m}" for m in EPISODE_METRICS} | {"episode/done"}
+
+
+def test_mjx_backend_steps_and_matches_rigid():
+    n, steps = 8, 25
+    actions = jax.random.uniform(jax.random.PRNGKey(2), (steps, n, 2), minval=-1, maxval=1)
+    obs = {}
+    for backend in ("mjx", "rigid"):
+        env = make_env(arena="6x6", backend=backend)
+        states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+        _, traj = rollout_fn(env)(states, actions)
+        obs[backend] = np.asarray(traj.obs)
+    assert np.isfinite(obs["mjx"]).all()
+    np.testing.assert_allclose(obs["mjx"], obs["rigid"], atol=2e-3)
+
+
+def test_auto_reset_draws_new_layouts():
+    env = make_env(arena="random", backend="rigid", episode_steps=3)
+    n = 16
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), n))
+    final, traj = rollout_fn(env)(states, jnp.zeros((3, n, 2)))
+    assert np.all(traj.done[-1] == 1.0) and np.all(traj.info["truncation"][-1] == 1.0)
+    before, after = states.info["layout"], final.info["layout"]
+    assert np.all(np.any(np.abs(before.bounds - after.bounds) > 1e-3, axis=(1, 2)))
+    assert np.all(np.linalg.norm(before.start - after.start, axis=-1) > 1e-3)
+    # The observation after the reset is the new episode's first one, at the new start.
+    goal_obs = (after.goal - after.start) / env.config.goal_scale_m
+    np.testing.assert_allclose(final.obs[:, :2], np.clip(goal_obs, -1, 1), atol=1e-3)
+    assert np.all(final.info["step"] == 0) and np.all(final.obs[:, -2:] == 0)
+
+
+def test_observation_layout():
+    env = make_env(arena="6x6", backend="rigid")
+    lay = arena.scenario("9x9", jax.random.PRNGKey(5))
+    state = batch_reset_to(env, [lay])
+    obs = np.asarray(state.obs[0])
+    np.testing.assert_allclose(obs[:2], np.clip((lay.goal - lay.start) / 15.0, -1, 1), atol=1e-5)
+    np.testing.assert_allclose(obs[2:4], 0.0, atol=1e-5)
+    ranges = lidar.scan(lay, lay.start, lay.start_yaw)
+    np.testing.assert_allclose(obs[4:421], 2 * np.asarray(ranges) / 5.0 - 1, atol=1e-5)
+    final, _ = rollout_fn(env)(state, jnp.full((1, 1, 2), 0.5))
+    np.testing.assert_allclose(final.obs[0, -2:], [0.5, 0.5])
+    assert final.obs[0, 2] > 0 and final.obs[0, 3] > 0  # it started moving toward +x, +y
+
+
+def test_scripted_goal_collision_and_timeout():
+    """Three flights in one batch: into the goal, into a wall, and holding until the limit."""
+    env = make_env(arena="6x6", backend="rigid", episode_steps=120)
+    base = arena.scenario("6x6")  # interior wall x in [0.9, 1.1], opening y in [0.5, 2.0]
+    goal_run = with_start(base, [-2.2, -1.5], goal=[-0.6, -1.5])
+    wall_run = with_start(base, [0.5, -1.0])
+    hold = with_start(base, [-2.0, -2.0])
+    states = batch_reset_to(env, [goal_run, wall_run, hold])
+    actions = np.zeros((120, 3, 2), np.float32)
+    actions[:, 0, 0] = np.where(np.arange(120) < 30, 0.5, 0.0)  # 1.5 m/s toward the goal, then stop
+    actions[:, 1, 0] = 1.0  # full speed into the interior wall
+    _, traj = rollout_fn(env)(states, jnp.asarray(actions))
+    m = {k: np.asarray(v) for k, v in traj.metrics.items()}
+    done, trunc, reward = np.asarray(traj.done), np.asarray(traj.info["truncation"]), np.asarray(traj.reward)
+
+    # Goal flight: k_goal exactly once (first entry), approach reward before, success at the end.
+    assert m["reward/goal"][:, 0].sum() == pytest.approx(10.0)
+    entry = int(np.argmax(m["reward/goal"][:, 0] > 0))
+    assert np.all(m["reward/dis"][:entry, 0] >= 0) and m["reward/dis"][:entry, 0].sum() > 1.0
+    assert done[:, 0].sum() == 1 and done[-1, 0] == 1 and trunc[-1, 0] == 1
+    assert m["episode/success"][-1, 0] == 1 and m["reward/ng"][-1, 0] == 0
+    assert m["episode/time_to_goal_s"][-1, 0] == pytest.approx((entry + 1) * 0.02)
+
+    # Wall flight: a collision terminates (no truncation) with k_obs.
+    hit = int(np.argmax(done[:, 1]))
+    assert 0 < hit < 40 and trunc[hit, 1] == 0
+    assert m["reward/ng"][hit, 1] == -5.0 and m["episode/collision"][hit, 1] == 1
+    assert m["episode/min_clearance_m"][hit, 1] < 0
+    assert reward[hit, 1] == pytest.approx(sum(m[f"reward/{t}"][hit, 1] for t in ("dis", "v", "a", "goal", "ng")))
+
+    # Holding: truncated at the limit without reaching: k_step, a timeout, bootstrap obs kept.
+    assert done[:, 2].sum() == 1 and done[-1, 2] == 1 and trunc[-1, 2] == 1
+    assert m["reward/ng"][-1, 2] == -3.0 and m["episode/timeout"][-1, 2] == 1
+    final_obs = np.asarray(traj.info["final_obs"][-1, 2])
+    assert np.allclose(final_obs[:2], (np.asarray(hold.goal) - [-2.0, -2.0]) / 15.0, atol=2e-3)
+    assert not np.allclose(final_obs, traj.obs[-1, 2])  # obs is the next episode's
+    for k in ("episode/success", "episode/collision", "episode/timeout"):
+        assert set(np.unique(m[k])) <= {0.0, 1.0}
+    outcome = m["episode/success"] + m["episode/collision"] + m["episode/timeout"]
+    np.testing.assert_array_equal(outcome[done == 1], 1.0)
+
+
+def test_leaving_the_goal_costs_k_leave():
+    env = make_env(arena="6x6", backend="rigid", episode_steps=120)
+    lay = with_start(arena.scenario("6x6"), [-2.2, -1.5], goal=[-1.4, -1.5])  # starts 0.8 m off
+    states = batch_reset_to(env, [lay])
+    actions = np.zeros((120, 1, 2), np.float32)
+    actions[:60, 0, 0] = -0.5  # fly away from the goal, out of its radius
+    _, traj = rollout_fn(env)(states, jnp.asarray(actions))
+    goal = np.asarray(traj.metrics["reward/goal"][:, 0])
+    assert np.count_nonzero(goal == -3.0) == 1 and not np.any(goal > 0)  # started inside: no k_goal
+
+
+@pytest.mark.parametrize("exact", [False, True])
+def test_final_obs_lidar(exact):
+    """By default final_obs reuses the previous step's scan; exact_final_obs rescans."""
+    env = make_env(arena="6x6", backend="rigid", episode_steps=4, exact_final_obs=exact)
+    lay = arena.scenario("6x6")
+    states = batch_reset_to(env, [lay])
+    _, traj = rollout_fn(env)(states, jnp.full((4, 1, 2), 1.0))
+    assert float(traj.done[-1, 0]) == 1.0
+    final_scan = np.asarray(traj.info["final_obs"][-1, 0, 4:421])
+    previous_scan = np.asarray(traj.obs[-2, 0, 4:421])
+    if exact:
+        assert not np.allclose(final_scan, previous_scan)
+        np.testing.assert_allclose(final_scan, previous_scan, atol=0.05)  # moved a few cm
+    else:
+        np.testing.assert_allclose(final_scan, previous_scan, atol=1e-6)
+    np.testing.assert_allclose(traj.info["final_obs"][:-1], traj.obs[:-1])
+
+
+def test_same_key_same_rollout():
+    env = make_env(arena="random", backend="rigid")
+    keys = jax.random.split(jax.random.PRNGKey(9), 4)
+    actions = jax.random.uniform(jax.random.PRNGKey(10), (50, 4, 2), minval=-1, maxval=1)
+    a = rollout_fn(env)(jax.vmap(env.reset)(keys), actions)[1]
+    b = rollout_fn(env)(jax.vmap(env.reset)(keys), actions)[1]
+    np.testing.assert_array_equal(a.obs, b.obs)
+
+
+def test_brax_acting_drives_navenv():
+    env = VmapWrapper(make_env(arena="6x6", backend="rigid"))
+    state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
+
+    def policy(obs, key):
+        return jax.random.uniform(key, obs.shape[:-1] + (2,), minval=-1, maxval=1), {}
+
+    final, data = jax.jit(functools.partial(
+        acting.generate_unroll, env, policy=policy, unroll_length=10, extra_fields=("truncation",)))(
+        state, key=jax.random.PRNGKey(1))
+    assert data.observation.shape == (10, 4, 423) and data.action.shape == (10, 4, 2)
+    assert data.extras["state_extras"]["truncation"].shape == (10, 4)
+    assert np.isfinite(np.asarray(data.reward)).all()
+
+
+@pytest.mark.parametrize("kwargs,field", [
+    (dict(arena="7x7"), "env.arena"), (dict(episode_steps=0), "env.episode_steps"),
+    (dict(backend="bullet"), "env.backend"), (dict(control_period_s=0.0205), "env.control_period_s"),
+])
+def test_bad_config_names_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        NavEnv(EnvConfig(**kwargs))

@@ -1,0 +1,71 @@
+"""Each reward term, jitted, against values computed by hand from Eq. 2-7 and Table 2."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxnav import rewards
+from mjxnav.config import RewardConfig
+
+CFG = RewardConfig()
+
+
+def test_table2_weights():
+    assert (CFG.k_dis, CFG.k_goal, CFG.k_leave, CFG.k_obs, CFG.k_step) == (2.5, 10, -3, -5, -3)
+    assert CFG.k_v == -0.1 and CFG.k_a == -0.01 and CFG.speed_max_mps == 3.0
+
+
+@pytest.mark.parametrize("prev,now,expected", [(5.0, 4.9, 2.5 * 0.1), (4.9, 5.0, 0.0), (3.0, 3.0, 0.0),
+                                               (2.0, 0.5, 2.5 * 1.5)])
+def test_distance_reward(prev, now, expected):
+    got = jax.jit(rewards.distance_reward)(2.5, prev, now)
+    np.testing.assert_allclose(got, expected, rtol=1e-6)
+
+
+@pytest.mark.parametrize("speed,expected", [(2.0, 0.0), (3.0, 0.0), (3.5, -0.1 * 0.5), (5.0, -0.1 * 2.0)])
+def test_speed_reward(speed, expected):
+    np.testing.assert_allclose(jax.jit(rewards.speed_reward)(-0.1, speed, 3.0), expected, rtol=1e-6)
+
+
+def test_acceleration_reward():
+    got = jax.jit(rewards.acceleration_reward)(-0.01, jnp.array([1.0, -2.0]), jnp.array([0.5, 1.0]))
+    np.testing.assert_allclose(got, -0.01 * (0.5 + 3.0), rtol=1e-6)
+
+
+@pytest.mark.parametrize("entered,left,expected", [(True, False, 10.0), (False, True, -3.0),
+                                                   (False, False, 0.0)])
+def test_goal_reward(entered, left, expected):
+    assert float(jax.jit(rewards.goal_reward)(10.0, -3.0, entered, left)) == expected
+
+
+@pytest.mark.parametrize("collided,timeout,expected", [(True, False, -5.0), (False, True, -3.0),
+                                                       (True, True, -5.0), (False, False, 0.0)])
+def test_failure_reward(collided, timeout, expected):
+    assert float(jax.jit(rewards.failure_reward)(-5.0, -3.0, collided, timeout)) == expected
+
+
+def test_all_terms_on_random_inputs():
+    seed = int(np.random.default_rng().integers(2**31))
+    print(f"reward seed {seed}")
+    rng = np.random.default_rng(seed)
+    n = 256
+    prev, now = rng.uniform(0, 10, n), rng.uniform(0, 10, n)
+    vel, prev_vel = rng.normal(0, 3, (n, 2)), rng.normal(0, 3, (n, 2))
+    entered, left = rng.random(n) < 0.3, rng.random(n) < 0.3
+    collided, timeout = rng.random(n) < 0.3, rng.random(n) < 0.3
+    f = jax.jit(jax.vmap(lambda *a: rewards.reward_terms(
+        CFG, prev_dist_m=a[0], dist_m=a[1], velocity_xy=a[2], prev_velocity_xy=a[3],
+        entered_first=a[4], left=a[5], collided=a[6], timed_out_unreached=a[7])))
+    got = f(*(jnp.asarray(x) for x in (prev, now, vel, prev_vel, entered, left, collided, timeout)))
+    assert set(got) == set(rewards.TERMS)
+    speed = np.linalg.norm(vel, axis=-1)
+    expected = {
+        "dis": np.where(prev - now > 0, 2.5 * (prev - now), 0.0),
+        "v": np.where(speed > 3.0, -0.1 * (speed - 3.0), 0.0),
+        "a": -0.01 * np.abs(vel - prev_vel).sum(-1),
+        "goal": 10.0 * entered - 3.0 * left,
+        "ng": np.where(collided, -5.0, np.where(timeout, -3.0, 0.0)),
+    }
+    for k, v in expected.items():
+        np.testing.assert_allclose(got[k], v, rtol=1e-5, atol=1e-6, err_msg=k)
