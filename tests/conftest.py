@@ -1,0 +1,15 @@
+"""Test session setup: one persistent XLA compilation cache for the session and its subprocesses.
+
+Many tests build the same tiny environments and trainers; with the cache, a program compiled
+once (in this process or a CLI subprocess) is reused instead of compiled again.
+"""
+
+import os
+import tempfile
+
+import jax
+
+_CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="mjxnav-xla-cache-"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
