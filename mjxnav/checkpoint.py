@@ -1,0 +1,290 @@
+"""Atomic checkpoints of a whole training state, and the saved policy format.
+
+Checkpoint (`RUN_DIR/checkpoints/ckpt_<iteration>.npz`): every leaf of the `ppo.TrainState`
+(parameters, Adam state, the batched environment state and the RNG) as `leaf_<i>` arrays in
+flattening order, plus `meta` (JSON: format, iteration, env steps, the full config, versions).
+Loading checks the leaves against a template (`jax.eval_shape(trainer.init, key)`), so a
+checkpoint of another configuration fails with a clear `CheckpointError`, and resuming from
+it continues bit for bit: nothing of the state lives outside the file.
+
+Policy (`RUN_DIR/policy.npz` + `RUN_DIR/policy.json`): what a deployment needs and nothing
+else. `policy.npz` holds plain float32 arrays named `actor/<layer>/kernel|bias`,
+`critic/<layer>/kernel|bias` and `log_std`; `policy.json` says how to run them: an MLP with
+LeakyReLU (slope 0.01) after each hidden layer, observation layout and scales, the action
+scale in m/s, and the full environment config. `load_policy` rebuilds the flax networks; on a
+robot, `numpy` alone can evaluate `actor` from these two files.
+
+Every file is written to a temporary name in the same folder and renamed into place, so an
+interrupted write never leaves a half-written checkpoint or policy behind.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import platform
+import re
+import socket
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+from flax import traverse_util
+
+from mjxnav.config import EnvConfig, PPOConfig, TrainConfig, from_dict, to_dict
+
+FORMAT = 1
+"""Version of the checkpoint and policy formats."""
+
+
+class CheckpointError(ValueError):
+    """A checkpoint or policy is missing, unreadable or does not fit the configuration."""
+
+
+def versions() -> dict[str, str]:
+    """Versions of Python and of the packages a result depends on."""
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for name in ("mjxnav", "jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "numpy"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def device_info() -> dict[str, Any]:
+    """The machine and accelerator a run used."""
+    devices = jax.devices()
+    return {
+        "backend": jax.default_backend(),
+        "device_kind": devices[0].device_kind,
+        "device_count": len(devices),
+        "host": socket.gethostname(),
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+    }
+
+
+def atomic_write(path: str | Path, data: bytes) -> None:
+    """Write bytes to path through a temporary file and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_json(path: str | Path, obj: Any) -> None:
+    atomic_write(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+
+
+def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    if not path.is_file():
+        raise CheckpointError(f"no such file: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError) as e:
+        raise CheckpointError(f"cannot read {path}: {e}") from None
+
+
+# ------------------------------------------------------------------------------ checkpoints
+
+CHECKPOINT_DIR = "checkpoints"
+_CKPT = re.compile(r"ckpt_(\d+)\.npz$")
+
+
+def save_checkpoint(run_dir: str | Path, state, meta: dict[str, Any], keep: int = 2) -> Path:
+    """Save a TrainState as RUN_DIR/checkpoints/ckpt_<iteration>.npz; keep the newest `keep`."""
+    leaves = jax.tree_util.tree_leaves(state)
+    iteration = int(state.iteration)
+    arrays = {f"leaf_{i:05d}": np.asarray(x) for i, x in enumerate(leaves)}
+    full_meta = {"format": FORMAT, "iteration": iteration, "env_steps": int(state.env_steps),
+                 "num_leaves": len(leaves), **meta}
+    arrays["meta"] = np.frombuffer(json.dumps(full_meta).encode(), dtype=np.uint8)
+    folder = Path(run_dir) / CHECKPOINT_DIR
+    path = folder / f"ckpt_{iteration:09d}.npz"
+    atomic_write(path, _npz_bytes(arrays))
+    for old in list_checkpoints(run_dir)[:-keep]:
+        old.unlink(missing_ok=True)
+    return path
+
+
+def list_checkpoints(run_dir: str | Path) -> list[Path]:
+    """Checkpoints of a run, oldest first."""
+    folder = Path(run_dir) / CHECKPOINT_DIR
+    found = [p for p in folder.glob("ckpt_*.npz") if _CKPT.search(p.name)] if folder.is_dir() else []
+    return sorted(found, key=lambda p: int(_CKPT.search(p.name).group(1)))
+
+
+def read_checkpoint_meta(path: str | Path) -> dict[str, Any]:
+    """The JSON metadata of a checkpoint file."""
+    arrays = _read_npz(Path(path))
+    if "meta" not in arrays:
+        raise CheckpointError(f"{path} is not an mjxnav checkpoint (no meta)")
+    return json.loads(arrays["meta"].tobytes().decode())
+
+
+def load_checkpoint(path: str | Path, template):
+    """Restore a state saved by `save_checkpoint` into the structure of `template` (a state or
+    its `jax.eval_shape`). Raises CheckpointError if any leaf's shape or dtype differs."""
+    path = Path(path)
+    arrays = _read_npz(path)
+    meta = read_checkpoint_meta(path)
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: checkpoint format {meta.get('format')} is not {FORMAT}")
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    if meta["num_leaves"] != len(leaves):
+        raise CheckpointError(f"{path} holds {meta['num_leaves']} arrays but this configuration "
+                              f"needs {len(leaves)}: it was written by a different configuration")
+    restored = []
+    for i, ref in enumerate(leaves):
+        x = arrays[f"leaf_{i:05d}"]
+        if x.shape != tuple(ref.shape) or x.dtype != np.dtype(ref.dtype):
+            raise CheckpointError(f"{path}: array {i} is {x.dtype}{list(x.shape)} but this "
+                                  f"configuration needs {np.dtype(ref.dtype)}{list(ref.shape)}")
+        restored.append(jax.numpy.asarray(x))
+    return jax.tree_util.tree_unflatten(treedef, restored), meta
+
+
+# ---------------------------------------------------------------------------------- policy
+
+POLICY_ARRAYS = "policy.npz"
+POLICY_JSON = "policy.json"
+
+
+def _flat(tree, prefix: str) -> dict[str, np.ndarray]:
+    flat = traverse_util.flatten_dict(tree["params"], sep="/")
+    return {f"{prefix}/{k}": np.asarray(v, np.float32) for k, v in flat.items()}
+
+
+def save_policy(out_dir: str | Path, params, config: TrainConfig, extra: dict | None = None) -> Path:
+    """Write policy.npz and policy.json (see the module docstring) into out_dir."""
+    out_dir = Path(out_dir)
+    arrays = {**_flat(params.actor, "actor"), **_flat(params.critic, "critic"),
+              "log_std": np.asarray(params.log_std, np.float32)}
+    env = config.env
+    doc = {
+        "format": FORMAT,
+        "network": {
+            "hidden_sizes": list(config.ppo.hidden_sizes),
+            "activation": "leaky_relu(negative_slope=0.01) after every hidden layer; linear output",
+            "layers": "actor/MLP_0/Dense_<i>: y = x @ kernel + bias, i = 0..len(hidden_sizes)",
+            "action_std": config.ppo.action_std,
+        },
+        "observation": {
+            "size": env.observation_size,
+            "layout": ["(goal - position) / goal_scale_m, world x y, clipped to [-1, 1]",
+                       "(vx, vy) / velocity_scale_mps, world, clipped to [-1, 1]",
+                       f"{env.lidar.num_beams} LiDAR ranges r as 2 r / range_m - 1, beam i at "
+                       "yaw - fov/2 + i fov / (num_beams - 1), counter-clockwise",
+                       "previous action (2,)"],
+            "goal_scale_m": env.goal_scale_m,
+            "velocity_scale_mps": env.velocity_scale_mps,
+            "lidar": to_dict(env.lidar),
+        },
+        "action": {"size": 2, "meaning": "world-frame velocity command (vx, vy) = "
+                   "clip(actor mean, -1, 1) * max_speed_cmd_mps",
+                   "max_speed_cmd_mps": env.max_speed_cmd_mps},
+        "env_config": to_dict(env),
+        "ppo_config": to_dict(config.ppo),
+        "versions": versions(),
+        **(extra or {}),
+    }
+    atomic_write(out_dir / POLICY_ARRAYS, _npz_bytes(arrays))
+    atomic_write_json(out_dir / POLICY_JSON, doc)
+    return out_dir / POLICY_ARRAYS
+
+
+@dataclass(frozen=True)
+class Policy:
+    """A loaded policy: `networks.act(params, obs, key, deterministic)` runs it."""
+
+    networks: Any
+    params: Any
+    env_config: EnvConfig
+    ppo_config: PPOConfig
+    source: str
+
+
+def load_policy(path: str | Path) -> Policy:
+    """Load a policy from a run directory, its policy.npz/policy.json, or a checkpoint file.
+
+    A run directory gives its final policy if there is one, else its newest checkpoint.
+    """
+    from mjxnav.networks import Params, make_networks
+
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"policy not found: {path}")
+    if path.is_dir():
+        if (path / POLICY_JSON).is_file():
+            path = path / POLICY_JSON
+        elif list_checkpoints(path):
+            path = list_checkpoints(path)[-1]
+        else:
+            raise CheckpointError(f"{path} holds neither {POLICY_JSON} nor checkpoints")
+    if path.suffix == ".npz" and _CKPT.search(path.name):
+        return _policy_from_checkpoint(path)
+    json_path = path if path.suffix == ".json" else path.with_name(POLICY_JSON)
+    npz_path = path.with_name(POLICY_ARRAYS) if path.suffix == ".json" else path
+    try:
+        doc = json.loads(json_path.read_text())
+    except (OSError, ValueError) as e:
+        raise CheckpointError(f"cannot read {json_path}: {e}") from None
+    if doc.get("format") != FORMAT:
+        raise CheckpointError(f"{json_path}: policy format {doc.get('format')} is not {FORMAT}")
+    env_config = from_dict(EnvConfig, doc["env_config"])
+    ppo_config = from_dict(PPOConfig, doc["ppo_config"])
+    arrays = _read_npz(npz_path)
+    networks = make_networks(env_config.observation_size, 2, ppo_config)
+
+    def tree(prefix):
+        flat = {k[len(prefix) + 1:]: jax.numpy.asarray(v) for k, v in arrays.items()
+                if k.startswith(prefix + "/")}
+        return {"params": traverse_util.unflatten_dict(flat, sep="/")}
+
+    params = Params(actor=tree("actor"), critic=tree("critic"), log_std=jax.numpy.asarray(arrays["log_std"]))
+    template = jax.eval_shape(networks.init, jax.random.PRNGKey(0))
+    got = jax.tree_util.tree_map(lambda x: (x.shape, x.dtype), params)
+    want = jax.tree_util.tree_map(lambda x: (x.shape, x.dtype), template)
+    if jax.tree_util.tree_structure(got) != jax.tree_util.tree_structure(want) or got != want:
+        raise CheckpointError(f"{npz_path} does not match the network that {json_path} describes")
+    return Policy(networks, params, env_config, ppo_config, str(npz_path))
+
+
+def _policy_from_checkpoint(path: Path) -> Policy:
+    from mjxnav.networks import make_networks
+
+    meta = read_checkpoint_meta(path)
+    config = from_dict(TrainConfig, meta["config"])
+    networks = make_networks(config.env.observation_size, 2, config.ppo)
+    template = jax.eval_shape(networks.init, jax.random.PRNGKey(0))
+    n_params = len(jax.tree_util.tree_leaves(template))
+    arrays = _read_npz(path)
+    # TrainState flattens params first, so the checkpoint's first leaves are the policy's.
+    leaves = [jax.numpy.asarray(arrays[f"leaf_{i:05d}"]) for i in range(n_params)]
+    for got, want in zip(leaves, jax.tree_util.tree_leaves(template)):
+        if got.shape != want.shape:
+            raise CheckpointError(f"{path}: parameters do not match its own config")
+    params = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(template), leaves)
+    return Policy(networks, params, config.env, config.ppo, str(path))

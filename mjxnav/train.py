@@ -1,0 +1,322 @@
+"""`python -m mjxnav.train`: train a navigation policy with PPO.
+
+    python -m mjxnav.train                         # preset picked for the machine (gpu or cpu)
+    python -m mjxnav.train --preset paper --arena 9x9 --seed 3 --run-dir runs/paper9
+    python -m mjxnav.train --ppo.num-envs 1024 --env.lidar.noise-std-m 0.02
+    python -m mjxnav.train --resume runs/paper9    # continue a stopped run exactly
+
+Every field of `mjxnav.config.TrainConfig` can be set as `--section.field value` (see
+`--help`); `--preset` (paper, gpu, cpu, tiny) picks the starting values, `--arena` is short for
+`--env.arena`. A run directory holds config.json (the full config), meta.json (versions,
+device, command line), metrics.jsonl and TensorBoard events (tb/), checkpoints/ (written
+atomically), and at the end policy.npz + policy.json (the final policy, see
+`mjxnav.checkpoint`) and eval/ (the final evaluation on held-out layouts).
+
+Bad input (an unknown preset or arena, an out-of-range value, an unwritable run directory, a
+missing or incompatible checkpoint) prints one line and exits with status 2. A NaN in the loss
+or the parameters stops the run with status 3, keeping the last good checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from mjxnav import checkpoint as ckpt
+from mjxnav.config import PRESETS, ConfigError, TrainConfig, from_dict, preset, to_dict, validate
+
+EXIT_USAGE = 2
+EXIT_NAN = 3
+
+
+class UsageError(ValueError):
+    """A mistake in what the user asked for; reported as one line."""
+
+
+# -------------------------------------------------------------------------------- options
+
+
+def default_preset() -> str:
+    """`gpu` when JAX sees an accelerator, else `cpu`."""
+    return "cpu" if jax.default_backend() == "cpu" else "gpu"
+
+
+def parse_args(argv: list[str] | None) -> tuple[TrainConfig, str, Path | None]:
+    """(config, preset name, resume dir or None) from the command line."""
+    import tyro
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--preset", default=None)
+    pre.add_argument("--arena", default=None)
+    pre.add_argument("--resume", default=None)
+    known, rest = pre.parse_known_args(argv)
+    if any(a in ("-h", "--help") for a in rest):
+        print(__doc__)
+        print("options: --preset {" + ",".join(PRESETS) + "}  --arena NAME  --resume RUN_DIR\n")
+    if known.resume is not None:
+        allowed = {"--ppo.total-timesteps", "--ppo.total_timesteps", "--progress", "--no-progress"}
+        extra = [a for a in rest if a.startswith("--") and a.split("=")[0] not in allowed]
+        if known.preset or known.arena or extra:
+            raise UsageError("--resume takes the run's saved config; only --ppo.total-timesteps "
+                             f"may change (got {' '.join([*extra] or ['--preset/--arena'])})")
+        run_dir = Path(known.resume)
+        config_path = run_dir / "config.json"
+        if not config_path.is_file():
+            raise UsageError(f"--resume: {run_dir} is not a run directory (no config.json)")
+        saved = json.loads(config_path.read_text())
+        base = from_dict(TrainConfig, saved["config"])
+        cfg = tyro.cli(TrainConfig, default=base, args=rest, prog="python -m mjxnav.train")
+        return validate(cfg), saved.get("preset", "?"), run_dir
+    name = known.preset or default_preset()
+    base = preset(name)
+    if known.arena is not None:
+        base = dataclasses.replace(base, env=dataclasses.replace(base.env, arena=known.arena))
+    cfg = tyro.cli(TrainConfig, default=base, args=rest, prog="python -m mjxnav.train")
+    return validate(cfg), name, None
+
+
+def prepare_run_dir(cfg: TrainConfig, preset_name: str) -> Path:
+    """Create a fresh run directory (refusing to overwrite another run) and check it is writable."""
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    run_dir = Path(cfg.run_dir or f"runs/{preset_name}-{cfg.env.arena.replace(':', '').replace(',', '+')}-{stamp}")
+    if (run_dir / "config.json").exists():
+        raise UsageError(f"run_dir {run_dir} already holds a run: use --resume {run_dir} or another --run-dir")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        probe = run_dir / ".write_test"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as e:
+        raise UsageError(f"run_dir {run_dir} is not writable: {e.strerror or e}") from None
+    return run_dir
+
+
+# -------------------------------------------------------------------------------- logging
+
+
+class Progress:
+    """A live progress line (carriage-return updates on a terminal, a line per update otherwise)."""
+
+    def __init__(self, total_steps: int, enabled: bool):
+        self.total = total_steps
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.last_print = 0.0
+
+    def update(self, steps: int, steps_per_s: float, metrics: dict, final: bool = False):
+        if not self.enabled:
+            return
+        now = time.time()
+        if not (self.tty or final or now - self.last_print > 10):
+            return
+        self.last_print = now
+        eta = (self.total - steps) / steps_per_s if steps_per_s > 0 else math.inf
+        eta_s = "--:--" if not math.isfinite(eta) else str(datetime.timedelta(seconds=int(eta)))
+        line = (f"[{100 * steps / self.total:5.1f}%] {steps / 1e6:7.2f}M/{self.total / 1e6:.2f}M steps"
+                f" | {steps_per_s / 1e3:7.1f}k steps/s | ETA {eta_s} | return {metrics['episode/return']:7.2f}"
+                f" | success {100 * metrics['episode/success']:5.1f}% | collision "
+                f"{100 * metrics['episode/collision']:5.1f}%")
+        end = "\n" if (final or not self.tty) else ""
+        print(("\r" if self.tty else "") + line, end=end, file=sys.stderr, flush=True)
+
+
+class Logger:
+    """metrics.jsonl and TensorBoard scalars, one record per chunk."""
+
+    def __init__(self, run_dir: Path, resume_iteration: int | None, enabled: bool = True):
+        from tensorboardX import SummaryWriter
+
+        self.enabled = enabled
+        if not enabled:  # another process of a multi-host run writes the logs
+            return
+        self.path = run_dir / "metrics.jsonl"
+        if resume_iteration is not None and self.path.exists():
+            # Drop the records a crashed run wrote after its last checkpoint: they are redone.
+            kept = [line for line in self.path.read_text().splitlines()
+                    if line and json.loads(line)["iteration"] <= resume_iteration]
+            ckpt.atomic_write(self.path, "".join(f"{line}\n" for line in kept).encode())
+        self.file = self.path.open("a")
+        self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=resume_iteration)
+
+    def log(self, record: dict):
+        if not self.enabled:
+            return
+        self.file.write(json.dumps(record) + "\n")
+        self.file.flush()
+        step = record["env_steps"]
+        for k, v in record.items():
+            if isinstance(v, (int, float)) and k not in ("iteration", "env_steps"):
+                self.tb.add_scalar(k, v, step)
+
+    def close(self):
+        if not self.enabled:
+            return
+        self.file.close()
+        self.tb.close()
+
+
+# ------------------------------------------------------------------------------- training
+
+
+def _same_run(saved: dict, current: dict) -> bool:
+    """Whether a checkpoint's config matches the current one up to the run length."""
+    def norm(c):
+        c = json.loads(json.dumps(c))
+        c.get("ppo", {}).pop("total_timesteps", None)
+        c.pop("progress", None)
+        return c
+    return norm(saved) == norm(current)
+
+
+def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool) -> dict:
+    """Train (or resume) in run_dir; returns the final summary. See the module docstring."""
+    from mjxnav import evaluate, ppo
+    from mjxnav.env import NavEnv
+
+    env = NavEnv(cfg.env)
+    devices = jax.devices()
+    if cfg.num_devices:
+        if cfg.num_devices > len(devices):
+            raise UsageError(f"num_devices must be at most the {len(devices)} devices JAX sees "
+                             f"(got {cfg.num_devices})")
+        devices = devices[:cfg.num_devices]
+    trainer = ppo.make_parallel_train(cfg, env, devices)
+    writer = jax.process_index() == 0
+    key = jax.random.PRNGKey(cfg.seed)
+    meta = {"config": to_dict(cfg), "preset": preset_name}
+    start_iteration = 0
+    if resume:
+        found = ckpt.list_checkpoints(run_dir)
+        if not found:
+            raise UsageError(f"--resume: {run_dir} has no checkpoint to resume from")
+        template = jax.eval_shape(trainer.init, key)
+        if not _same_run(ckpt.read_checkpoint_meta(found[-1]).get("config", {}), meta["config"]):
+            raise UsageError(f"--resume: {found[-1]} was written with another configuration")
+        state, _ = ckpt.load_checkpoint(found[-1], template)
+        state = trainer.to_device(state)
+        start_iteration = int(state.iteration)
+        print(f"resuming {run_dir} from {found[-1].name} (iteration {start_iteration})", file=sys.stderr)
+    else:
+        if writer:
+            ckpt.atomic_write_json(run_dir / "config.json", meta)
+            ckpt.atomic_write_json(run_dir / "meta.json", {
+                "versions": ckpt.versions(), "device": ckpt.device_info(),
+                "num_devices": trainer.num_devices, "num_processes": jax.process_count(),
+                "argv": sys.argv, "started": datetime.datetime.now().isoformat(timespec="seconds")})
+        state = trainer.init(key)
+
+    logger = Logger(run_dir, start_iteration if resume else None, enabled=writer)
+    progress = Progress(trainer.num_iterations * trainer.steps_per_iteration, cfg.progress)
+    chunk_steps = trainer.steps_per_iteration * cfg.iterations_per_chunk
+    first_chunk = start_iteration // cfg.iterations_per_chunk
+    print(f"training {cfg.env.arena} ({cfg.env.backend}) for {trainer.num_iterations * trainer.steps_per_iteration:,}"
+          f" steps: {cfg.ppo.num_envs} envs x {cfg.ppo.unroll_length} steps x {trainer.num_iterations} "
+          f"iterations on {trainer.num_devices} {jax.default_backend()} device(s) -> {run_dir}",
+          file=sys.stderr)
+
+    t_start = time.time()
+    compile_s = None
+    steady_time, steady_steps = 0.0, 0
+    last_metrics = None
+    for chunk in range(first_chunk, trainer.num_chunks):
+        t0 = time.time()
+        state, metrics = trainer.train_chunk(state)
+        metrics = jax.device_get(metrics)
+        dt = time.time() - t0
+        if compile_s is None:
+            compile_s = dt
+        else:
+            steady_time += dt
+            steady_steps += chunk_steps
+        summary = {k: float(np.mean(v)) for k, v in metrics.items()}
+        iteration = int(state.iteration)
+        env_steps = int(state.env_steps)
+        if summary["nan"] > 0:
+            logger.close()
+            good = ckpt.list_checkpoints(run_dir)
+            where = f"the last good checkpoint is {good[-1]}" if good else "no checkpoint was written yet"
+            raise FloatingPointError(f"NaN in the loss or parameters during iterations "
+                                     f"{iteration - cfg.iterations_per_chunk + 1}..{iteration}; "
+                                     f"stopped, {where}")
+        rate = steady_steps / steady_time if steady_time > 0 else chunk_steps / dt
+        record = {"iteration": iteration, "env_steps": env_steps, "wall_s": time.time() - t_start,
+                  "steps_per_s": rate, **summary}
+        if cfg.eval_every_chunks and (chunk + 1) % cfg.eval_every_chunks == 0 and chunk + 1 < trainer.num_chunks:
+            params = trainer.to_host(state).params if trainer.num_devices > 1 else state.params
+            policy = ckpt.Policy(trainer.networks, params, cfg.env, cfg.ppo, str(run_dir))
+            results, _ = evaluate.evaluate(policy, (cfg.eval_arena,), cfg.eval_trials, cfg.eval_seed, env=env)
+            record.update({f"eval/{k}": v for k, v in results[cfg.eval_arena].items()
+                           if isinstance(v, (int, float))})
+        logger.log(record)
+        last_metrics = summary
+        progress.update(env_steps, rate, summary, final=chunk + 1 == trainer.num_chunks)
+        if (chunk + 1) % cfg.checkpoint_every_chunks == 0 or chunk + 1 == trainer.num_chunks:
+            host_state = trainer.to_host(state)  # every process takes part in the gather
+            if writer:
+                ckpt.save_checkpoint(run_dir, host_state, meta)
+    cache_size = trainer.train_chunk._cache_size()
+    train_s = time.time() - t_start
+    logger.close()
+
+    params = trainer.to_host(state).params
+    policy = ckpt.Policy(trainer.networks, params, cfg.env, cfg.ppo, str(run_dir))
+    results, _ = evaluate.evaluate(policy, (cfg.eval_arena,), cfg.eval_trials, cfg.eval_seed, env=env)
+    if not writer:
+        return {}
+    ckpt.save_policy(run_dir, params, cfg, {"env_steps": int(state.env_steps), "seed": cfg.seed})
+    evaluate.write_results(run_dir / "eval", results, policy, cfg.eval_trials, cfg.eval_seed, True)
+    final = results[cfg.eval_arena]
+    summary = {
+        "env_steps": int(state.env_steps),
+        "iterations": int(state.iteration),
+        "train_wall_s": train_s,
+        "compile_s": compile_s,
+        "steps_per_s": steady_steps / steady_time if steady_time > 0 else None,
+        "compilations_of_train_chunk": cache_size,
+        "final_train_metrics": last_metrics,
+        "eval": {"scenario": cfg.eval_arena, "trials": cfg.eval_trials, **final},
+        "total_wall_s": time.time() - t_start,
+    }
+    ckpt.atomic_write_json(run_dir / "summary.json", summary)
+    lo, hi = final["success_ci95"]
+    print(f"final evaluation, {cfg.eval_arena}, {cfg.eval_trials} held-out trials: success "
+          f"{100 * final['success_rate']:.0f} % [95 % CI {100 * lo:.0f}-{100 * hi:.0f}], collision "
+          f"{100 * final['collision_rate']:.0f} %, timeout {100 * final['timeout_rate']:.0f} %"
+          f" ({summary['total_wall_s']:.0f} s)")
+    print(f"policy: {run_dir / ckpt.POLICY_JSON}")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        cfg, preset_name, resume_dir = parse_args(argv)
+        if cfg.distributed:
+            jax.distributed.initialize()
+        run_dir = resume_dir if resume_dir is not None else prepare_run_dir(cfg, preset_name)
+        run(cfg, run_dir, preset_name, resume=resume_dir is not None)
+    except (UsageError, ckpt.CheckpointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except FloatingPointError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_NAN
+    except KeyboardInterrupt:
+        print("\ninterrupted; resume with --resume RUN_DIR from the last checkpoint", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,172 @@
+"""`python -m mjxnav.train` on the tiny preset: outputs, resume, bad input, NaN handling."""
+
+import dataclasses
+import json
+import shutil
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from mjxnav import checkpoint as ckpt
+from mjxnav import ppo, train
+
+TINY_STEPS = 16 * 16 * 4  # 4 iterations = 2 chunks of the tiny preset
+
+
+def _run(tmp_path, name, *args):
+    run_dir = tmp_path / name
+    code = train.main(["--preset", "tiny", "--run-dir", str(run_dir), *args])
+    return code, run_dir
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("train")
+    code, run_dir = _run(tmp, "full")
+    assert code == 0
+    return run_dir
+
+
+def test_run_directory_contents(full_run):
+    for name in ("config.json", "meta.json", "metrics.jsonl", "policy.json", "policy.npz",
+                 "summary.json", "eval/results.json", "eval/results.md"):
+        assert (full_run / name).is_file(), name
+    assert list((full_run / "tb").iterdir())
+    meta = json.loads((full_run / "meta.json").read_text())
+    assert {"jax", "mujoco", "mujoco-mjx", "brax", "flax", "optax"} <= set(meta["versions"])
+    assert meta["device"]["backend"] == "cpu"
+    config = json.loads((full_run / "config.json").read_text())
+    assert config["preset"] == "tiny" and config["config"]["ppo"]["num_envs"] == 16
+    records = [json.loads(line) for line in (full_run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in records] == [2, 4]
+    assert all(np.isfinite(r["ppo/loss"]) and "episode/success" in r for r in records)
+    summary = json.loads((full_run / "summary.json").read_text())
+    assert summary["env_steps"] == TINY_STEPS
+    assert summary["compilations_of_train_chunk"] == 1, "train_chunk recompiled"
+    assert 0.0 <= summary["eval"]["success_rate"] <= 1.0 and summary["eval"]["trials"] == 8
+
+
+def test_policy_roundtrip(full_run):
+    policy = ckpt.load_policy(full_run)
+    from_ckpt = ckpt.load_policy(ckpt.list_checkpoints(full_run)[-1])
+    obs = jax.random.uniform(jax.random.PRNGKey(0), (5, policy.env_config.observation_size), minval=-1)
+    a = policy.networks.act(policy.params, obs, deterministic=True)
+    b = from_ckpt.networks.act(from_ckpt.params, obs, deterministic=True)
+    np.testing.assert_allclose(a, b, atol=1e-6)
+    # The documented numpy-only forward pass gives the same action.
+    arrays = np.load(full_run / "policy.npz")
+    x = np.asarray(obs)
+    layers = sorted({k.rsplit("/", 1)[0] for k in arrays.files if k.startswith("actor/")},
+                    key=lambda k: int(k.rsplit("_", 1)[1]))
+    for i, layer in enumerate(layers):
+        x = x @ arrays[f"{layer}/kernel"] + arrays[f"{layer}/bias"]
+        if i < len(layers) - 1:
+            x = np.where(x > 0, x, 0.01 * x)
+    np.testing.assert_allclose(np.clip(x, -1, 1), a, atol=1e-5)
+
+
+def test_resume_reproduces_uninterrupted_run(full_run, tmp_path):
+    code, half = _run(tmp_path, "half", "--ppo.total-timesteps", str(TINY_STEPS // 2))
+    assert code == 0
+    assert train.main(["--resume", str(half), "--ppo.total-timesteps", str(TINY_STEPS)]) == 0
+    a = np.load(ckpt.list_checkpoints(full_run)[-1])
+    b = np.load(ckpt.list_checkpoints(half)[-1])
+    leaves = [k for k in a.files if k.startswith("leaf_")]
+    assert leaves == [k for k in b.files if k.startswith("leaf_")]
+    for k in leaves:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    rows = [json.loads(line)["iteration"] for line in (half / "metrics.jsonl").read_text().splitlines()]
+    assert rows == [2, 4]
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--preset", "huge"], "preset must be one of"),
+    (["--preset", "tiny", "--arena", "7x7"], "env.arena"),
+    (["--preset", "tiny", "--ppo.num-envs", "0"], "ppo.num_envs must be >= 1"),
+    (["--preset", "tiny", "--env.lidar.fov-deg", "400"], "env.lidar.fov_deg must be in (0, 360]"),
+    (["--preset", "tiny", "--env.arena-config.random-num-cylinders", "9"], "random_num_cylinders"),
+    (["--preset", "tiny", "--run-dir", "/proc/mjxnav-run"], "is not writable"),
+    (["--resume", "/nonexistent/run"], "not a run directory"),
+])
+def test_bad_input_one_line_and_exit_2(args, needle, capsys):
+    assert train.main(args) == train.EXIT_USAGE
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and needle in err[0], err
+
+
+def test_existing_run_and_incompatible_checkpoint(full_run, tmp_path, capsys):
+    assert train.main(["--preset", "tiny", "--run-dir", str(full_run)]) == train.EXIT_USAGE
+    assert "already holds a run" in capsys.readouterr().err
+    # A run directory whose config no longer matches its checkpoint.
+    other = tmp_path / "other"
+    shutil.copytree(full_run, other)
+    config = json.loads((other / "config.json").read_text())
+    config["config"]["ppo"]["hidden_sizes"] = [8, 8]
+    (other / "config.json").write_text(json.dumps(config))
+    assert train.main(["--resume", str(other)]) == train.EXIT_USAGE
+    assert "another configuration" in capsys.readouterr().err
+    # Loading a checkpoint into a state of another shape names the array that differs.
+    path = ckpt.list_checkpoints(full_run)[-1]
+    n = ckpt.read_checkpoint_meta(path)["num_leaves"]
+    with pytest.raises(ckpt.CheckpointError, match="different configuration"):
+        ckpt.load_checkpoint(path, [np.zeros(1)] * (n - 1))
+    with pytest.raises(ckpt.CheckpointError, match="array 0 is"):
+        ckpt.load_checkpoint(path, [np.zeros((7, 7), np.float32)] * n)
+
+
+def test_cli_process_has_no_traceback(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "mjxnav.train", "--preset", "tiny", "--ppo.gamma", "2"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2
+    assert "Traceback" not in out.stderr and "ppo.gamma must be in (0, 1]" in out.stderr
+
+
+def test_nan_stops_and_keeps_last_good_checkpoint(tmp_path, monkeypatch, capsys):
+    real = ppo.make_train
+
+    def poisoned(config, env, axis_name=None):
+        trainer = real(config, env, axis_name)
+        calls = []
+
+        def train_chunk(state):
+            state, metrics = trainer.train_chunk(state)
+            calls.append(1)
+            if len(calls) == 2:
+                metrics = {**metrics, "nan": metrics["nan"] + 1.0}
+            return state, metrics
+
+        return dataclasses.replace(trainer, train_chunk=train_chunk)
+
+    monkeypatch.setattr(ppo, "make_train", poisoned)
+    code, run_dir = _run(tmp_path, "nan")
+    assert code == train.EXIT_NAN
+    assert "NaN" in capsys.readouterr().err
+    kept = ckpt.list_checkpoints(run_dir)
+    assert [p.name for p in kept] == ["ckpt_000000002.npz"]
+    assert not (run_dir / "policy.npz").exists()
+
+
+def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
+    path = tmp_path / "x.bin"
+    ckpt.atomic_write(path, b"good")
+
+    def fail(*_):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(ckpt.os, "replace", fail)
+    with pytest.raises(OSError):
+        ckpt.atomic_write(path, b"partial")
+    assert path.read_bytes() == b"good"
+    assert [p.name for p in tmp_path.iterdir()] == ["x.bin"]
+
+
+def test_missing_or_corrupt_checkpoint(tmp_path):
+    with pytest.raises(ckpt.CheckpointError, match="policy not found"):
+        ckpt.load_policy(tmp_path / "nothing")
+    bad = tmp_path / "ckpt_000000001.npz"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(ckpt.CheckpointError, match="cannot read"):
+        ckpt.read_checkpoint_meta(bad)
