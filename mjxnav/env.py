@@ -165,7 +165,8 @@ class NavEnv(Env):
         fresh_phys, fresh_kin, fresh_info = self._begin(self._sample_layout(k_layout), k_begin)
         pick = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
             lambda a, b: jnp.where(done, a, b), new, old)
-        next_info = pick(fresh_info, stepped_info)
+        # Keys a wrapper added to info (brax's EpisodeWrapper, say) pass through unchanged.
+        next_info = {**stepped_info, **pick(fresh_info, {k: stepped_info[k] for k in fresh_info})}
         next_kin = pick(fresh_kin, kin)
         ranges = self._scan(next_info["layout"], next_kin, k_scan)
         obs = self._observe(next_info["layout"], next_kin, next_info["prev_action"], ranges)

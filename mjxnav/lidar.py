@@ -97,7 +97,8 @@ def scan(layout: Layout, position_xy: jax.Array, yaw: jax.Array, config: LidarCo
                        layout.cyl_radius)  # (N, C)
     t_wall = jnp.where(layout.wall_valid, t_wall, jnp.inf)
     t_cyl = jnp.where(layout.cyl_valid, t_cyl, jnp.inf)
-    ranges = jnp.minimum(jnp.min(t_wall, axis=-1), jnp.min(t_cyl, axis=-1))
+    ranges = jnp.minimum(jnp.min(t_wall, axis=-1, initial=jnp.inf),
+                         jnp.min(t_cyl, axis=-1, initial=jnp.inf))
     ranges = jnp.minimum(ranges, cfg.range_m)
     if key is not None and (cfg.noise_std_m > 0 or cfg.dropout_prob > 0):
         k_noise, k_drop = jax.random.split(key)

@@ -236,11 +236,13 @@ def _uncommitted(tree):
     return jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)), tree)
 
 
-def _repeat(block, count: int, carry):
-    """Apply block to carry count times: a lax.scan, or one plain call when count is 1."""
+def _repeat(block, count: int, carry, unroll: bool = False):
+    """Apply block to carry count times: a lax.scan (unrolled if asked), or one plain call when
+    count is 1."""
     if count == 1:
         return block(carry)
-    return jax.lax.scan(lambda c, _: (block(c), None), carry, None, length=count)[0]
+    return jax.lax.scan(lambda c, _: (block(c), None), carry, None, length=count,
+                        unroll=count if unroll else 1)[0]
 
 
 class Quadrotor:
@@ -249,6 +251,7 @@ class Quadrotor:
     Attributes:
       backend: "mjx" or "rigid" (env_config.backend), fixed at build time.
       params: VehicleParams read from the model.
+      hover_thrust_n: (4,) rotor thrusts that hold the vehicle still, N.
       gains: control.Gains from env_config.control and params.
       mj_model: the model with MJX_DISABLED applied (a copy; the caller's is not changed).
       mjx_model: mjx.put_model(mj_model). A per-environment model passed to control_period
@@ -269,6 +272,8 @@ class Quadrotor:
         self.substeps = env_config.substeps
         self.mj_model = prepare_model(mj_model)
         self.params = VehicleParams.from_model(self.mj_model)
+        # Computed once here: init runs at every auto-reset and should not redo the pinv.
+        self.hover_thrust_n = np.asarray(self.params.hover_thrust_n(), np.float32)
         self.gains = g = control.Gains.create(env_config.control, self.params)
         if (g.attitude_period % g.rate_period or g.velocity_period % g.attitude_period
                 or self.substeps % g.velocity_period):
@@ -339,7 +344,7 @@ class Quadrotor:
         """
         position = jnp.asarray(position, jnp.float32)
         quat = control.quat_from_yaw(yaw_rad)
-        state = self._make_state(position, quat, self.params.hover_thrust_n())
+        state = self._make_state(position, quat, jnp.asarray(self.hover_thrust_n))
         return state, control.ControllerState.create(self.gains, yaw_rad)
 
     def kinematics(self, state) -> Kinematics:
@@ -383,7 +388,10 @@ class Quadrotor:
         def attitude_period(carry):
             phys, ctrl = carry
             ctrl = control.attitude_stage(g, ctrl, self.kinematics(phys).quat)
-            return _repeat(rate_period, g.attitude_period // g.rate_period, (phys, ctrl))
+            # Unrolling the 4 rate periods of an attitude period lets XLA fuse across physics
+            # steps (FACTS.md: an unroll of 4 is the fastest MJX substep loop on an H200).
+            return _repeat(rate_period, g.attitude_period // g.rate_period, (phys, ctrl),
+                           unroll=True)
 
         def velocity_period(carry):
             phys, ctrl = carry

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.envs.wrappers.training import VmapWrapper
+from brax.envs.wrappers.training import EpisodeWrapper, VmapWrapper
 from brax.training import acting
 
 from mjxnav import arena, lidar
@@ -184,7 +184,8 @@ def test_same_key_same_rollout():
 
 
 def test_brax_acting_drives_navenv():
-    env = VmapWrapper(make_env(arena="6x6", backend="rigid"))
+    # brax's EpisodeWrapper adds its own info keys; NavEnv must carry them through its reset.
+    env = VmapWrapper(EpisodeWrapper(make_env(arena="6x6", backend="rigid"), 800, 1))
     state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
 
     def policy(obs, key):
