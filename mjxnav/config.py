@@ -315,7 +315,11 @@ def _paper() -> TrainConfig:
 
 
 def _gpu() -> TrainConfig:
-    """Thousands of MJX environments on one accelerator, the randomized environment, 2e8 steps."""
+    """Thousands of MJX environments on one accelerator, the randomized environment, 2e8 steps.
+
+    256-256 networks: on a GPU the learner is a small share of the step (the MJX physics is
+    85 % of it, benchmarks/), so the wider layers cost little wall clock.
+    """
     return TrainConfig(
         env=EnvConfig(arena="random", backend="mjx", reward=RewardConfig(distance_mode="signed")),
         ppo=PPOConfig(
@@ -325,21 +329,28 @@ def _gpu() -> TrainConfig:
             num_epochs=4,
             learning_rate=3e-4,
             gae_lambda=0.95,
+            hidden_sizes=(256, 256),
             action_std="learned",
             action_variance=0.25,
             total_timesteps=200_000_000,
         ),
         iterations_per_chunk=10,
-        checkpoint_every_chunks=5,
+        checkpoint_every_chunks=10,
+        eval_every_chunks=4,
         eval_arena="random",
         eval_trials=1000,
     )
 
 
 def _cpu() -> TrainConfig:
-    """The default without an accelerator: the 6x6 arena, the rigid backend, about 10 minutes."""
+    """The default without an accelerator: the 6x6 arena, the rigid backend, about 10 minutes.
+
+    The 6x6 arena needs 6 walls and no cylinder, so the model holds 6 wall and 2 cylinder
+    slots: the LiDAR, the main cost on a CPU, casts against 8 primitives instead of 16.
+    """
     return TrainConfig(
-        env=EnvConfig(arena="6x6", backend="rigid", reward=RewardConfig(distance_mode="signed")),
+        env=EnvConfig(arena="6x6", backend="rigid", reward=RewardConfig(distance_mode="signed"),
+                      arena_config=ArenaConfig(max_walls=6, max_cylinders=2, random_num_cylinders=2)),
         ppo=PPOConfig(
             num_envs=256,
             unroll_length=32,

@@ -19,6 +19,7 @@ figures of `mjxnav.plots`.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import math
 import sys
@@ -32,7 +33,7 @@ from flax import struct
 
 from mjxnav import arena
 from mjxnav.checkpoint import CheckpointError, Policy, atomic_write, atomic_write_json, device_info, load_policy, versions
-from mjxnav.config import SCENARIOS
+from mjxnav.config import SCENARIOS, ArenaConfig
 
 DEFAULT_SCENARIOS = ("random", "6x6", "9x9", "12x12", "open", "env1", "env2", "env3", "env4")
 
@@ -145,11 +146,18 @@ def summarize(outcome: dict) -> dict:
 
 
 def evaluate(policy: Policy, scenarios=DEFAULT_SCENARIOS, trials: int = 100, seed: int = 0,
-             deterministic: bool = True, jitter_m: float = 0.0, env=None):
-    """Summaries and rollouts of a policy on each scenario: ({name: summary}, {name: Rollout})."""
+             deterministic: bool = True, jitter_m: float = 0.0, env=None, arena_config=None):
+    """Summaries and rollouts of a policy on each scenario: ({name: summary}, {name: Rollout}).
+
+    Without `env`, the policy flies in its own environment config except for the arena
+    settings, which are `arena_config` (default: the standard `ArenaConfig()`), so policies
+    trained with other arena settings (a smaller model capacity, say) meet the same layouts.
+    """
     from mjxnav.env import NavEnv
 
-    env = env or NavEnv(policy.env_config)
+    if env is None:
+        env_config = dataclasses.replace(policy.env_config, arena_config=arena_config or ArenaConfig())
+        env = NavEnv(env_config)
     summaries, rollouts = {}, {}
     for name in scenarios:
         layouts = scenario_layouts(name, trials, seed, env.config.arena_config, jitter_m)

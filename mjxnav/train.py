@@ -226,6 +226,7 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool) -> dict
     t_start = time.time()
     compile_s = None
     steady_time, steady_steps = 0.0, 0
+    eval_s = 0.0  # periodic evaluations, excluded from train_wall_s
     last_metrics = None
     for chunk in range(first_chunk, trainer.num_chunks):
         t0 = time.time()
@@ -251,11 +252,14 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool) -> dict
         record = {"iteration": iteration, "env_steps": env_steps, "wall_s": time.time() - t_start,
                   "steps_per_s": rate, **summary}
         if cfg.eval_every_chunks and (chunk + 1) % cfg.eval_every_chunks == 0 and chunk + 1 < trainer.num_chunks:
+            t_eval = time.time()
             params = trainer.to_host(state).params if trainer.num_devices > 1 else state.params
             policy = ckpt.Policy(trainer.networks, params, cfg.env, cfg.ppo, str(run_dir))
             results, _ = evaluate.evaluate(policy, (cfg.eval_arena,), cfg.eval_trials, cfg.eval_seed, env=env)
             record.update({f"eval/{k}": v for k, v in results[cfg.eval_arena].items()
                            if isinstance(v, (int, float))})
+            eval_s += time.time() - t_eval
+            record["eval_s"] = eval_s
         logger.log(record)
         last_metrics = summary
         progress.update(env_steps, rate, summary, final=chunk + 1 == trainer.num_chunks)
@@ -264,7 +268,7 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool) -> dict
             if writer:
                 ckpt.save_checkpoint(run_dir, host_state, meta)
     cache_size = trainer.train_chunk._cache_size()
-    train_s = time.time() - t_start
+    train_s = time.time() - t_start - eval_s
     logger.close()
 
     params = trainer.to_host(state).params
@@ -279,6 +283,7 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool) -> dict
         "env_steps": int(state.env_steps),
         "iterations": int(state.iteration),
         "train_wall_s": train_s,
+        "periodic_eval_s": eval_s,
         "compile_s": compile_s,
         "steps_per_s": steady_steps / steady_time if steady_time > 0 else None,
         "compilations_of_train_chunk": cache_size,

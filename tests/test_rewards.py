@@ -69,3 +69,15 @@ def test_all_terms_on_random_inputs():
     }
     for k, v in expected.items():
         np.testing.assert_allclose(got[k], v, rtol=1e-5, atol=1e-6, err_msg=k)
+
+
+def test_signed_distance_mode_charges_retreat():
+    f = jax.jit(rewards.distance_reward, static_argnums=3)
+    assert float(f(2.5, 4.0, 4.2, True)) == pytest.approx(-0.5)
+    assert float(f(2.5, 4.2, 4.0, True)) == pytest.approx(0.5)
+    assert float(f(2.5, 4.0, 4.2, False)) == 0.0
+    # Out of the goal and back: approach mode pays the round trip, signed mode does not.
+    path = np.array([0.2, 0.8, 1.6, 0.8, 0.2])
+    approach = sum(float(f(2.5, a, b, False)) for a, b in zip(path[:-1], path[1:]))
+    signed = sum(float(f(2.5, a, b, True)) for a, b in zip(path[:-1], path[1:]))
+    assert approach == pytest.approx(2.5 * 1.4) and signed == pytest.approx(0.0, abs=1e-6)
