@@ -1,0 +1,184 @@
+"""`python -m mjxnav.bench`: a --quick run's JSON shape and values, the brax shim, the harness.
+
+No timing assertions: only that the numbers exist, are finite and positive, and that the
+harness threads its carry through every call it times.
+"""
+
+import json
+import math
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxnav import bench
+
+
+def _positive(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
+
+
+def _run(out, *args):
+    code = bench.main(["--quick", "--backends", "rigid", "--presets", "paper", "--out", str(out),
+                       *args])
+    files = sorted(out.glob("*.json"))
+    assert len(files) == 1, files
+    return code, files[0], json.loads(files[0].read_text())
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    return _run(out, "--sections", "env,ppo", "--num-envs", "16", "--tag", "test")
+
+
+def test_run_writes_complete_results(quick_run):
+    code, path, data = quick_run
+    assert code == 0
+    assert re.fullmatch(r"\d{4}-\d{2}-\d{2}_cpu_test\.json", path.name)
+    assert path.with_suffix(".md").is_file()
+    assert data["status"] == "complete" and data["schema"] == bench.SCHEMA
+    assert data["errors"] == {}
+    assert set(data["sections"]) == {"env", "ppo"}
+    packages = {"jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax"}
+    assert packages <= set(data["versions"])
+    machine = data["machine"]
+    assert machine["backend"] == "cpu" and machine["device_count"] >= 1
+    assert machine["cpu_count"] >= 1 and machine["hostname"]
+    assert data["settings"]["quick"] is True and data["settings"]["backends"] == ["rigid"]
+
+
+def test_env_section_records(quick_run):
+    env = quick_run[2]["sections"]["env"]
+    assert env["config"]["rigid"]["arena"] == "random"
+    (point,) = env["points"]
+    assert point["backend"] == "rigid" and point["num_envs"] == 16 and point["status"] == "ok"
+    for key in ("env_steps_per_s", "env_steps_per_s_min", "env_steps_per_s_max", "ms_per_step",
+                "compile_s", "reset_s", "compiled_bytes_per_env"):
+        assert _positive(point[key]), key
+    assert point["env_steps_per_s_min"] <= point["env_steps_per_s"] <= point["env_steps_per_s_max"]
+    assert len(point["step_s_all"]) == 3 and all(map(_positive, point["step_s_all"]))
+    assert point["peak_bytes_per_env"] is None  # the CPU keeps no allocator statistics
+
+
+def test_ppo_section_records(quick_run):
+    record = quick_run[2]["sections"]["ppo"]["presets"]["paper"]
+    assert record["status"] == "ok"
+    assert record["overrides"]["ppo.num_envs"] == 16
+    assert record["overrides"]["env.backend"] == "rigid"
+    assert record["config"]["ppo"]["num_envs"] == 16
+    assert record["steps_per_chunk"] == 16 * 8
+    for key in ("steps_per_s", "first_chunk_s", "chunk_s_median", "init_s"):
+        assert _positive(record[key]), key
+    assert record["nan_iterations"] == 0
+
+
+def test_markdown_matches_json(quick_run):
+    _, path, data = quick_run
+    text = path.with_suffix(".md").read_text()
+    assert text == bench.render_markdown(data)
+    assert "## Env steps/s" in text and "## PPO training steps/s" in text
+    assert "| rigid | 16 |" in text and "| paper | 16 | 8 | rigid |" in text
+
+
+@pytest.mark.slow
+def test_brax_section(tmp_path):
+    code, _, data = _run(tmp_path, "--sections", "brax")
+    assert code == 0, data["errors"]
+    record = data["sections"]["brax"]["presets"]["paper"]
+    assert record["status"] == "ok"
+    for key in ("steps_per_s", "steps_per_s_host", "first_epoch_s", "epoch_s_median"):
+        assert _positive(record[key]), key
+    assert record["env_steps_done"] == 3 * record["steps_per_epoch"]
+    settings = record["matched_settings"]
+    assert settings["batch_size"] * settings["num_minibatches"] == settings["num_envs"] == 16
+    assert settings["run_evals"] is False and settings["save_checkpoint_path"] is None
+    assert record["ratio_mjxnav_over_brax"] is None  # the ppo section did not run
+
+
+def test_budget_skips_points_and_keeps_the_shape(tmp_path, capsys):
+    code, _, data = _run(tmp_path, "--budget-s", "0.001")
+    assert code == 0 and data["status"] == "complete" and data["errors"] == {}
+    assert set(data["sections"]) == set(bench.SECTIONS)
+    statuses = {r["status"] for r in data["sections"]["env"]["points"]}
+    statuses |= {r["status"] for r in data["sections"]["stages"]["stages"].values()}
+    statuses |= {r["status"] for r in data["sections"]["ppo"]["presets"].values()}
+    statuses |= {r["status"] for r in data["sections"]["brax"]["presets"].values()}
+    statuses |= {r["status"] for r in data["sections"]["scaling"]["lidar"]}
+    statuses |= {r["status"] for r in data["sections"]["scaling"]["env_step"]}
+    assert statuses <= {"skipped", "not applicable"}
+    assert bench.points_with_status(data, "skipped")
+    assert "points skipped" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------------ pieces
+
+
+def test_time_scan_threads_the_carry():
+    timing, carry = bench.time_scan(lambda c, x: c + x, jnp.zeros(3), jnp.ones((4, 3)), steps=4,
+                                    repeats=3)
+    # Two warm-up calls and 3 repeats of one call each, 4 steps per call.
+    np.testing.assert_array_equal(carry, np.full(3, 4 * (2 + 3)))
+    assert timing["calls_per_repeat"] == 1 and timing["scan_steps"] == 4
+    assert len(timing["step_s_all"]) == 3
+    assert timing["step_s_min"] <= timing["step_s_median"] <= timing["step_s_max"]
+    assert _positive(timing["compile_s"])
+
+
+def test_device_put_replicated_shim():
+    original = jax.__dict__.get("device_put_replicated")
+    tree = {"a": jnp.arange(3.0), "b": (jnp.ones((2, 2), jnp.int32), 5)}
+    devices = jax.local_devices()
+    with bench.device_put_replicated_shim(force=True) as installed:
+        assert installed
+        assert jax.device_put_replicated is bench.replicate_to_devices
+        out = jax.device_put_replicated(tree, devices)
+        doubled = jax.pmap(lambda t: jax.tree.map(lambda x: 2 * x, t))(out)
+    assert jax.__dict__.get("device_put_replicated") is original
+    n = len(devices)
+    np.testing.assert_array_equal(out["a"], np.tile(np.arange(3.0), (n, 1)))
+    assert out["b"][0].shape == (n, 2, 2) and out["b"][0].dtype == jnp.int32
+    np.testing.assert_array_equal(out["b"][1], np.full(n, 5))
+    np.testing.assert_array_equal(doubled["a"][0], 2 * np.arange(3.0))
+
+
+def test_training_configs_and_brax_kwargs_match():
+    settings = bench.default_settings("cpu", quick=True)
+    configs = {name: (cfg, over) for name, cfg, over in bench.training_configs(settings)}
+    assert set(configs) == {"gpu", "paper"}
+    cfg, over = configs["gpu"]
+    assert cfg.ppo.num_envs == 16 and over["ppo.num_envs"] == 16 and "env.backend" not in over
+    kwargs = bench.brax_train_kwargs(cfg, epochs=3)
+    assert kwargs["batch_size"] * kwargs["num_minibatches"] == cfg.ppo.num_envs
+    assert kwargs["num_updates_per_batch"] == cfg.ppo.num_epochs
+    assert kwargs["num_timesteps"] == 3 * cfg.ppo.num_envs * cfg.ppo.unroll_length
+    assert kwargs["num_evals"] == 4 and kwargs["run_evals"] is False
+    full = {name: cfg for name, cfg, _ in bench.training_configs(
+        bench.default_settings("gpu"))}
+    assert full["gpu"].ppo.num_envs == 16384  # no override on an accelerator
+
+
+def test_helpers():
+    assert bench.device_slug("NVIDIA H100 80GB HBM3", "gpu") == "h100"
+    assert bench.device_slug("NVIDIA H200", "gpu") == "h200"
+    assert bench.device_slug("NVIDIA A100-SXM4-80GB", "gpu") == "a100"
+    assert bench.device_slug("cpu", "cpu") == "cpu"
+    assert bench.is_out_of_memory(RuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating"))
+    assert not bench.is_out_of_memory(ValueError("shapes do not match"))
+    assert bench._finite({"a": float("nan"), "b": [np.float32(2.0), np.int64(3)]}) == {
+        "a": None, "b": [2.0, 3]}
+    clock = bench.Clock(100.0, ("env", "ppo"))
+    assert clock.start("env") == pytest.approx(100.0 * 3 / 5, rel=0.01)
+    assert not clock.late()
+
+
+def test_cli_rejects_bad_input():
+    for argv in (["--sections", "env,nope"], ["--backends", "warp"], ["--repeats", "0"],
+                 ["--num-envs", "0"], ["--tag", "a/b"]):
+        with pytest.raises(SystemExit):
+            bench.parse_args(argv)
+    args = bench.parse_args(["--num-envs", "8,16", "--sections", "env", "--quick"])
+    settings = bench.settings_from_args(args)
+    assert settings.sweep_num_envs == (8, 16) and settings.quick
