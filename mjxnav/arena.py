@@ -475,6 +475,14 @@ def to_mjcf(layout: Layout, config: ArenaConfig | None = None, flight_height_m: 
     body.set("quat", _fmt([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]))
 
     extent = float(np.max(np.abs(layout.bounds))) + 5.0
+    # Parked slots sit 1 km away; without an explicit statistic MuJoCo would size the scene
+    # (and its cameras' clipping planes) to include them, and renders would come out black.
+    statistic = root.find("statistic")
+    if statistic is None:
+        statistic = ET.Element("statistic")
+        root.insert(0, statistic)
+    statistic.set("extent", f"{extent:.6g}")
+    statistic.set("center", _fmt([*np.mean(layout.bounds, axis=0), 1.0]))
     statics = [
         ET.Element("light", name="arena_sun", pos=_fmt([0, 0, 8]), dir="0 0 -1", directional="true",
                    diffuse="0.7 0.7 0.7"),

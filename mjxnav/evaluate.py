@@ -47,7 +47,8 @@ class Rollout:
     velocity: jax.Array  # (T, N, 3) m/s
     alive: jax.Array  # (T, N) bool, the step belongs to the trial's (first) episode
     ranges: jax.Array  # (T, B) m, LiDAR of trial 0 at the start of each step
-    outcome: dict  # name -> (N,) per-trial figures (see `per_trial`)
+    outcome: dict  # name -> (N,) per trial: the env's episode/* figures of its (first) episode,
+    # plus max_speed_mps and ended (1.0 if the episode ended within episode_steps)
 
 
 def layout_keys(scenario: str, trials: int, seed: int) -> jax.Array:
@@ -121,15 +122,20 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     return (max(0.0, center - half), min(1.0, center + half))
 
 
-def summarize(outcome: dict) -> dict:
-    """Scenario figures (see the module docstring) from a Rollout's per-trial outcome."""
+def summarize(outcome: dict, identical: bool = False) -> dict:
+    """Scenario figures (see the module docstring) from a Rollout's per-trial outcome.
+
+    `identical` says every trial flew the same flight (a fixed layout, mean actions, no noise):
+    the rates are then those of one flight and the intervals those of a single trial.
+    """
     o = {k: np.asarray(v, np.float64) for k, v in outcome.items()}
     n = len(o["success"])
-    out: dict = {"trials": n}
+    out: dict = {"trials": n, "distinct_trials": 1 if identical else n}
     for name in ("success", "collision", "timeout"):
         k = int(round(o[name].sum()))
         out[f"{name}_rate"] = k / n
-        out[f"{name}_ci95"] = list(wilson_interval(k, n))
+        out[f"{name}_ci95"] = list(wilson_interval(int(round(o[name][0])), 1) if identical
+                                   else wilson_interval(k, n))
     reached = o["reached"] > 0
     out["reached_rate"] = float(reached.mean())
     out["time_to_goal_s"] = float(o["time_to_goal_s"][reached].mean()) if reached.any() else None
@@ -162,7 +168,10 @@ def evaluate(policy: Policy, scenarios=DEFAULT_SCENARIOS, trials: int = 100, see
     for name in scenarios:
         layouts = scenario_layouts(name, trials, seed, env.config.arena_config, jitter_m)
         rollout = run_trials(policy, env, layouts, seed, deterministic)
-        summary = summarize(rollout.outcome)
+        lidar_cfg = env.config.lidar
+        identical = (name in arena.TABLE3 and deterministic and jitter_m == 0
+                     and lidar_cfg.noise_std_m == 0 and lidar_cfg.dropout_prob == 0)
+        summary = summarize(rollout.outcome, identical)
         summary["episode_length_s"] *= env.config.control_period_s
         summaries[name], rollouts[name] = summary, rollout
     return summaries, rollouts
@@ -182,8 +191,11 @@ def markdown_table(summaries: dict) -> str:
             "path m | mean / max speed m/s | min clearance m | LiDAR util. |",
             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, s in summaries.items():
+        trials = str(s["trials"])
+        if s.get("distinct_trials", s["trials"]) != s["trials"]:
+            trials += f" ({s['distinct_trials']} distinct)"
         rows.append(
-            f"| {name} | {s['trials']} | {pct(s, 'success')} | {pct(s, 'collision')} | "
+            f"| {name} | {trials} | {pct(s, 'success')} | {pct(s, 'collision')} | "
             f"{pct(s, 'timeout')} | {num(s['time_to_goal_s'])} | {num(s['path_length_m'])} | "
             f"{s['mean_speed_mps']:.2f} / {s['max_speed_mps']:.2f} | {s['min_clearance_m']:.2f} | "
             f"{100 * s['lidar_utilization']:.0f} % |")

@@ -88,17 +88,24 @@ def scan(layout: Layout, position_xy: jax.Array, yaw: jax.Array, config: LidarCo
     fan = beam_angles(cfg)
     cos_fan, sin_fan = jnp.cos(fan), jnp.sin(fan)
     cy, sy = jnp.cos(yaw), jnp.sin(yaw)
-    dx = (cy * cos_fan - sy * sin_fan)[:, None]  # (N, 1): beams x primitives
-    dy = (sy * cos_fan + cy * sin_fan)[:, None]
+    dx = (cy * cos_fan - sy * sin_fan)[None, :]  # (1, N): primitives x beams
+    dy = (sy * cos_fan + cy * sin_fan)[None, :]
     px, py = position_xy[0], position_xy[1]
-    t_wall = ray_box(px, py, dx, dy, layout.wall_center[:, 0], layout.wall_center[:, 1],
-                     layout.wall_half[:, 0], layout.wall_half[:, 1], layout.wall_yaw)  # (N, W)
-    t_cyl = ray_circle(px, py, dx, dy, layout.cyl_center[:, 0], layout.cyl_center[:, 1],
-                       layout.cyl_radius)  # (N, C)
-    t_wall = jnp.where(layout.wall_valid, t_wall, jnp.inf)
-    t_cyl = jnp.where(layout.cyl_valid, t_cyl, jnp.inf)
-    ranges = jnp.minimum(jnp.min(t_wall, axis=-1, initial=jnp.inf),
-                         jnp.min(t_cyl, axis=-1, initial=jnp.inf))
+
+    # Primitives run down the rows and beams along the rows: with the 417 beams as the minor
+    # axis the kernels vectorize (on a CPU 5x faster than beams x primitives).
+    def col(x):
+        return x[:, None]
+
+    t_wall = ray_box(px, py, dx, dy, col(layout.wall_center[:, 0]), col(layout.wall_center[:, 1]),
+                     col(layout.wall_half[:, 0]), col(layout.wall_half[:, 1]),
+                     col(layout.wall_yaw))  # (W, N)
+    t_cyl = ray_circle(px, py, dx, dy, col(layout.cyl_center[:, 0]), col(layout.cyl_center[:, 1]),
+                       col(layout.cyl_radius))  # (C, N)
+    t_wall = jnp.where(col(layout.wall_valid), t_wall, jnp.inf)
+    t_cyl = jnp.where(col(layout.cyl_valid), t_cyl, jnp.inf)
+    ranges = jnp.minimum(jnp.min(t_wall, axis=0, initial=jnp.inf),
+                         jnp.min(t_cyl, axis=0, initial=jnp.inf))
     ranges = jnp.minimum(ranges, cfg.range_m)
     if key is not None and (cfg.noise_std_m > 0 or cfg.dropout_prob > 0):
         k_noise, k_drop = jax.random.split(key)

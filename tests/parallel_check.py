@@ -1,7 +1,6 @@
 """Run by test_parallel.py in a fresh process with 2 host devices: one chunk of PPO on 1 device
 and the same global batch split over 2 must give the same parameters."""
 
-import dataclasses
 import json
 import sys
 
@@ -15,8 +14,8 @@ from mjxnav.env import NavEnv
 
 def main() -> None:
     assert len(jax.devices()) == 2, jax.devices()
-    cfg = preset("tiny")
-    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_minibatches=1, num_envs=16))
+    cfg = preset("tiny")  # full-batch epochs: the split batch gives exactly the same update
+    assert cfg.ppo.num_minibatches == 1
     env = NavEnv(cfg.env)
     single = ppo.make_train(cfg, env)
     double = ppo.make_parallel_train(cfg, env, jax.devices()[:2])
