@@ -1,0 +1,429 @@
+"""What the paper's experiments share: budgets, seed sweeps, evaluation, aggregation, outputs.
+
+Budgets (`BUDGETS`, each a frozen `Budget`; `train_config(budget, arena, seed)` builds the
+exact `TrainConfig`, recorded whole in every result file):
+
+| budget | preset | backend | envs per seed | unroll | minibatches x epochs | lr | steps per seed | eval trials |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- |
+| tiny  | tiny | rigid | 16     | 16 | 2 x 2 | 1e-3 | 512   | 8 (100-step episodes, 32-32 MLP; tests and CI) |
+| small | cpu  | rigid | 64     | 32 | 4 x 4 | 1e-3 | 1.0 M | 100 |
+| full  | gpu  | mjx   | 16,384 | 32 | 8 x 4 | 3e-4 | 200 M | 100 |
+
+Everything else comes from the preset (`mjxnav.config`): `cpu` and `gpu` use the signed distance
+reward, a learned log-std starting at variance 0.25, GAE lambda 0.95, 800-step episodes, 64-64
+MLPs (see their docstrings). `small` runs on a 2-core CPU in a few minutes per policy and does
+*not* reach the paper's numbers; `full` is the paper's 2e8 steps per policy, for a GPU. (In a
+6x6 pilot, 64 envs at lr 1e-3 reached 26 % success after 1.2 M steps where the `cpu` preset's
+256 envs at 3e-4 reached 10 % after 1.5 M; hence the small budget's settings.)
+
+A seed sweep (`train_sweep`) trains every seed of one arena in one compiled program:
+`jax.vmap` over `Trainer.init` and `Trainer.chunk`, the seeds' states stacked on a leading
+axis. Seed s starts from `jax.random.PRNGKey(s)`, as `python -m mjxnav.train --seed s` does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import functools
+import json
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from mjxnav.config import TrainConfig, preset, to_dict, validate
+
+RESULTS_DIR = Path(__file__).resolve().parent / "results"
+"""Default parent of each experiment's output folder (`results/<name>/`)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Budget:
+    """One training and evaluation budget of the experiments."""
+
+    name: str
+    preset: str
+    """mjxnav preset the training config starts from."""
+    backend: str
+    """Physics backend (rigid or mjx)."""
+    num_envs: int
+    """Environments per seed."""
+    unroll_length: int
+    num_minibatches: int
+    num_epochs: int
+    total_timesteps: int
+    """Environment steps per seed (rounded up to whole chunks by the trainer)."""
+    iterations_per_chunk: int
+    """PPO iterations per compiled call; progress is reported between calls."""
+    eval_trials: int
+    """Trials per evaluated scenario."""
+    episode_steps: int | None = None
+    """Override of the preset's episode length (None keeps it)."""
+    hidden_sizes: tuple[int, ...] | None = None
+    """Override of the preset's hidden widths (None keeps them)."""
+    learning_rate: float | None = None
+    """Override of the preset's Adam learning rate (None keeps it)."""
+    note: str = ""
+
+
+BUDGETS = {
+    "tiny": Budget("tiny", "tiny", "rigid", num_envs=16, unroll_length=16, num_minibatches=2,
+                   num_epochs=2, total_timesteps=512, iterations_per_chunk=2, eval_trials=8,
+                   episode_steps=100, hidden_sizes=(32, 32),
+                   note="seconds on a CPU; checks that the pipeline runs (tests, CI notebooks)"),
+    "small": Budget("small", "cpu", "rigid", num_envs=64, unroll_length=32, num_minibatches=4,
+                    num_epochs=4, total_timesteps=1_000_000, iterations_per_chunk=10,
+                    eval_trials=100, learning_rate=1e-3,
+                    note="a 2-core CPU in minutes per policy; far short of the paper's 2e8 steps"),
+    "full": Budget("full", "gpu", "mjx", num_envs=16384, unroll_length=32, num_minibatches=8,
+                   num_epochs=4, total_timesteps=200_000_000, iterations_per_chunk=10,
+                   eval_trials=100, note="the paper's 2e8 steps per policy; for a GPU"),
+}
+
+
+def get_budget(name: str) -> Budget:
+    if name not in BUDGETS:
+        raise ValueError(f"--budget must be one of {', '.join(BUDGETS)} (got {name!r})")
+    return BUDGETS[name]
+
+
+def train_config(budget: Budget, arena: str, seed: int = 0) -> TrainConfig:
+    """The exact TrainConfig of `budget` in `arena` (a scenario name or weighted mix)."""
+    cfg = preset(budget.preset)
+    env = dataclasses.replace(cfg.env, arena=arena, backend=budget.backend)
+    if budget.episode_steps is not None:
+        env = dataclasses.replace(env, episode_steps=budget.episode_steps)
+    ppo_fields = dict(num_envs=budget.num_envs, unroll_length=budget.unroll_length,
+                      num_minibatches=budget.num_minibatches, num_epochs=budget.num_epochs,
+                      total_timesteps=budget.total_timesteps)
+    if budget.hidden_sizes is not None:
+        ppo_fields["hidden_sizes"] = budget.hidden_sizes
+    if budget.learning_rate is not None:
+        ppo_fields["learning_rate"] = budget.learning_rate
+    cfg = dataclasses.replace(cfg, env=env, ppo=dataclasses.replace(cfg.ppo, **ppo_fields),
+                              seed=seed, iterations_per_chunk=budget.iterations_per_chunk,
+                              eval_trials=budget.eval_trials, progress=False)
+    return validate(cfg)
+
+
+def parse_seeds(text: str) -> list[int]:
+    """"0,1,2" -> [0, 1, 2]; raises ValueError on anything else."""
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise ValueError(f"--seeds must be comma-separated integers (got {text!r})") from None
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise ValueError(f"--seeds must list distinct integers >= 0 (got {text!r})")
+    return seeds
+
+
+def load_policies(policies_dir: str | Path, arena: str, seeds: Sequence[int]) -> list:
+    """(seed, Policy) for each `policies_dir/<arena>-seed<s>/` that exists (as `train_sweep`
+    saves them); a `policies_dir` that is itself a policy folder gives that one policy for the
+    first seed."""
+    from mjxnav.checkpoint import POLICY_JSON, load_policy
+
+    root = Path(policies_dir)
+    if (root / POLICY_JSON).is_file():
+        return [(seeds[0], load_policy(root))]
+    found = []
+    for seed in seeds:
+        path = root / f"{arena.replace(':', '').replace(',', '+')}-seed{seed}"
+        if path.is_dir():
+            found.append((seed, load_policy(path)))
+    return found
+
+
+def log(message: str) -> None:
+    """A timestamped progress line on stderr."""
+    print(f"[{datetime.datetime.now():%H:%M:%S}] {message}", file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------------------- seed sweeps
+
+
+@dataclasses.dataclass
+class Sweep:
+    """The trained policies of one arena, one per seed, and how the training went."""
+
+    arena: str
+    seeds: list[int]
+    config: TrainConfig
+    """The training config (its `seed` field is the first seed's)."""
+    policies: list
+    """mjxnav.checkpoint.Policy per seed."""
+    env_steps: int
+    """Steps per seed."""
+    compile_s: float
+    train_s: float
+    """Wall time of the whole sweep, compilation included."""
+    history: dict
+    """Per chunk, per seed: env_steps (C,) and metric name -> (C, S) means over the chunk."""
+    nan_seeds: list[int]
+    """Seeds whose loss or parameters went non-finite (their policy is the last finite one)."""
+
+
+HISTORY_METRICS = ("episode/success", "episode/collision", "episode/timeout", "episode/reached",
+                   "episode/return", "episode/lidar_utilization", "episode/count", "ppo/policy_std")
+
+
+def train_sweep(config: TrainConfig, seeds: Sequence[int], run_dir: str | Path | None = None,
+                progress: Callable[[str], None] | None = log) -> Sweep:
+    """Train `config` once per seed, all seeds in one vmapped program (see the module docstring).
+
+    With `run_dir`, each seed's final policy is saved to `run_dir/<arena>-seed<s>/` (policy.npz,
+    policy.json; no checkpoints). Returns the policies in memory either way.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from mjxnav import checkpoint, ppo
+    from mjxnav.env import NavEnv
+
+    seeds = list(seeds)
+    env = NavEnv(config.env)
+    trainer = ppo.make_train(config, env)
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    init = jax.jit(jax.vmap(trainer.init))
+    chunk = jax.jit(jax.vmap(trainer.chunk), donate_argnums=0)
+    t0 = time.time()
+    state = init(keys)
+    history = {"env_steps": [], **{k: [] for k in HISTORY_METRICS}}
+    compile_s = 0.0
+    last_report = time.time()
+    # Host copies (the state's buffers are donated to the next chunk).
+    good_params = jax.device_get(state.params)
+    nan_seeds: set[int] = set()
+    for c in range(trainer.num_chunks):
+        t_chunk = time.time()
+        state, metrics = chunk(state)
+        metrics = jax.device_get(metrics)
+        if c == 0:
+            compile_s = time.time() - t_chunk
+        nan = np.asarray(metrics["nan"]).max(axis=1) > 0  # (S,)
+        if nan.any():
+            nan_seeds |= {s for s, bad in zip(seeds, nan) if bad}
+        # Keep, per seed, the parameters of the last chunk that stayed finite.
+        good_params = jax.tree.map(
+            lambda new, old: np.where(nan.reshape((-1,) + (1,) * (old.ndim - 1)), old, new),
+            jax.device_get(state.params), good_params)
+        steps = (c + 1) * trainer.steps_per_iteration * config.iterations_per_chunk
+        history["env_steps"].append(steps)
+        for k in HISTORY_METRICS:
+            history[k].append(np.asarray(metrics[k]).mean(axis=1).tolist())
+        if progress and (time.time() - last_report > 30 or c + 1 == trainer.num_chunks):
+            last_report = time.time()
+            rate = steps * len(seeds) / max(time.time() - t0, 1e-9)
+            mean = lambda k: float(np.mean(history[k][-1]))  # noqa: E731
+            progress(f"{config.env.arena}: {steps / 1e6:.2f}M/{trainer.num_chunks * trainer.steps_per_iteration * config.iterations_per_chunk / 1e6:.2f}M "
+                     f"steps x {len(seeds)} seeds, {rate / 1e3:.1f}k steps/s, return "
+                     f"{mean('episode/return'):.2f}, success {100 * mean('episode/success'):.0f} %, "
+                     f"reached {100 * mean('episode/reached'):.0f} %, collision "
+                     f"{100 * mean('episode/collision'):.0f} %")
+    train_s = time.time() - t0
+    policies = []
+    for i, seed in enumerate(seeds):
+        params = jax.tree.map(lambda x: np.asarray(x[i]), good_params)
+        seed_config = dataclasses.replace(config, seed=seed)
+        source = f"in memory: {config.env.arena} seed {seed}"
+        if run_dir is not None:
+            out = Path(run_dir) / f"{config.env.arena.replace(':', '').replace(',', '+')}-seed{seed}"
+            checkpoint.save_policy(out, params, seed_config, {"seed": seed, "env_steps": steps})
+            source = str(out / checkpoint.POLICY_ARRAYS)
+        params = jax.tree.map(jnp.asarray, params)
+        policies.append(checkpoint.Policy(trainer.networks, params, config.env, config.ppo, source))
+    return Sweep(arena=config.env.arena, seeds=seeds, config=config, policies=policies,
+                 env_steps=steps, compile_s=compile_s, train_s=train_s, history=history,
+                 nan_seeds=sorted(nan_seeds))
+
+
+# ------------------------------------------------------------------------------ evaluation
+
+
+def evaluation_env(env_config):
+    """One NavEnv for evaluating every policy trained with `env_config` in any arena.
+
+    An evaluation trial is the first episode from `reset_to(layout)`, so the env's own arena
+    only feeds auto-resets after that episode, which evaluation ignores: fixing it to 6x6 lets
+    one compiled rollout serve the policies of every training arena. The env is cached per
+    config, so experiments run in one process share their compiled rollouts too.
+    """
+    return _evaluation_env(dataclasses.replace(env_config, arena="6x6"))
+
+
+@functools.lru_cache(maxsize=4)
+def _evaluation_env(env_config):
+    from mjxnav.env import NavEnv
+
+    return NavEnv(env_config)
+
+
+def evaluate_sweep(sweep: Sweep, scenarios: Sequence[str], trials: int, seed: int, env=None,
+                   jitter_m: float = 0.0, keep_rollouts: int = 1):
+    """Evaluate every seed's policy of a sweep on `scenarios` (held-out layouts, policy mean).
+
+    Returns (per_seed, rollouts): per_seed[i][scenario] is `mjxnav.evaluate.summarize`'s dict
+    for seed i; rollouts[scenario] holds the first `keep_rollouts` seeds' Rollouts.
+    """
+    from mjxnav import evaluate
+
+    env = env or evaluation_env(sweep.config.env)
+    per_seed, rollouts = [], {name: [] for name in scenarios}
+    for i, policy in enumerate(sweep.policies):
+        summaries, rolls = evaluate.evaluate(policy, tuple(scenarios), trials, seed, True, jitter_m, env=env)
+        per_seed.append(summaries)
+        if i < keep_rollouts:
+            for name in scenarios:
+                rollouts[name].append(rolls[name])
+    return per_seed, rollouts
+
+
+def stack_trials(rollouts: Sequence) -> object:
+    """One Rollout holding the trials of several (e.g. one trial per seed), in order; the LiDAR
+    record (trial 0's) is the first rollout's."""
+    import jax
+
+    from mjxnav.evaluate import Rollout
+
+    cat = lambda axis: (lambda *xs: np.concatenate([np.asarray(x) for x in xs], axis=axis))  # noqa: E731
+    first = rollouts[0]
+    return Rollout(
+        layouts=jax.tree_util.tree_map(cat(0), *[r.layouts for r in rollouts]),
+        position=cat(1)(*[r.position for r in rollouts]),
+        velocity=cat(1)(*[r.velocity for r in rollouts]),
+        alive=cat(1)(*[r.alive for r in rollouts]),
+        ranges=np.asarray(first.ranges),
+        outcome={k: cat(0)(*[r.outcome[k] for r in rollouts]) for k in first.outcome},
+    )
+
+
+_T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
+
+
+def aggregate(per_seed: Sequence[dict]) -> dict:
+    """Figures of one (policy arena, scenario) over seeds, from `summarize` dicts (one per seed).
+
+    Rates: `<r>_rate` the mean over seeds (= the pooled rate: every seed has as many trials),
+    `<r>_rate_seeds` each seed's rate, `<r>_ci95` the 95 % Wilson interval of the pooled
+    seeds x trials (binomial noise only), `<r>_ci95_seeds` a 95 % Student-t interval of the
+    seed mean (seed-to-seed spread; None for one seed). Other figures: the mean over seeds
+    (of the seeds where defined) and `<name>_seeds`.
+    """
+    from mjxnav.evaluate import wilson_interval
+
+    n = int(per_seed[0]["trials"])
+    s = len(per_seed)
+    out: dict = {"seeds": s, "trials_per_seed": n}
+    for rate in ("success", "collision", "timeout", "reached"):
+        values = [float(d[f"{rate}_rate"]) for d in per_seed]
+        k = int(round(sum(v * n for v in values)))
+        out[f"{rate}_rate"] = float(np.mean(values))
+        out[f"{rate}_rate_seeds"] = values
+        out[f"{rate}_ci95"] = list(wilson_interval(k, n * s))
+        if s > 1:
+            half = _T95.get(s - 1, 1.96) * float(np.std(values, ddof=1)) / math.sqrt(s)
+            out[f"{rate}_ci95_seeds"] = [max(0.0, out[f"{rate}_rate"] - half),
+                                         min(1.0, out[f"{rate}_rate"] + half)]
+        else:
+            out[f"{rate}_ci95_seeds"] = None
+    for name in ("lidar_utilization", "time_to_goal_s", "path_length_m", "mean_speed_mps",
+                 "max_speed_mps", "min_clearance_m", "return"):
+        values = [d.get(name) for d in per_seed]
+        defined = [v for v in values if v is not None]
+        out[name] = float(np.mean(defined)) if defined else None
+        out[f"{name}_seeds"] = values
+    return out
+
+
+def pct(rate: float | None, ci=None) -> str:
+    """"42 % [33, 52]" from a rate in [0, 1] and an optional interval."""
+    if rate is None:
+        return "-"
+    text = f"{100 * rate:.0f} %"
+    if ci is not None:
+        text += f" [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}]"
+    return text
+
+
+# -------------------------------------------------------------------------------- outputs
+
+
+def run_record(budget: Budget, seeds: Sequence[int], argv: Sequence[str] | None = None) -> dict:
+    """Budget, seeds, machine, versions and command of an experiment run."""
+    from mjxnav.checkpoint import device_info, versions
+
+    return {
+        "budget": dataclasses.asdict(budget),
+        "seeds": list(seeds),
+        "machine": {**device_info(), "python": platform.python_version()},
+        "versions": versions(),
+        "argv": list(sys.argv if argv is None else argv),
+        "started": datetime.datetime.now().isoformat(timespec="seconds"),
+    }
+
+
+def config_record(config: TrainConfig) -> dict:
+    """A training config as recorded in results (seed left out: the seeds are listed apart)."""
+    doc = to_dict(config)
+    doc.pop("seed", None)
+    doc.pop("run_dir", None)
+    return doc
+
+
+def write_outputs(out_dir: str | Path, doc: dict, markdown: str) -> list[Path]:
+    """results.json and results.md in out_dir (atomic writes); returns their paths."""
+    from mjxnav.checkpoint import atomic_write, atomic_write_json
+
+    out_dir = Path(out_dir)
+    atomic_write_json(out_dir / "results.json", _jsonable(doc))
+    atomic_write(out_dir / "results.md", (markdown.rstrip() + "\n").encode())
+    return [out_dir / "results.json", out_dir / "results.md"]
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def save_paths(path: str | Path, rollouts: dict, max_trials: int = 12, every: int = 2) -> Path:
+    """A compact npz of flown paths for notebooks: per key `<name>/xy` (T', n, 2) float32 every
+    `every` steps, `<name>/alive` (T', n), `<name>/outcome` (n,) (0 success, 1 collision,
+    2 timeout), `<name>/start` and `<name>/goal` (n, 2), for the first `max_trials` trials.
+    The layouts themselves are not stored: `mjxnav.evaluate.scenario_layouts` rebuilds them
+    from the scenario, trial count and seed recorded in results.json."""
+    from mjxnav.checkpoint import atomic_write
+    from mjxnav.plots import trial_outcomes
+
+    import io
+
+    arrays = {}
+    for name, rollout in rollouts.items():
+        n = min(max_trials, np.asarray(rollout.alive).shape[1])
+        arrays[f"{name}/xy"] = np.asarray(rollout.position)[::every, :n, :2].astype(np.float32)
+        arrays[f"{name}/alive"] = np.asarray(rollout.alive)[::every, :n]
+        codes = {"success": 0, "collision": 1, "timeout": 2}
+        arrays[f"{name}/outcome"] = np.array([codes[o] for o in trial_outcomes(rollout.outcome)[:n]], np.int8)
+        arrays[f"{name}/start"] = np.asarray(rollout.layouts.start)[:n].astype(np.float32)
+        arrays[f"{name}/goal"] = np.asarray(rollout.layouts.goal)[:n].astype(np.float32)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write(path, buf.getvalue())
+    return Path(path)
+
+
+def load_json(path: str | Path) -> dict:
+    return json.loads(Path(path).read_text())
