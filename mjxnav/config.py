@@ -231,7 +231,9 @@ class PPOConfig:
     num_epochs: int = 4
     """Passes over each batch (Table 1: 20 parameter updates per iteration)."""
     learning_rate: float = 3e-4
-    """Adam learning rate (Table 1: 3e-3)."""
+    """Adam learning rate (Table 1: 3e-3); the initial one with a linear schedule."""
+    lr_schedule: Literal["constant", "linear"] = "constant"
+    """Learning rate over the run: "constant", or "linear" decay to 0 at total_timesteps."""
     max_grad_norm: float = 0.5
     """Global gradient-norm clip; 0 turns it off."""
     gamma: float = 0.99
@@ -315,11 +317,7 @@ def _paper() -> TrainConfig:
 
 
 def _gpu() -> TrainConfig:
-    """Thousands of MJX environments on one accelerator, the randomized environment, 2e8 steps.
-
-    256-256 networks: on a GPU the learner is a small share of the step (the MJX physics is
-    85 % of it, benchmarks/), so the wider layers cost little wall clock.
-    """
+    """Thousands of MJX environments on one accelerator, the randomized environment, 2e8 steps."""
     return TrainConfig(
         env=EnvConfig(arena="random", backend="mjx", reward=RewardConfig(distance_mode="signed")),
         ppo=PPOConfig(
@@ -328,8 +326,8 @@ def _gpu() -> TrainConfig:
             num_minibatches=8,
             num_epochs=4,
             learning_rate=3e-4,
+            lr_schedule="linear",
             gae_lambda=0.95,
-            hidden_sizes=(256, 256),
             action_std="learned",
             action_variance=0.25,
             total_timesteps=200_000_000,
@@ -346,7 +344,10 @@ def _cpu() -> TrainConfig:
     """The default without an accelerator: the 6x6 arena, the rigid backend, about 10 minutes.
 
     The 6x6 arena needs 6 walls and no cylinder, so the model holds 6 wall and 2 cylinder
-    slots: the LiDAR, the main cost on a CPU, casts against 8 primitives instead of 16.
+    slots: the LiDAR, the main cost on a CPU, casts against 8 primitives instead of 16. The
+    learning rate decays linearly to 0, which lets the policy settle by the end of the run
+    (at a constant rate, 10 M steps ended anywhere between 44 % and 79 % success in our runs;
+    with the decay, 96-97 %).
     """
     return TrainConfig(
         env=EnvConfig(arena="6x6", backend="rigid", reward=RewardConfig(distance_mode="signed"),
@@ -356,12 +357,14 @@ def _cpu() -> TrainConfig:
             unroll_length=32,
             num_minibatches=4,
             num_epochs=4,
-            learning_rate=3e-4,
+            learning_rate=1e-3,
+            lr_schedule="linear",
             action_std="learned",
             action_variance=0.25,
             total_timesteps=10_000_000,
         ),
         iterations_per_chunk=10,
+        eval_every_chunks=20,
     )
 
 
@@ -372,7 +375,7 @@ def _tiny() -> TrainConfig:
         ppo=PPOConfig(
             num_envs=16,
             unroll_length=16,
-            num_minibatches=2,
+            num_minibatches=1,
             num_epochs=2,
             learning_rate=1e-3,
             hidden_sizes=(32, 32),
@@ -535,6 +538,8 @@ def validate_ppo(cfg: PPOConfig, prefix: str = "ppo.") -> None:
            f"{prefix}hidden_sizes", "one or more widths >= 1", cfg.hidden_sizes)
     _check(cfg.action_std in ("fixed", "learned"), f"{prefix}action_std", "fixed or learned",
            cfg.action_std)
+    _check(cfg.lr_schedule in ("constant", "linear"), f"{prefix}lr_schedule", "constant or linear",
+           cfg.lr_schedule)
 
 
 def validate(cfg: TrainConfig) -> TrainConfig:

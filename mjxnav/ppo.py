@@ -158,9 +158,16 @@ def _strong_types(tree):
     return jax.tree.map(strong, tree)
 
 
-def make_optimizer(ppo: PPOConfig) -> optax.GradientTransformation:
-    """Adam with eps 1e-5 at a constant learning rate, after global-norm clipping if enabled."""
-    adam = optax.adam(ppo.learning_rate, eps=1e-5)
+def make_optimizer(ppo: PPOConfig, num_updates: int | None = None) -> optax.GradientTransformation:
+    """Adam with eps 1e-5, after global-norm clipping if enabled. The learning rate is constant,
+    or with `lr_schedule="linear"` decays linearly to 0 over `num_updates` Adam steps (the step
+    count lives in the optimizer state, so a resumed run continues the schedule exactly)."""
+    lr = ppo.learning_rate
+    if ppo.lr_schedule == "linear":
+        if not num_updates:
+            raise ConfigError("ppo.lr_schedule='linear' needs the run's number of updates")
+        lr = optax.linear_schedule(ppo.learning_rate, 0.0, num_updates)
+    adam = optax.adam(lr, eps=1e-5)
     if ppo.max_grad_norm > 0:
         return optax.chain(optax.clip_by_global_norm(ppo.max_grad_norm), adam)
     return adam
@@ -204,11 +211,11 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
     ppo = config.ppo
     validate_ppo(ppo)
     networks = make_networks(int(env.observation_size), int(env.action_size), ppo)
-    optimizer = make_optimizer(ppo)
     steps_per_iteration = ppo.num_envs * ppo.unroll_length
     steps_per_chunk = steps_per_iteration * config.iterations_per_chunk
     num_chunks = math.ceil(ppo.total_timesteps / steps_per_chunk)
     num_iterations = num_chunks * config.iterations_per_chunk
+    optimizer = make_optimizer(ppo, num_iterations * ppo.num_epochs * ppo.num_minibatches)
     if num_iterations * steps_per_iteration > MAX_ENV_STEPS:
         raise ConfigError(
             f"ppo.total_timesteps must be at most {MAX_ENV_STEPS} after rounding up to whole "

@@ -399,3 +399,28 @@ def test_axis_name_members_stay_in_sync(axis_trainer, mapped_chunk):
     assert not np.array_equal(state.env_state.obs[0], state.env_state.obs[1])
     expected_steps = CONFIG.iterations_per_chunk * 2 * NUM_ENVS * UNROLL
     np.testing.assert_array_equal(state.env_steps, [expected_steps] * 2)
+
+
+def test_linear_lr_schedule_decays_to_zero_over_the_run():
+    """With lr_schedule='linear', Adam's step shrinks linearly: the update of a constant unit
+    gradient at step k is lr * (1 - k / n), and 0 from step n on; 'constant' keeps lr."""
+    from mjxnav.config import ConfigError
+    from mjxnav.ppo import make_optimizer
+
+    lr, n = float(np.random.default_rng().uniform(1e-4, 1e-2)), 10
+    params = {"w": jnp.zeros(3)}
+    grads = {"w": jnp.ones(3)}
+    for schedule, expect in (("linear", lambda k: lr * max(0.0, 1 - k / n)), ("constant", lambda k: lr)):
+        ppo = PPOConfig(learning_rate=lr, lr_schedule=schedule, max_grad_norm=0.0)
+        opt = make_optimizer(ppo, n)
+        state = opt.init(params)
+        for k in range(n + 2):
+            updates, state = opt.update(grads, state, params)
+            # Adam's first step on a constant gradient is -lr exactly (bias-corrected m / sqrt(v)).
+            np.testing.assert_allclose(-np.asarray(updates["w"]), expect(k), rtol=1e-3, atol=1e-9)
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        make_optimizer(PPOConfig(lr_schedule="linear"))
+    from mjxnav.config import validate_ppo
+
+    with pytest.raises(ConfigError, match="ppo.lr_schedule"):
+        validate_ppo(PPOConfig(lr_schedule="cosine"))

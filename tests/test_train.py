@@ -170,3 +170,29 @@ def test_missing_or_corrupt_checkpoint(tmp_path):
     bad.write_bytes(b"not a zip")
     with pytest.raises(ckpt.CheckpointError, match="cannot read"):
         ckpt.read_checkpoint_meta(bad)
+
+
+def test_short_navenv_training_improves_return():
+    """Half a minute of PPO on NavEnv with the cpu preset's settings: the mean return of the
+    episodes that end rises well above that of the first, nearly random, iterations."""
+    from mjxnav.config import preset
+    from mjxnav.env import NavEnv
+
+    cfg = preset("cpu")
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, total_timesteps=8192 * 40),
+                              iterations_per_chunk=10)
+    trainer = ppo.make_train(cfg, NavEnv(cfg.env))
+    state = trainer.init(jax.random.PRNGKey(0))
+    returns, counts = [], []
+    for _ in range(trainer.num_chunks):
+        state, metrics = trainer.train_chunk(state)
+        returns.append(np.asarray(metrics["episode/return"]))
+        counts.append(np.asarray(metrics["episode/count"]))
+    returns, counts = np.concatenate(returns), np.concatenate(counts)
+
+    def mean_return(sl):
+        return float(np.sum(returns[sl] * counts[sl]) / np.sum(counts[sl]))
+
+    first, last = mean_return(slice(0, 5)), mean_return(slice(-10, None))
+    print(f"mean episode return: first 5 iterations {first:.2f}, last 10 {last:.2f}")
+    assert last > first + 2.0, (first, last)
