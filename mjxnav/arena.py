@@ -536,9 +536,11 @@ def main(argv: list[str] | None = None) -> int:
             Path(args.out).write_text(xml)
             print(f"wrote {args.out}")
         if args.png:
-            from mjxnav import plots
+            from mjxnav import lidar, plots
 
-            fig = plots.layout_figure(layout, title=f"{args.scenario} (seed {args.seed})")
+            scan = lidar.scan(layout, layout.start, layout.start_yaw)
+            fig = plots.layout_figure(layout, title=f"{args.scenario} (seed {args.seed})",
+                                      ranges_m=np.asarray(scan))
             Path(args.png).parent.mkdir(parents=True, exist_ok=True)
             fig.savefig(args.png, dpi=120, bbox_inches="tight")
             print(f"wrote {args.png}")

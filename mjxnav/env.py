@@ -250,6 +250,9 @@ class NavEnv(Env):
     # ------------------------------------------------------------------------- internals
 
     def _scan(self, layout, kin, key):
+        # The barrier keeps XLA from constant-folding scans of fixed layouts (the walls of the
+        # 6x6 arena, say) at compile time: slow to fold, and nothing to gain at run time.
+        layout = jax.lax.optimization_barrier(layout)
         return lidar.scan(layout, kin.position[:2], quat_yaw(kin.quat), self.config.lidar, key)
 
     def _clearance(self, layout, kin):
