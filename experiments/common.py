@@ -6,15 +6,14 @@ exact `TrainConfig`, recorded whole in every result file):
 | budget | preset | backend | envs per seed | unroll | minibatches x epochs | lr | steps per seed | eval trials |
 | --- | --- | --- | --- | --- | --- | --- | --- | --- |
 | tiny  | tiny | rigid | 16     | 16 | 2 x 2 | 1e-3 | 512   | 8 (100-step episodes, 32-32 MLP; tests and CI) |
-| small | cpu  | rigid | 64     | 32 | 4 x 4 | 1e-3 | 1.0 M | 100 |
-| full  | gpu  | mjx   | 16,384 | 32 | 8 x 4 | 3e-4 | 200 M | 100 |
+| small | cpu  | rigid | 256    | 32 | 4 x 4 | 1e-3, linear decay | 4.0 M | 100 |
+| full  | gpu  | mjx   | 16,384 | 32 | 8 x 4 | 3e-4, linear decay | 200 M | 100 |
 
 Everything else comes from the preset (`mjxnav.config`): `cpu` and `gpu` use the signed distance
 reward, a learned log-std starting at variance 0.25, GAE lambda 0.95, 800-step episodes, 64-64
-MLPs (see their docstrings). `small` runs on a 2-core CPU in a few minutes per policy and does
-*not* reach the paper's numbers; `full` is the paper's 2e8 steps per policy, for a GPU. (In a
-6x6 pilot, 64 envs at lr 1e-3 reached 26 % success after 1.2 M steps where the `cpu` preset's
-256 envs at 3e-4 reached 10 % after 1.5 M; hence the small budget's settings.)
+MLPs and a linear learning-rate decay (see their docstrings). `small` is the `cpu` preset at 4 M
+steps per policy, a few minutes each on a 2-core CPU and 2 % of the paper's training; `full` is
+the paper's 2e8 steps per policy, for a GPU.
 
 A seed sweep (`train_sweep`) trains every seed of one arena in one compiled program:
 `jax.vmap` over `Trainer.init` and `Trainer.chunk`, the seeds' states stacked on a leading
@@ -36,7 +35,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from mjxnav.config import TrainConfig, preset, to_dict, validate
+from mjxnav.config import ArenaConfig, TrainConfig, preset, to_dict, validate
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 """Default parent of each experiment's output folder (`results/<name>/`)."""
@@ -76,10 +75,10 @@ BUDGETS = {
                    num_epochs=2, total_timesteps=512, iterations_per_chunk=2, eval_trials=8,
                    episode_steps=100, hidden_sizes=(32, 32),
                    note="seconds on a CPU; checks that the pipeline runs (tests, CI notebooks)"),
-    "small": Budget("small", "cpu", "rigid", num_envs=64, unroll_length=32, num_minibatches=4,
-                    num_epochs=4, total_timesteps=1_000_000, iterations_per_chunk=10,
-                    eval_trials=100, learning_rate=1e-3,
-                    note="a 2-core CPU in minutes per policy; far short of the paper's 2e8 steps"),
+    "small": Budget("small", "cpu", "rigid", num_envs=256, unroll_length=32, num_minibatches=4,
+                    num_epochs=4, total_timesteps=4_000_000, iterations_per_chunk=10,
+                    eval_trials=100,
+                    note="a 2-core CPU in minutes per policy; 2 % of the paper's 2e8 steps"),
     "full": Budget("full", "gpu", "mjx", num_envs=16384, unroll_length=32, num_minibatches=8,
                    num_epochs=4, total_timesteps=200_000_000, iterations_per_chunk=10,
                    eval_trials=100, note="the paper's 2e8 steps per policy; for a GPU"),
@@ -96,6 +95,9 @@ def train_config(budget: Budget, arena: str, seed: int = 0) -> TrainConfig:
     """The exact TrainConfig of `budget` in `arena` (a scenario name or weighted mix)."""
     cfg = preset(budget.preset)
     env = dataclasses.replace(cfg.env, arena=arena, backend=budget.backend)
+    if "random" in arena or "env1" in arena:
+        # The cpu preset's model holds too few cylinder slots for these layouts.
+        env = dataclasses.replace(env, arena_config=ArenaConfig())
     if budget.episode_steps is not None:
         env = dataclasses.replace(env, episode_steps=budget.episode_steps)
     ppo_fields = dict(num_envs=budget.num_envs, unroll_length=budget.unroll_length,
