@@ -8,21 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxnav import control, quadrotor
-from mjxnav.config import ControlConfig, EnvConfig
+from mjxnav import control
+from mjxnav.config import ControlConfig
 
 G = 9.81
 H = ControlConfig().flight_height_m
-
-
-@pytest.fixture(scope="module")
-def mj_model():
-    return quadrotor.load_model()
-
-
-@pytest.fixture(scope="module")
-def quads(mj_model):
-    return {b: quadrotor.Quadrotor(mj_model, EnvConfig(backend=b)) for b in ("mjx", "rigid")}
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from mjxnav import control, quadrotor
-from mjxnav.config import EnvConfig
 
 STEPS = 800
 """Physics steps (0.8 s) of each random rotor-command sequence."""
@@ -21,16 +20,6 @@ TOLERANCE = {"position": 1e-4, "quat": 1e-4, "velocity": 2e-4, "body_rates": 2e-
 """Largest absolute difference allowed between backends over a sequence (m, -, m/s, rad/s, N).
 float32 MJX and the rigid body stay within about 2e-5 of float64 C MuJoCo over 0.8-1 s of
 tumbling at up to 4 rad/s; the bounds leave a factor of 5-10."""
-
-
-@pytest.fixture(scope="module")
-def mj_model():
-    return quadrotor.load_model()
-
-
-@pytest.fixture(scope="module")
-def quads(mj_model):
-    return {b: quadrotor.Quadrotor(mj_model, EnvConfig(backend=b)) for b in ("mjx", "rigid")}
 
 
 @pytest.fixture(scope="module")
