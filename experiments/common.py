@@ -22,6 +22,7 @@ axis. Seed s starts from `jax.random.PRNGKey(s)`, as `python -m mjxnav.train --s
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import datetime
 import functools
@@ -121,6 +122,27 @@ def parse_seeds(text: str) -> list[int]:
         raise ValueError(f"--seeds must be comma-separated integers (got {text!r})") from None
     if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
         raise ValueError(f"--seeds must list distinct integers >= 0 (got {text!r})")
+    return seeds
+
+
+def experiment_parser(name: str, doc: str, seeds: str = "0,1,2",
+                      seeds_help: str = "comma-separated training seeds") -> argparse.ArgumentParser:
+    """The command line every experiment shares: --budget, --seeds, --out, --runs, --trials."""
+    p = argparse.ArgumentParser(prog=f"python -m experiments.{name}", description=doc.split("\n\n")[0])
+    p.add_argument("--budget", default="small", help=f"one of {', '.join(BUDGETS)}")
+    p.add_argument("--seeds", default=seeds, help=seeds_help)
+    p.add_argument("--out", default=None, help=f"output folder (default experiments/results/{name})")
+    p.add_argument("--runs", default=None, help="where trained policies go (default OUT/runs)")
+    p.add_argument("--trials", type=int, default=None, help="trials per scenario (default: the budget's)")
+    return p
+
+
+def check_common_args(args: argparse.Namespace) -> list[int]:
+    """Validates the shared options (ValueError naming the flag); returns the parsed seeds."""
+    get_budget(args.budget)
+    seeds = parse_seeds(args.seeds)
+    if args.trials is not None and args.trials < 1:
+        raise ValueError(f"--trials must be >= 1 (got {args.trials})")
     return seeds
 
 

@@ -27,7 +27,6 @@ experiments/results/lidar_utilization/.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 import sys
@@ -352,20 +351,14 @@ def write_figures(doc: dict, traces: dict, out: Path, dt_s: float) -> list[Path]
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.lidar_utilization",
-                                description=__doc__.split("\n\n")[0])
-    p.add_argument("--budget", default="small", help=f"one of {', '.join(common.BUDGETS)}")
-    p.add_argument("--seeds", default="0", help="seeds of the policies (trained or loaded)")
+    p = common.experiment_parser(NAME, __doc__, seeds="0",
+                                 seeds_help="seeds of the policies (trained or loaded)")
     p.add_argument("--policies", default=None,
                    help="folder of <arena>-seed<s>/ policies to use instead of training")
-    p.add_argument("--out", default=None, help=f"output folder (default experiments/results/{NAME})")
-    p.add_argument("--runs", default=None, help="where trained policies go (default OUT/runs)")
     p.add_argument("--arenas", default=",".join(ARENAS))
-    p.add_argument("--trials", type=int, default=None)
     args = p.parse_args(argv)
     try:
-        common.get_budget(args.budget)
-        seeds = common.parse_seeds(args.seeds)
+        seeds = common.check_common_args(args)
         arenas = tuple(a.strip() for a in args.arenas.split(",") if a.strip())
         if not arenas or any(a not in ARENAS + ("random",) for a in arenas):
             raise ValueError(f"--arenas must list names from {', '.join(ARENAS)}, random (got {args.arenas!r})")

@@ -21,7 +21,6 @@ paths.npz under experiments/results/randomized_policy/; policies go to OUT/runs/
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 import time
@@ -208,23 +207,14 @@ def write_figures(doc: dict, table3: dict, random_rollout, out: Path, env_config
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.randomized_policy",
-                                description=__doc__.split("\n\n")[0])
-    p.add_argument("--budget", default="small", help=f"one of {', '.join(common.BUDGETS)}")
-    p.add_argument("--seeds", default="0,1,2", help="comma-separated training seeds")
-    p.add_argument("--out", default=None, help=f"output folder (default experiments/results/{NAME})")
-    p.add_argument("--runs", default=None, help="where trained policies go (default OUT/runs)")
-    p.add_argument("--trials", type=int, default=None)
+    p = common.experiment_parser(NAME, __doc__)
     p.add_argument("--jitter-m", type=float, default=DEFAULT_JITTER_M)
     p.add_argument("--policies", default=None,
                    help="evaluate these policies instead of training: a policy folder, or a "
                         "folder of random-seed<s>/ policies")
     args = p.parse_args(argv)
     try:
-        common.get_budget(args.budget)
-        seeds = common.parse_seeds(args.seeds)
-        if args.trials is not None and args.trials < 1:
-            raise ValueError(f"--trials must be >= 1 (got {args.trials})")
+        seeds = common.check_common_args(args)
         if args.jitter_m < 0:
             raise ValueError(f"--jitter-m must be >= 0 (got {args.jitter_m})")
         if args.policies and not Path(args.policies).is_dir():

@@ -23,7 +23,6 @@ flown paths per policy for the notebook). Trained policies go to `--runs`
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -217,24 +216,15 @@ def write_figures(doc: dict, rollouts_by_arena: dict, out: Path, env_config) -> 
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.wall_size_ablation",
-                                description=__doc__.split("\n\n")[0])
-    p.add_argument("--budget", default="small", help=f"one of {', '.join(common.BUDGETS)}")
-    p.add_argument("--seeds", default="0,1,2", help="comma-separated training seeds")
-    p.add_argument("--out", default=None, help=f"output folder (default experiments/results/{NAME})")
-    p.add_argument("--runs", default=None, help="where trained policies go (default OUT/runs)")
+    p = common.experiment_parser(NAME, __doc__)
     p.add_argument("--arenas", default=",".join(TRAIN_ARENAS), help="training arenas")
-    p.add_argument("--trials", type=int, default=None, help="trials per scenario (default: the budget's)")
     args = p.parse_args(argv)
     try:
-        common.get_budget(args.budget)
-        seeds = common.parse_seeds(args.seeds)
+        seeds = common.check_common_args(args)
         arenas = tuple(a.strip() for a in args.arenas.split(",") if a.strip())
         bad = [a for a in arenas if a not in TRAIN_ARENAS]
         if bad or not arenas:
             raise ValueError(f"--arenas must list names from {', '.join(TRAIN_ARENAS)} (got {args.arenas!r})")
-        if args.trials is not None and args.trials < 1:
-            raise ValueError(f"--trials must be >= 1 (got {args.trials})")
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -13,20 +13,9 @@ from mjxnav.config import PPOConfig
 from mjxnav.networks import (
     Params, gaussian_entropy, gaussian_log_prob, gaussian_sample, make_networks,
 )
+from np_reference import np_mlp
 
 OBS, ACT = 423, 2
-
-
-def np_mlp(variables, x):
-    """Independent forward pass: Dense, LeakyReLU(0.01) after every hidden layer, linear output."""
-    layers = variables["params"]["MLP_0"]
-    x = np.asarray(x, np.float64)
-    for i in range(len(layers)):
-        x = x @ np.asarray(layers[f"Dense_{i}"]["kernel"], np.float64) + np.asarray(
-            layers[f"Dense_{i}"]["bias"], np.float64)
-        if i < len(layers) - 1:
-            x = np.where(x > 0, x, 0.01 * x)
-    return x
 
 
 def randomized(params: Params, rng: np.random.Generator) -> Params:

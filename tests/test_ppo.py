@@ -16,6 +16,7 @@ from mjxnav.config import PPOConfig, TrainConfig
 from mjxnav.losses import Batch, compute_gae, explained_variance, ppo_loss
 from mjxnav.networks import gaussian_log_prob, make_networks
 from mjxnav.ppo import _strong_types, aggregate_env_metrics, make_train
+from np_reference import np_mlp
 from toy_env import ToyEnv
 
 
@@ -106,16 +107,6 @@ def test_gae_lambda_one_is_monte_carlo_and_zero_is_td():
 
 
 # ------------------------------------------------------------------------------- PPO loss
-
-
-def np_mlp(variables, x):
-    layers = variables["params"]["MLP_0"]
-    for i in range(len(layers)):
-        x = x @ np.asarray(layers[f"Dense_{i}"]["kernel"], np.float64) + np.asarray(
-            layers[f"Dense_{i}"]["bias"], np.float64)
-        if i < len(layers) - 1:
-            x = np.where(x > 0, x, 0.01 * x)
-    return x
 
 
 def np_ppo_loss(params, batch, cfg):
