@@ -126,15 +126,11 @@ class ControlConfig:
     """Tilt limit of the thrust vector (PX4 MPC_TILTMAX_AIR 45)."""
     att_p: tuple[float, float, float] = (6.5, 6.5, 2.8)
     """Attitude P gains roll, pitch, yaw, rad/s per rad (PX4 MC_ROLL_P 6.5 in current releases)."""
-    rate_p: tuple[float, float, float] = (0.2, 0.2, 1.5)
-    """Body-rate P gains, normalized torque per rad/s: roll and pitch PX4's 0.15 times 1.3. In
-    PX4's Iris SITL a unit of motor output is 1000 rad/s of rotor speed, i.e. 2 k_f w 1000 =
-    9.3 N per unit at hover, 1.3 times the linear 7.07 N per unit (f_max) of this model's
-    rotors; so the same normalized gains here give the torque per rad/s that PX4's defaults
-    give there. Yaw is raised from PX4's 0.2 x 1.3 = 0.26 to 1.5 (a yaw-rate bandwidth of about
-    46 rad/s against the motors' 53 rad/s): the heading law of control.attitude_loop cancels a
-    tilt's heading change only as fast as the yaw rate follows, and at 0.26 a 3 m/s start
-    sideways still turns the heading by 5 deg, at 1.5 by 1.3 deg."""
+    rate_p: tuple[float, float, float] = (0.2, 0.2, 0.26)
+    """Body-rate P gains, normalized torque per rad/s: PX4's 0.15 and yaw 0.2 times 1.3. In PX4's
+    Iris SITL a unit of motor output is 1000 rad/s of rotor speed, i.e. 2 k_f w 1000 = 9.3 N
+    per unit at hover, 1.3 times the linear 7.07 N per unit (f_max) of this model's rotors; so
+    the same normalized gains here give the torque per rad/s that PX4's defaults give there."""
     rate_i: tuple[float, float, float] = (0.26, 0.26, 0.13)
     """Body-rate I gains, normalized torque per rad: PX4's 0.2 and yaw 0.1 times 1.3 (rate_p)."""
     rate_d: tuple[float, float, float] = (0.004, 0.004, 0.0)

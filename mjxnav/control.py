@@ -9,8 +9,7 @@ The cascade of the paper's Figure 2, with PX4's structure and default gains (sha
          vertical component has priority
       -> desired attitude: body z along the thrust vector m (a + g z), yaw held
       -> attitude loop, 250 Hz: collective thrust m (a_z + g) / cos(tilt) at the current tilt;
-         tilt-first quaternion error (PX4) for roll and pitch, a decoupled heading law for yaw
-         -> body-rate setpoint (clipped to max_rate_dps)
+         tilt-first quaternion error (PX4) -> body-rate setpoint (clipped to max_rate_dps)
       -> rate loop, 1 kHz: PID with D on the measured rate, in PX4's normalized torque units,
          converted to N m by per-axis torque scales derived from the rotor geometry
       -> quad-X mixer: pseudo-inverse of the 4x4 allocation matrix, rotors clipped to [0, f_max]
@@ -54,10 +53,6 @@ as headroom for attitude torques (PX4 gets it from its desaturating allocator in
 RATE_I_TAPER_RADPS = math.radians(400.0)
 """PX4's rate integrator gain shrinks as 1 - (error / 400 deg/s)^2 (RateControl.cpp): large
 transient errors barely wind it up."""
-
-MIN_COS_ROLL = 0.3
-"""Floor of cos(roll) in the heading law of `attitude_loop` (roll beyond 72 deg, far past the
-tilt limit, only in recoveries): the body yaw rate it asks for stays finite."""
 
 SATURATION_TOL_NM = 1e-4
 """A torque axis counts as saturated when the clipped rotors miss its request by more than this."""
@@ -135,6 +130,8 @@ class Gains:
     gravity: jax.Array  # () m/s^2, magnitude (gravity points down the world z axis)
     mass: jax.Array  # () kg
     att_p: jax.Array  # (3,) rad/s per rad
+    yaw_weight: jax.Array  # () share of the yaw error mixed into the tilt-first setpoint
+    att_p_mix: jax.Array  # (3,) rad/s per rad, applied to the mixed error (yaw: att_p / weight)
     max_rate: jax.Array  # (3,) rad/s
     rate_p: jax.Array  # (3,) normalized torque per rad/s
     rate_i: jax.Array  # (3,) normalized torque per rad
@@ -179,6 +176,9 @@ class Gains:
         yaw = jnp.max(jnp.abs(mix_frac[:, 3]))
         torque_scale = 1.0 / jnp.stack([rp, rp, yaw])
 
+        # PX4 before MC_YAW_WEIGHT: weight = yaw P / roll P, and the yaw gain on the mixed error
+        # is divided by it again, so a small yaw error still turns at att_p[2] per rad.
+        yaw_weight = min(max(config.att_p[2] / max(config.att_p[0], 1e-9), 1e-4), 1.0)
         att_p = f32(config.att_p)
         gravity = jnp.linalg.norm(f32(params.gravity_mps2))
         mass = f32(params.mass_kg)
@@ -203,6 +203,8 @@ class Gains:
             gravity=gravity,
             mass=mass,
             att_p=att_p,
+            yaw_weight=f32(yaw_weight),
+            att_p_mix=att_p * f32([1.0, 1.0, 1.0 / yaw_weight]),
             max_rate=f32([math.radians(r) for r in config.max_rate_dps]),
             rate_p=f32(config.rate_p),
             rate_i=f32(config.rate_i),
@@ -365,36 +367,17 @@ def collective_thrust(gains: Gains, accel_sp: jax.Array, quat: jax.Array) -> jax
     return gains.mass * jnp.clip(accel, gains.min_accel, gains.max_accel)
 
 
-def quat_roll_pitch(q: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """ZYX roll and pitch (rad) of a unit (4,) quaternion, the companions of `quat_yaw`."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    roll = jnp.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = jnp.arcsin(jnp.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    return roll, pitch
-
-
-def attitude_loop(gains: Gains, state: ControllerState, quat: jax.Array, attitude_sp: jax.Array,
-                  body_rates: jax.Array) -> tuple[ControllerState, jax.Array]:
+def attitude_loop(gains: Gains, state: ControllerState, quat: jax.Array,
+                  attitude_sp: jax.Array) -> tuple[ControllerState, jax.Array]:
     """One attitude-loop update: body-rate setpoint (3,) rad/s from the attitude error.
 
-    Tilt, as PX4's AttitudeControl::update: the shortest arc that brings body z onto the
-    setpoint's body z, q_red = arc * q, so the tilt is never held back by the heading; its error
-    rotation q_e = conj(q) * q_red, taken the short way round, has no body z component and gives
-    roll and pitch rates att_p * 2 sign(w_e) (x_e, y_e).
-
-    Heading, unlike PX4: not a share of the remaining rotation about body z, but a law on the
-    ZYX heading psi itself. The heading rate of body rates (p, q, r) at roll phi and pitch theta
-    is psi' = (q sin(phi) + r cos(phi)) / cos(theta), so
-        r = (att_p_yaw (psi_sp - psi) cos(theta) - q sin(phi)) / cos(phi)
-    with the measured q makes psi' = att_p_yaw (psi_sp - psi): the heading change that a tilt
-    about an axis oblique to the body axes induces (about 8 deg for the 41 deg tilt that starts
-    a 3 m/s flight sideways) is cancelled as it arises instead of corrected after it, which is
-    what keeps the heading within 1.5 deg (tests/test_control.py). cos(phi) is floored at
-    MIN_COS_ROLL, and all rates are clipped to max_rate.
-
-    Args:
-      quat, attitude_sp: (4,) current and desired attitude, normalized safely here.
-      body_rates: (3,) rad/s, measured; only the pitch rate is used.
+    PX4's AttitudeControl::update, tilt first, so that a yaw error never holds back the tilt
+    that accelerates the vehicle: the reduced setpoint is the current attitude turned by the
+    shortest arc that brings body z onto the setpoint's body z, and only the share yaw_weight
+    of the remaining rotation about body z is added back. The error rotation to this mixed
+    setpoint, q_e = conj(q) * q_mix, taken the short way round, gives the rotation vector
+    2 sign(w_e) (x_e, y_e, z_e) (to first order); rate_sp = att_p_mix * error, clipped to
+    max_rate. Both quaternions (4,) are normalized safely.
     """
     q = quat_normalize(quat)
     q_sp = quat_normalize(attitude_sp)
@@ -404,18 +387,15 @@ def attitude_loop(gains: Gains, state: ControllerState, quat: jax.Array, attitud
     arc = quat_normalize(jnp.concatenate([(1.0 + cos_arc)[None], jnp.cross(z_now, z_sp)]))
     # Body z pointing opposite its setpoint has no unique shortest arc: use the full setpoint.
     q_red = jnp.where(cos_arc > -1.0 + 1e-5, quat_mul(arc, q), q_sp)
-    q_err = quat_mul(quat_conj(q), q_red)
+    q_yaw = quat_mul(quat_conj(q_red), q_sp)  # rotation about the common body z
+    q_yaw = q_yaw * jnp.where(q_yaw[0] >= 0, 1.0, -1.0)
+    w = gains.yaw_weight
+    half_yaw_cos = jnp.cos(w * jnp.arccos(jnp.clip(q_yaw[0], -1.0, 1.0)))
+    half_yaw_sin = jnp.sin(w * jnp.arcsin(jnp.clip(q_yaw[3], -1.0, 1.0)))
+    q_mix = quat_mul(q_red, jnp.stack([half_yaw_cos, 0.0, 0.0, half_yaw_sin]))
+    q_err = quat_mul(quat_conj(q), q_mix)
     sign = jnp.where(q_err[0] >= 0, 1.0, -1.0)
-    tilt_rates = gains.att_p[:2] * 2.0 * sign * q_err[1:3]
-
-    roll, pitch = quat_roll_pitch(q)
-    heading_error = quat_yaw(q_sp) - quat_yaw(q)
-    heading_error = jnp.arctan2(jnp.sin(heading_error), jnp.cos(heading_error))
-    pitch_rate = jnp.where(jnp.isfinite(body_rates[1]), body_rates[1], 0.0)
-    yaw_rate = ((gains.att_p[2] * heading_error * jnp.cos(pitch) - pitch_rate * jnp.sin(roll))
-                / jnp.maximum(jnp.cos(roll), MIN_COS_ROLL))
-    rate_sp = jnp.concatenate([tilt_rates, yaw_rate[None]])
-    rate_sp = jnp.clip(rate_sp, -gains.max_rate, gains.max_rate)
+    rate_sp = jnp.clip(gains.att_p_mix * 2.0 * sign * q_err[1:], -gains.max_rate, gains.max_rate)
     return state.replace(rate_sp=rate_sp), rate_sp
 
 
@@ -471,13 +451,11 @@ def velocity_stage(gains: Gains, state: ControllerState, position: jax.Array, ve
     return state.replace(attitude_sp=attitude)
 
 
-def attitude_stage(gains: Gains, state: ControllerState, quat: jax.Array,
-                   body_rates: jax.Array) -> ControllerState:
+def attitude_stage(gains: Gains, state: ControllerState, quat: jax.Array) -> ControllerState:
     """What runs when the attitude loop is due: the collective thrust for the held acceleration
-    at the current tilt (4,) quaternion, then attitude_loop toward the held attitude (it reads
-    the measured body rates (3,) rad/s for its heading law)."""
+    at the current tilt (4,) quaternion, then attitude_loop toward the held attitude."""
     state = state.replace(thrust_sp=collective_thrust(gains, state.accel_sp, quat))
-    return attitude_loop(gains, state, quat, state.attitude_sp, body_rates)[0]
+    return attitude_loop(gains, state, quat, state.attitude_sp)[0]
 
 
 def rate_stage(gains: Gains, state: ControllerState, body_rates: jax.Array) -> ControllerState:

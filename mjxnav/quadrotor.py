@@ -387,8 +387,7 @@ class Quadrotor:
 
         def attitude_period(carry):
             phys, ctrl = carry
-            kin = self.kinematics(phys)
-            ctrl = control.attitude_stage(g, ctrl, kin.quat, kin.body_rates)
+            ctrl = control.attitude_stage(g, ctrl, self.kinematics(phys).quat)
             # Unrolling the 4 rate periods of an attitude period lets XLA fuse across physics
             # steps (FACTS.md: an unroll of 4 is the fastest MJX substep loop on an H200).
             return _repeat(rate_period, g.attitude_period // g.rate_period, (phys, ctrl),

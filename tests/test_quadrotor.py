@@ -163,8 +163,7 @@ def _single_scan_period(quad, state, ctrl_state, velocity_cmd):
         kin = quad.kinematics(phys)
         updated = control.velocity_stage(g, ctrl, kin.position, kin.velocity, velocity_cmd)
         ctrl = keep_if(i % g.velocity_period == 0, updated, ctrl)
-        updated = control.attitude_stage(g, ctrl, kin.quat, kin.body_rates)
-        ctrl = keep_if(i % g.attitude_period == 0, updated, ctrl)
+        ctrl = keep_if(i % g.attitude_period == 0, control.attitude_stage(g, ctrl, kin.quat), ctrl)
         ctrl = keep_if(i % g.rate_period == 0, control.rate_stage(g, ctrl, kin.body_rates), ctrl)
         return (quad.physics_step(phys, ctrl.rotor_cmd), ctrl), None
 
