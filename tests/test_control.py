@@ -380,3 +380,48 @@ def test_backends_fly_the_same(flights):
         err = np.abs(a.position - b.position).max()
         print(f"rigid vs mjx {name}: max position difference {err:.2e} m over 10 s")
         assert err < 1e-3, name
+
+
+def _stress_commands(rng, flights, periods):
+    """(flights, periods, 2) m/s: half the flights jump to a fresh uniform command in
+    [-3, 3]^2 m/s after every 1-11 periods (saturating the vehicle over and over); the other half
+    are what an exploring policy sends, a mean command that changes every second plus N(0, 0.5)
+    m/s noise every period."""
+    half = flights // 2
+    jumps = np.zeros((half, periods, 2), np.float32)
+    for b in range(half):
+        t = 0
+        while t < periods:
+            hold = int(rng.integers(1, 12))
+            jumps[b, t:t + hold] = rng.uniform(-3.0, 3.0, 2)
+            t += hold
+    mean = np.repeat(rng.uniform(-2.0, 2.0, (flights - half, periods // 50 + 1, 2)), 50, axis=1)
+    noisy = np.clip(mean[:, :periods] + 0.5 * rng.standard_normal((flights - half, periods, 2)),
+                    -3.0, 3.0)
+    return np.concatenate([jumps, noisy.astype(np.float32)])
+
+
+def test_random_aggressive_commands_keep_the_vehicle_flying(quads):
+    """Fresh random command sequences each run (rigid backend, 64 flights of 6 s from hover at
+    random headings): everything stays finite, altitude within 20 cm (measured: up to 10 cm),
+    tilt within 10 deg of the limit (up to 49 deg). The heading is only bounded loosely: under commands that keep the rotors saturated
+    PX4's tilt-first law gives yaw the leftover authority, and it drifts (printed)."""
+    quad = quads["rigid"]
+    rng = np.random.default_rng()
+    flights, periods = 64, 300
+    commands = _stress_commands(rng, flights, periods)
+    yaws = rng.uniform(-np.pi, np.pi, flights).astype(np.float32)
+    kin, finite = _fly(quad, yaws, np.full(flights, H, np.float32), commands)
+    assert finite.all()
+    altitude_error = np.abs(kin.position[..., 2] - H).max(axis=1)
+    tilt = _tilt_deg(kin.quat).max(axis=1)
+    heading = np.asarray(jax.vmap(jax.vmap(control.quat_yaw))(jnp.asarray(kin.quat)))
+    yaw_err = np.degrees(np.abs(np.angle(np.exp(1j * (heading - yaws[:, None]))))).max(axis=1)
+    for name, part in (("jumps", slice(0, flights // 2)), ("exploring", slice(flights // 2, None))):
+        print(f"{name}: max altitude error {100 * altitude_error[part].max():.1f} cm, max tilt "
+              f"{tilt[part].max():.1f} deg, heading drift max {yaw_err[part].max():.1f} deg, "
+              f"median of the flights' max {np.median(yaw_err[part]):.1f} deg")
+    assert altitude_error.max() < 0.2
+    # The thrust vector's limit is 45 deg; the body overshoots it by up to about 4 deg here.
+    assert tilt.max() < ControlConfig().max_tilt_deg + 10.0
+    assert yaw_err.max() < 60.0
