@@ -400,10 +400,12 @@ def config_record(config: TrainConfig) -> dict:
 
 
 def write_outputs(out_dir: str | Path, doc: dict, markdown: str) -> list[Path]:
-    """results.json and results.md in out_dir (atomic writes); returns their paths."""
+    """results.json and results.md in out_dir, created if missing (atomic writes); returns their
+    paths."""
     from mjxnav.checkpoint import atomic_write, atomic_write_json
 
     out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out_dir / "results.json", _jsonable(doc))
     atomic_write(out_dir / "results.md", (markdown.rstrip() + "\n").encode())
     return [out_dir / "results.json", out_dir / "results.md"]

@@ -269,7 +269,6 @@ def run(budget_name: str = "small", seeds=(0,), out_dir: str | Path | None = Non
         "wall_s": time.time() - t_start,
     }
     markdown = tables(doc)
-    out.mkdir(parents=True, exist_ok=True)
     common.write_outputs(out, doc, markdown)
     if figures:
         write_figures(doc, traces, out, env.config.control_period_s)

@@ -98,7 +98,6 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
         "wall_s": time.time() - t_start,
     }
     markdown = tables(doc)
-    out.mkdir(parents=True, exist_ok=True)
     common.write_outputs(out, doc, markdown)
     if figures:
         # One trial per seed: the seeds' flights side by side in each layout.

@@ -99,7 +99,6 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
         "wall_s": time.time() - t_start,
     }
     markdown = tables(doc)
-    out.mkdir(parents=True, exist_ok=True)
     common.write_outputs(out, doc, markdown)
     if figures:
         write_figures(doc, rollouts_by_arena, out, eval_env.config if eval_env else None)
