@@ -172,3 +172,44 @@ def test_bad_config_names_the_field(kwargs, field):
 def test_unknown_scenario():
     with pytest.raises(ValueError, match="scenario must be one of"):
         arena.scenario("7x7")
+
+
+def _reachable(free, start, goal):
+    """Whether goal (B, 2) cell indices can be reached from start over 4-connected free cells
+    (B, n, n): a flood fill, NumPy, no shared code with the package."""
+    b = np.arange(len(free))
+    reach = np.zeros_like(free)
+    reach[b, start[:, 0], start[:, 1]] = True
+    reach &= free
+    while True:
+        grow = reach.copy()
+        grow[:, 1:] |= reach[:, :-1]
+        grow[:, :-1] |= reach[:, 1:]
+        grow[:, :, 1:] |= reach[:, :, :-1]
+        grow[:, :, :-1] |= reach[:, :, 1:]
+        grow &= free
+        if np.array_equal(grow, reach):
+            return reach[b, goal[:, 0], goal[:, 1]]
+        reach = grow
+
+
+def test_random_layouts_can_be_flown(seed):
+    """Fresh random layouts: on a 5 cm grid, the cells where the vehicle's footprint plus 5 cm
+    touches nothing and stays in bounds connect the start to the goal (over 1000 layouts, 100 %
+    with 5 cm, 99.9 % with 10 cm, 99.1 % with 20 cm were measured)."""
+    lays = _batch("random", 48, seed + 2)
+    h, half = 0.05, max(CFG.random_size_range_m) / 2
+    xs = np.arange(-half + h / 2, half, h, dtype=np.float32)
+    pts = jnp.asarray(np.stack(np.meshgrid(xs, xs, indexing="ij"), -1).reshape(-1, 2))
+
+    @jax.jit
+    def clearance(lay):
+        d = jax.vmap(lambda p: arena.distance_to_obstacles(lay, p))(pts)
+        return jnp.where(jax.vmap(lambda p: arena.in_bounds(lay, p))(pts), d, -1.0)
+
+    free = np.asarray(jax.vmap(clearance)(lays)).reshape(-1, len(xs), len(xs))
+    free = free >= CFG.vehicle_radius_m + 0.05
+    cell = lambda p: np.clip(np.round((np.asarray(p) + half - h / 2) / h).astype(int), 0, len(xs) - 1)
+    start, goal = cell(lays.start), cell(lays.goal)
+    assert free[np.arange(len(free)), start[:, 0], start[:, 1]].all()
+    assert _reachable(free, start, goal).all()
