@@ -224,7 +224,10 @@ the vehicle by 41 deg within 0.3 s; when the tilt axis is oblique to the body ax
 forward axis on heading takes a body yaw rate of up to about 0.4 rad/s at once, and yaw is
 the weak axis (rotor drag arm 0.06 m against 0.13-0.22 m for roll and pitch, PX4's low yaw
 gains), so the heading lags by about 4 deg before it comes back. Raising the yaw attitude gain
-to the roll gain still leaves 3 deg: the limit is the yaw authority, not the loop design."""
+to the roll gain still leaves 3 deg. A heading law that cancels the tilt's heading change with
+the measured pitch rate, with a yaw-rate P of 1.5, met 2 deg here, but under the saturating
+commands of test_random_aggressive_commands_keep_the_vehicle_flying it flipped the vehicle, so
+PX4's law stays and this flight is allowed 5 deg (README: known limit)."""
 
 
 def _fly(quad, yaws, altitudes, commands, model=None, model_axes=None):
