@@ -273,9 +273,10 @@ def flights(quads):
     return {"rigid": _flights(quads["rigid"]), "mjx": _flights(quads["mjx"], batched_model=True)}
 
 
-def _yaw_error_deg(kin, yaw0):
-    yaw = np.asarray(control.quat_yaw(jnp.asarray(kin.quat).T))
-    return np.degrees(np.abs(np.angle(np.exp(1j * (yaw - yaw0)))))
+def _yaw_error_deg(quat, yaw0):
+    """|heading - yaw0| in degrees, wrapped; quat (..., P, 4), yaw0 a scalar or (...,)."""
+    yaw = np.asarray(control.quat_yaw(jnp.moveaxis(jnp.asarray(quat), -1, 0)))
+    return np.degrees(np.abs(np.angle(np.exp(1j * (yaw - np.asarray(yaw0)[..., None])))))
 
 
 def _step_figures(kin, cmd):
@@ -291,7 +292,7 @@ def _step_figures(kin, cmd):
 def test_every_flight_stays_finite_level_and_on_heading(flights, backend):
     for name, (kin, finite, _, yaw0) in flights[backend].items():
         assert finite.all(), f"{name}: non-finite state"
-        yaw_err = _yaw_error_deg(kin, yaw0).max()
+        yaw_err = _yaw_error_deg(kin.quat, yaw0).max()
         tilt = _tilt_deg(kin.quat).max()
         print(f"{backend} {name}: max yaw error {yaw_err:.4f} deg, max tilt {tilt:.1f} deg")
         assert yaw_err < YAW_BOUND_DEG.get(name, 2.0), name
@@ -407,8 +408,9 @@ def _stress_commands(rng, flights, periods):
 def test_random_aggressive_commands_keep_the_vehicle_flying(quads):
     """Fresh random command sequences each run (rigid backend, 64 flights of 6 s from hover at
     random headings): everything stays finite, altitude within 20 cm (measured: up to 10 cm),
-    tilt within 10 deg of the limit (up to 49 deg). The heading is only bounded loosely: under commands that keep the rotors saturated
-    PX4's tilt-first law gives yaw the leftover authority, and it drifts (printed)."""
+    tilt within 10 deg of the limit (up to 49 deg). The heading is only bounded loosely: under
+    commands that keep the rotors saturated, PX4's tilt-first law gives yaw the leftover
+    authority, and it drifts (printed)."""
     quad = quads["rigid"]
     rng = np.random.default_rng()
     flights, periods = 64, 300
@@ -418,8 +420,7 @@ def test_random_aggressive_commands_keep_the_vehicle_flying(quads):
     assert finite.all()
     altitude_error = np.abs(kin.position[..., 2] - H).max(axis=1)
     tilt = _tilt_deg(kin.quat).max(axis=1)
-    heading = np.asarray(jax.vmap(jax.vmap(control.quat_yaw))(jnp.asarray(kin.quat)))
-    yaw_err = np.degrees(np.abs(np.angle(np.exp(1j * (heading - yaws[:, None]))))).max(axis=1)
+    yaw_err = _yaw_error_deg(kin.quat, yaws).max(axis=1)
     for name, part in (("jumps", slice(0, flights // 2)), ("exploring", slice(flights // 2, None))):
         print(f"{name}: max altitude error {100 * altitude_error[part].max():.1f} cm, max tilt "
               f"{tilt[part].max():.1f} deg, heading drift max {yaw_err[part].max():.1f} deg, "
