@@ -354,6 +354,48 @@ def distance_to_obstacles(layout: Layout, xy: jax.Array) -> jax.Array:
     return jnp.minimum(jnp.min(d_wall), jnp.min(d_cyl))
 
 
+def crossing_windows(layout: Layout, margin_m: float = 0.0):
+    """Where the line of the interior wall (x = layout.gap[0]) can be crossed: (lo, hi, valid),
+    each (3,), the y ranges of the gap and, in an arena without an enclosure, of the open space
+    beyond the wall's two ends, each shrunk by `margin_m` (a window narrower than 2 margin_m
+    shrinks to its midpoint)."""
+    big = 1e4
+    wall_lo = layout.wall_center[4, 1] - layout.wall_half[4, 1]
+    wall_hi = layout.wall_center[5, 1] + layout.wall_half[5, 1]
+    lo = jnp.stack([layout.gap[1] + margin_m, wall_hi + margin_m, -big])
+    hi = jnp.stack([layout.gap[2] - margin_m, big, wall_lo - margin_m])
+    mid = (lo + hi) / 2
+    narrow = lo > hi
+    lo, hi = jnp.where(narrow, mid, lo), jnp.where(narrow, mid, hi)
+    open_ends = ~jnp.any(layout.wall_valid[:4]) & layout.wall_valid[4] & layout.wall_valid[5]
+    valid = jnp.stack([jnp.asarray(True), open_ends, open_ends])
+    return lo, hi, valid
+
+
+def path_distance(layout: Layout, xy: jax.Array, margin_m: float = 0.0) -> jax.Array:
+    """Length (m) of the shortest path from xy (2,) to the goal around the interior wall.
+
+    The wall is taken as the line x = layout.gap[0] (its thickness ignored, an error of at most
+    `ArenaConfig.wall_thickness_m`), crossable only through `crossing_windows` shrunk by
+    `margin_m` (the vehicle's radius, say); cylinders are ignored. Start and goal on one side,
+    or a layout without an interior wall: the straight-line distance. Otherwise the path is
+    straight to the best crossing point and on to the goal; the path length is convex in the
+    crossing point's y, so the best one is the straight line's crossing clipped to the window.
+    Continuous in xy, so its differences make a potential-based shaping reward.
+    """
+    goal = layout.goal
+    direct = jnp.linalg.norm(goal - xy)
+    wall_x = layout.gap[0]
+    crosses = layout.has_gap & ((xy[0] - wall_x) * (goal[0] - wall_x) < 0)
+    lo, hi, valid = crossing_windows(layout, margin_m)
+    dx = goal[0] - xy[0]
+    t = (wall_x - xy[0]) / jnp.where(jnp.abs(dx) > 1e-9, dx, 1e-9)
+    y_line = xy[1] + jnp.clip(t, 0.0, 1.0) * (goal[1] - xy[1])
+    points = jnp.stack([jnp.full((3,), wall_x), jnp.clip(y_line, lo, hi)], axis=-1)  # (3, 2)
+    via = jnp.linalg.norm(points - xy, axis=-1) + jnp.linalg.norm(goal - points, axis=-1)
+    return jnp.where(crosses, jnp.min(jnp.where(valid, via, jnp.inf)), direct)
+
+
 def in_bounds(layout: Layout, xy: jax.Array) -> jax.Array:
     """Whether xy (2,) lies inside the layout's flight region."""
     return jnp.all((xy >= layout.bounds[0]) & (xy <= layout.bounds[1]))

@@ -35,7 +35,7 @@ import jax
 import numpy as np
 from flax import traverse_util
 
-from mjxnav.config import EnvConfig, PPOConfig, TrainConfig, from_dict, to_dict
+from mjxnav.config import EnvConfig, PPOConfig, TrainConfig, critic_input_size, from_dict, to_dict
 
 FORMAT = 1
 """Version of the checkpoint and policy formats."""
@@ -261,7 +261,8 @@ def load_policy(path: str | Path) -> Policy:
     env_config = from_dict(EnvConfig, doc["env_config"])
     ppo_config = from_dict(PPOConfig, doc["ppo_config"])
     arrays = _read_npz(npz_path)
-    networks = make_networks(env_config.observation_size, 2, ppo_config)
+    networks = make_networks(env_config.observation_size, 2, ppo_config,
+                             critic_input_size(env_config, ppo_config))
 
     def tree(prefix):
         flat = {k[len(prefix) + 1:]: jax.numpy.asarray(v) for k, v in arrays.items()
@@ -282,7 +283,8 @@ def _policy_from_checkpoint(path: Path) -> Policy:
 
     meta = read_checkpoint_meta(path)
     config = from_dict(TrainConfig, meta["config"])
-    networks = make_networks(config.env.observation_size, 2, config.ppo)
+    networks = make_networks(config.env.observation_size, 2, config.ppo,
+                             critic_input_size(config.env, config.ppo))
     template = jax.eval_shape(networks.init, jax.random.PRNGKey(0))
     n_params = len(jax.tree_util.tree_leaves(template))
     arrays = _read_npz(path)

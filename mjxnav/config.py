@@ -166,10 +166,15 @@ class RewardConfig:
     """On reaching the episode's last step without ever reaching the goal (Eq. 7)."""
     speed_max_mps: float = 3.0
     """Speed above which R_v applies (Section 3.5: 3 m/s)."""
-    distance_mode: Literal["approach", "signed"] = "approach"
-    """R_dis as printed ("approach": progress pays, retreat is free) or "signed" (retreat costs
+    distance_mode: Literal["approach", "signed", "path"] = "approach"
+    """R_dis as printed ("approach": progress pays, retreat is free), "signed" (retreat costs
     as much as progress pays: potential-based shaping, no reward for leaving and re-entering
-    the goal; see mjxnav.rewards)."""
+    the goal; see mjxnav.rewards), or "path": "signed" on the length of the shortest path to
+    the goal through the gap (`mjxnav.arena.path_distance`) instead of the straight line.
+    "path" reads the layout, as a simulator's reward may; the policy never sees it."""
+    path_margin_m: float = 0.35
+    """With distance_mode="path": the gap is shrunk by this on each side (the vehicle's 0.25 m
+    radius plus 0.1 m), so the path keeps clear of the gap's ends."""
 
 
 @dataclass(frozen=True)
@@ -217,6 +222,11 @@ class EnvConfig:
         """dx, dy, vx, vy, the LiDAR ranges and the previous action."""
         return 4 + self.lidar.num_beams + 2
 
+    @property
+    def privileged_size(self) -> int:
+        """Length of `info["privileged"]` (`mjxnav.env.PRIVILEGED_FEATURES`)."""
+        return 7
+
 
 @dataclass(frozen=True)
 class PPOConfig:
@@ -252,6 +262,10 @@ class PPOConfig:
     """Hidden widths of the actor and of the critic (not given by the paper; FACTS.md)."""
     action_std: Literal["fixed", "learned"] = "fixed"
     """"fixed": covariance action_variance * I (Eq. 1); "learned": a state-independent log-std."""
+    privileged_critic: bool = False
+    """Give the critic, besides the observation, `mjxnav.env.PRIVILEGED_FEATURES` read from the
+    layout (shortest-path distance to the goal, where the gap is, the clearance, the time left):
+    an asymmetric actor-critic. The actor, and so the deployed policy, sees the observation only."""
     action_variance: float = 0.6
     """Variance of each action component (Eq. 1: 0.6 I, so std ~0.775); initial value if learned."""
     total_timesteps: int = 2_000_000
@@ -287,6 +301,11 @@ class TrainConfig:
     distributed: bool = False
     """Call jax.distributed.initialize() first, for multi-host runs (coordinator from the
     cluster environment, e.g. SLURM or JAX_COORDINATOR_ADDRESS)."""
+
+
+def critic_input_size(env: EnvConfig, ppo: PPOConfig) -> int:
+    """What the critic reads: the observation, plus the privileged features if enabled."""
+    return env.observation_size + (env.privileged_size if ppo.privileged_critic else 0)
 
 
 # ----------------------------------------------------------------------------------- presets
@@ -517,8 +536,10 @@ def validate_env(cfg: EnvConfig, prefix: str = "env.") -> None:
                f"a rate whose period divides control_period_s={cfg.control_period_s}",
                getattr(cfg.control, name))
     _positive(cfg.reward, prefix + "reward.", "speed_max_mps")
-    _check(cfg.reward.distance_mode in ("approach", "signed"), f"{prefix}reward.distance_mode",
-           "approach or signed", cfg.reward.distance_mode)
+    _check(cfg.reward.distance_mode in ("approach", "signed", "path"), f"{prefix}reward.distance_mode",
+           "approach, signed or path", cfg.reward.distance_mode)
+    _check(cfg.reward.path_margin_m >= 0 and math.isfinite(cfg.reward.path_margin_m),
+           f"{prefix}reward.path_margin_m", ">= 0", cfg.reward.path_margin_m)
 
 
 def validate_ppo(cfg: PPOConfig, prefix: str = "ppo.") -> None:

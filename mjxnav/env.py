@@ -25,6 +25,11 @@ scan of the step before, which saves a second scan per step; set `EnvConfig.exac
 to rescan). On other steps `final_obs` equals `obs`. Likewise `info["final_position"]` and
 `info["final_velocity"]` (3,) hold the vehicle's state at the end of the step, before any reset.
 
+Privileged information (never in `obs`): `info["privileged"]` (`PRIVILEGED_FEATURES`) of the
+state `obs` describes, `info["final_privileged"]` of the one `final_obs` describes. The reward
+weights live in `info["reward_weights"]` (keyed by `rewards.WEIGHTS`, set from the config at
+`reset` and kept across auto-resets), so a sweep can give each member its own.
+
 Metrics: `reward/<term>` for the five terms of Eq. 2 every step; `episode/done` marks the step
 an episode ended, and on that step `episode/*` describe it: return, length, success (the goal
 was reached and the vehicle is inside its radius at the end), collision, timeout, reached,
@@ -45,6 +50,14 @@ from mjxnav.config import EnvConfig, validate_env
 from mjxnav.control import quat_yaw
 from mjxnav.quadrotor import Quadrotor
 
+PRIVILEGED_FEATURES = ("path_distance", "wall_dx", "window_lo_dy", "window_hi_dy", "must_cross",
+                       "clearance", "time_left")
+"""What `info["privileged"]` holds, for an asymmetric critic (`PPOConfig.privileged_critic`),
+each scaled to about [-1, 1]: the shortest-path distance to the goal through the gap
+(`arena.path_distance`) / goal_scale_m; the interior wall's x and the gap's two ends (shrunk by
+`RewardConfig.path_margin_m`) relative to the vehicle / goal_scale_m; 1 if the gap still has to
+be passed; the footprint's clearance / LiDAR range; the share of the episode's steps left."""
+
 EPISODE_METRICS = ("return", "length", "success", "collision", "timeout", "reached",
                    "time_to_goal_s", "path_length_m", "mean_speed_mps", "lidar_utilization",
                    "min_clearance_m")
@@ -57,6 +70,7 @@ class NavEnv(Env):
     def __init__(self, config: EnvConfig | None = None):
         self.config = config or EnvConfig()
         validate_env(self.config)
+        assert self.config.privileged_size == len(PRIVILEGED_FEATURES)
         cfg = self.config
         self._sample_layout = arena.sampler(cfg.arena, cfg.arena_config)
         # One model with every wall and cylinder slot, compiled once; each environment writes
@@ -72,6 +86,11 @@ class NavEnv(Env):
     @property
     def observation_size(self) -> int:
         return self.config.observation_size
+
+    @property
+    def privileged_size(self) -> int:
+        """Length of info["privileged"], for an asymmetric critic."""
+        return len(PRIVILEGED_FEATURES)
 
     @property
     def action_size(self) -> int:
@@ -97,6 +116,9 @@ class NavEnv(Env):
         phys, kin, info = self._begin(layout, k_next)
         obs = self._observe(layout, kin, info["prev_action"], self._scan(layout, kin, k_scan))
         info["final_obs"] = obs
+        info["privileged"] = self._privileged(layout, kin, info["step"])
+        info["final_privileged"] = info["privileged"]
+        info["reward_weights"] = rewards.weights_of(self.config.reward)
         f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
         metrics = {f"reward/{t}": f32(0.0) for t in rewards.TERMS}
         metrics["episode/done"] = f32(0.0)
@@ -120,6 +142,7 @@ class NavEnv(Env):
 
         xy, velocity = kin.position[:2], kin.velocity[:2]
         dist = jnp.linalg.norm(layout.goal - xy)
+        shaping_dist = self._shaping_distance(layout, xy)
         inside = dist < cfg.goal_radius_m
         entered_first = inside & ~info["reached"]
         left = ~inside & info["inside"] & info["reached"]
@@ -134,9 +157,10 @@ class NavEnv(Env):
         done = collided | truncated
 
         terms = rewards.reward_terms(
-            cfg.reward, prev_dist_m=info["prev_dist"], dist_m=dist, velocity_xy=velocity,
+            cfg.reward, prev_dist_m=info["prev_dist"], dist_m=shaping_dist, velocity_xy=velocity,
             prev_velocity_xy=info["prev_velocity"], entered_first=entered_first, left=left,
-            collided=collided, timed_out_unreached=truncated & ~reached)
+            collided=collided, timed_out_unreached=truncated & ~reached,
+            weights=info["reward_weights"])
         terms = {k: jnp.nan_to_num(v) for k, v in terms.items()}
         reward = sum(terms.values())
 
@@ -149,7 +173,7 @@ class NavEnv(Env):
             "prev_action": action,
             "prev_xy": jnp.nan_to_num(xy),
             "prev_velocity": jnp.nan_to_num(velocity),
-            "prev_dist": jnp.nan_to_num(dist),
+            "prev_dist": jnp.nan_to_num(shaping_dist),
             "inside": inside,
             "reached": reached,
             "first_reach_step": first_reach,
@@ -185,6 +209,9 @@ class NavEnv(Env):
         next_info["rng"] = k_next
         next_info["truncation"] = truncated.astype(jnp.float32)
         next_info["final_obs"] = final_obs
+        next_info["privileged"] = self._privileged(next_info["layout"], next_kin, next_info["step"])
+        next_info["final_privileged"] = jnp.where(
+            done, self._privileged(layout, kin, step), next_info["privileged"])
         next_info["final_position"] = jnp.nan_to_num(kin.position)
         next_info["final_velocity"] = jnp.nan_to_num(kin.velocity)
 
@@ -231,7 +258,7 @@ class NavEnv(Env):
             "prev_action": jnp.zeros(2, jnp.float32),
             "prev_xy": kin.position[:2],
             "prev_velocity": kin.velocity[:2],
-            "prev_dist": dist,
+            "prev_dist": self._shaping_distance(layout, kin.position[:2]),
             "inside": inside,
             "reached": inside,
             "first_reach_step": jnp.where(inside, 0, -1).astype(jnp.int32),
@@ -259,6 +286,32 @@ class NavEnv(Env):
         """Distance between the footprint and the nearest obstacle (negative: overlapping)."""
         return (arena.distance_to_obstacles(layout, kin.position[:2])
                 - self.config.arena_config.vehicle_radius_m)
+
+    def _shaping_distance(self, layout, xy):
+        """The distance R_dis is paid on: straight-line, or along the path (distance_mode)."""
+        if self.config.reward.distance_mode == "path":
+            return arena.path_distance(layout, xy, self.config.reward.path_margin_m)
+        return jnp.linalg.norm(layout.goal - xy)
+
+    def _privileged(self, layout, kin, step):
+        """`PRIVILEGED_FEATURES` (7,) of the vehicle in `layout` after `step` steps."""
+        cfg = self.config
+        xy = kin.position[:2]
+        scale = cfg.goal_scale_m
+        lo, hi, _ = arena.crossing_windows(layout, cfg.reward.path_margin_m)
+        wall_x = layout.gap[0]
+        must_cross = layout.has_gap & ((xy[0] - wall_x) * (layout.goal[0] - wall_x) < 0)
+        has = layout.has_gap.astype(jnp.float32)
+        features = jnp.stack([
+            arena.path_distance(layout, xy, cfg.reward.path_margin_m) / scale,
+            has * (wall_x - xy[0]) / scale,
+            has * (lo[0] - xy[1]) / scale,
+            has * (hi[0] - xy[1]) / scale,
+            must_cross.astype(jnp.float32),
+            self._clearance(layout, kin) / cfg.lidar.range_m,
+            1.0 - step.astype(jnp.float32) / cfg.episode_steps,
+        ])
+        return jnp.clip(jnp.nan_to_num(features), -1.0, 1.0)
 
     def _ranges_of(self, obs):
         """The LiDAR ranges (m) held in an observation."""

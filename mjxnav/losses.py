@@ -38,6 +38,8 @@ class Batch:
     """(M,) GAE advantages."""
     returns: jax.Array
     """(M,) value targets: advantages + values."""
+    critic_obs: jax.Array | None = None
+    """(M, critic_input_size) what the critic reads, for an asymmetric critic; None: `obs`."""
 
 
 def compute_gae(
@@ -154,7 +156,7 @@ def ppo_loss(
     surrogate = jnp.minimum(ratio * advantages, jnp.clip(ratio, 1.0 - eps, 1.0 + eps) * advantages)
     policy_loss = -jnp.mean(surrogate)
 
-    value = networks.value(params, batch.obs)
+    value = networks.value(params, batch.obs if batch.critic_obs is None else batch.critic_obs)
     value_loss = 0.5 * jnp.mean(jnp.square(value - batch.returns))
 
     entropy = jnp.mean(gaussian_entropy(std))

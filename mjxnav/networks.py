@@ -125,6 +125,8 @@ class Networks:
     critic: Critic
     observation_size: int
     action_size: int
+    critic_input_size: int
+    """What the critic reads: observation_size, or more with an asymmetric (privileged) critic."""
     learned_std: bool
     """True for action_std="learned": the log-std receives gradients."""
     init_log_std: float
@@ -136,7 +138,7 @@ class Networks:
         dummy = jnp.zeros((1, self.observation_size), jnp.float32)
         return Params(
             actor=self.actor.init(actor_key, dummy),
-            critic=self.critic.init(critic_key, dummy),
+            critic=self.critic.init(critic_key, jnp.zeros((1, self.critic_input_size), jnp.float32)),
             log_std=jnp.full((self.action_size,), self.init_log_std, jnp.float32),
         )
 
@@ -151,7 +153,8 @@ class Networks:
         return mean, jnp.broadcast_to(self.std(params), mean.shape)
 
     def value(self, params: Params, obs: jax.Array) -> jax.Array:
-        """State value (...) for obs (..., obs_size)."""
+        """State value (...) for the critic's input (..., critic_input_size): the observation,
+        with the privileged features appended for an asymmetric critic."""
         return self.critic.apply(params.critic, obs)
 
     def act(self, params: Params, obs: jax.Array, key: jax.Array | None = None,
@@ -166,14 +169,17 @@ class Networks:
         return jnp.clip(u, -1.0, 1.0)
 
 
-def make_networks(observation_size: int, action_size: int, ppo_config: PPOConfig) -> Networks:
-    """The actor-critic of `ppo_config` (hidden_sizes, action_std, action_variance)."""
+def make_networks(observation_size: int, action_size: int, ppo_config: PPOConfig,
+                  critic_input_size: int | None = None) -> Networks:
+    """The actor-critic of `ppo_config` (hidden_sizes, action_std, action_variance); the critic
+    reads `critic_input_size` values (default: the observation)."""
     hidden = tuple(ppo_config.hidden_sizes)
     return Networks(
         actor=Actor(hidden, action_size),
         critic=Critic(hidden),
         observation_size=observation_size,
         action_size=action_size,
+        critic_input_size=critic_input_size or observation_size,
         learned_std=ppo_config.action_std == "learned",
         init_log_std=0.5 * math.log(ppo_config.action_variance),
     )

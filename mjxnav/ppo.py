@@ -69,6 +69,34 @@ MAX_ENV_STEPS = 2**31 - 1
 """`TrainState.env_steps` is int32 (jax runs without x64); make_train refuses longer runs."""
 
 
+HYPERPARAMS = ("learning_rate", "entropy_coef", "clip_epsilon", "gae_lambda", "gamma", "value_coef")
+"""PPOConfig fields that a run reads from `TrainState.hyper`, so that the members of a vmapped
+sweep (`mjxnav.sweep`) can each have their own."""
+
+
+@struct.dataclass
+class Hyperparams:
+    """Per-run PPO settings as () float32 arrays (see `HYPERPARAMS`); stacked in a sweep."""
+
+    learning_rate: jax.Array
+    """Initial Adam learning rate (the schedule's shape comes from PPOConfig.lr_schedule)."""
+    entropy_coef: jax.Array
+    clip_epsilon: jax.Array
+    gae_lambda: jax.Array
+    gamma: jax.Array
+    value_coef: jax.Array
+
+    @classmethod
+    def create(cls, ppo: PPOConfig, **overrides) -> "Hyperparams":
+        """The values of `ppo`, with any of `HYPERPARAMS` replaced by `overrides`."""
+        unknown = set(overrides) - set(HYPERPARAMS)
+        if unknown:
+            raise ConfigError(f"hyperparameters must be among {', '.join(HYPERPARAMS)} "
+                              f"(got {', '.join(sorted(unknown))})")
+        return cls(**{k: jnp.asarray(overrides.get(k, getattr(ppo, k)), jnp.float32)
+                      for k in HYPERPARAMS})
+
+
 @struct.dataclass
 class TrainState:
     """Everything a run carries from one iteration to the next; a checkpoint saves it whole."""
@@ -86,6 +114,8 @@ class TrainState:
     """() int32 PPO iterations done."""
     env_steps: jax.Array
     """() int32 environment steps collected over all members (exact below MAX_ENV_STEPS)."""
+    hyper: Hyperparams
+    """The run's `HYPERPARAMS` (`PPOConfig`'s values unless `init` was given others)."""
 
 
 @struct.dataclass
@@ -108,6 +138,8 @@ class Transition:
     """(T, B) V(obs)."""
     next_values: jax.Array
     """(T, B) V(final_obs): the true successor's value, before any auto-reset."""
+    critic_obs: jax.Array | None = None
+    """(T, B, critic_input_size) the critic's input with a privileged critic, else None."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,8 +158,9 @@ class Trainer:
     ceil(total_timesteps / (steps_per_iteration * iterations_per_chunk))."""
     num_iterations: int
     """Iterations of a full run: num_chunks * iterations_per_chunk."""
-    init: Callable[[jax.Array], TrainState]
-    """init(key) -> TrainState: fresh parameters, optimizer state and reset environments.
+    init: Callable[..., TrainState]
+    """init(key, hyper=None) -> TrainState: fresh parameters, optimizer state and reset
+    environments; `hyper` (a `Hyperparams`) defaults to the config's values.
     Jitted, so that no two leaves share a buffer (an eager reset returns obs and
     info["final_obs"] as one array, which a donating call rejects); it still maps and nests."""
     iteration: Callable[[TrainState], tuple[TrainState, Metrics]]
@@ -138,8 +171,8 @@ class Trainer:
     train_chunk: Callable[[TrainState], tuple[TrainState, Metrics]]
     """jax.jit(chunk) with the state donated: the single-device entry point of the host loop.
     The state passed in is consumed; use the returned one."""
-    train: Callable[[jax.Array], tuple[TrainState, Metrics]]
-    """train(key) -> (state, metrics): the whole run, metrics stacked, each (num_iterations,).
+    train: Callable[..., tuple[TrainState, Metrics]]
+    """train(key, hyper=None) -> (state, metrics): the whole run, metrics stacked, each (num_iterations,).
     Pure, not jitted."""
     to_host: Callable[[TrainState], TrainState] = lambda state: state
     """The state with every leaf fully on this host (for checkpoints and evaluation)."""
@@ -210,7 +243,12 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
     """
     ppo = config.ppo
     validate_ppo(ppo)
-    networks = make_networks(int(env.observation_size), int(env.action_size), ppo)
+    obs_size = int(env.observation_size)
+    if ppo.privileged_critic and not hasattr(env, "privileged_size"):
+        raise ConfigError("ppo.privileged_critic needs an env with info['privileged'] "
+                          "(privileged_size); this one has none")
+    critic_size = obs_size + (int(env.privileged_size) if ppo.privileged_critic else 0)
+    networks = make_networks(obs_size, int(env.action_size), ppo, critic_size)
     steps_per_iteration = ppo.num_envs * ppo.unroll_length
     steps_per_chunk = steps_per_iteration * config.iterations_per_chunk
     num_chunks = math.ceil(ppo.total_timesteps / steps_per_chunk)
@@ -233,7 +271,10 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
     def pmean(tree):
         return tree if axis_name is None else jax.lax.pmean(tree, axis_name)
 
-    def init(key: jax.Array) -> TrainState:
+    def critic_input(obs: jax.Array, privileged: jax.Array | None) -> jax.Array:
+        return jnp.concatenate([obs, privileged], axis=-1) if ppo.privileged_critic else obs
+
+    def init(key: jax.Array, hyper: Hyperparams | None = None) -> TrainState:
         param_key, env_key, rng = jax.random.split(key, 3)
         members = axis_size()
         if ppo.num_envs % members:
@@ -251,6 +292,7 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
             rng=rng,
             iteration=jnp.zeros((), jnp.int32),
             env_steps=jnp.zeros((), jnp.int32),
+            hyper=Hyperparams.create(ppo) if hyper is None else _strong_types(hyper),
         )
 
     def rollout(params: Params, env_state: State, key: jax.Array
@@ -266,6 +308,9 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
             env_keys = jax.vmap(jax.random.fold_in, (None, 0))(step_key, env_ids)
             u = jax.vmap(gaussian_sample)(env_keys, mean, std)
             next_state = _strong_types(jax.vmap(env.step)(state, jnp.clip(u, -1.0, 1.0)))
+            info = next_state.info
+            critic_obs = critic_input(obs, state.info.get("privileged"))
+            next_critic_obs = critic_input(info["final_obs"], info.get("final_privileged"))
             transition = Transition(
                 obs=obs,
                 actions=u,
@@ -273,8 +318,9 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
                 rewards=next_state.reward,
                 dones=next_state.done,
                 truncations=next_state.info["truncation"],
-                values=networks.value(params, obs),
-                next_values=networks.value(params, next_state.info["final_obs"]),
+                values=networks.value(params, critic_obs),
+                next_values=networks.value(params, next_critic_obs),
+                critic_obs=critic_obs if ppo.privileged_critic else None,
             )
             return next_state, (transition, next_state.metrics)
 
@@ -282,17 +328,25 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
         env_state, (transitions, env_metrics) = jax.lax.scan(env_step, env_state, keys)
         return env_state, transitions, env_metrics
 
-    def update_minibatch(carry, minibatch: Batch):
+    def update_minibatch(carry, minibatch: Batch, hyper: Hyperparams):
         params, opt_state = carry
+        # The loss reads the run's own clip, value and entropy weights (traced in a sweep).
+        loss_config = dataclasses.replace(ppo, clip_epsilon=hyper.clip_epsilon,
+                                          value_coef=hyper.value_coef,
+                                          entropy_coef=hyper.entropy_coef)
         grads, metrics = jax.grad(ppo_loss, has_aux=True)(
-            params, networks, minibatch, ppo, axis_name)
+            params, networks, minibatch, loss_config, axis_name)
         grads = pmean(grads)
         metrics = pmean(metrics)
         metrics["grad_norm"] = optax.global_norm(grads)
         updates, opt_state = optimizer.update(grads, opt_state, params)
+        # The optimizer steps at the config's learning rate; the run's own is a ratio of it
+        # (exactly 1 unless a sweep member changed it).
+        scale = hyper.learning_rate / jnp.float32(ppo.learning_rate)
+        updates = jax.tree.map(lambda u: u * scale, updates)
         return (optax.apply_updates(params, updates), opt_state), metrics
 
-    def update_epoch(carry, key: jax.Array, batch: Batch):
+    def update_epoch(carry, key: jax.Array, batch: Batch, hyper: Hyperparams):
         """One pass over the [N] batch in num_minibatches minibatches of a random permutation."""
         n = batch.advantages.shape[0]
         if n % ppo.num_minibatches:
@@ -304,24 +358,29 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
                                              *x.shape[1:]),
             batch,
         )
-        return jax.lax.scan(update_minibatch, carry, minibatches)
+        return jax.lax.scan(lambda c, mb: update_minibatch(c, mb, hyper), carry, minibatches)
 
     def iteration(state: TrainState) -> tuple[TrainState, Metrics]:
         rng, rollout_key, update_key = jax.random.split(state.rng, 3)
         env_state, traj, env_metrics = rollout(state.params, state.env_state, rollout_key)
 
         terminations = traj.dones * (1.0 - traj.truncations)
+        # The barrier keeps XLA from folding the settings into constants when a whole run is
+        # one program (`train`): folded, they round differently than the same values passed in,
+        # and `train` would drift from `init` + `train_chunk`.
+        hyper = jax.lax.optimization_barrier(state.hyper)
         advantages, returns = compute_gae(traj.rewards, traj.values, traj.next_values,
-                                          terminations, traj.dones, ppo.gamma, ppo.gae_lambda)
+                                          terminations, traj.dones, hyper.gamma, hyper.gae_lambda)
         batch = jax.tree.map(
             lambda x: x.reshape(-1, *x.shape[2:]),
             Batch(obs=traj.obs, actions=traj.actions, log_probs=traj.log_probs,
-                  values=traj.values, advantages=advantages, returns=returns),
+                  values=traj.values, advantages=advantages, returns=returns,
+                  critic_obs=traj.critic_obs),
         )
 
         epoch_keys = jax.random.split(update_key, ppo.num_epochs)
         (params, opt_state), update_metrics = jax.lax.scan(
-            lambda carry, key: update_epoch(carry, key, batch),
+            lambda carry, key: update_epoch(carry, key, batch, hyper),
             (state.params, state.opt_state), epoch_keys,
         )
 
@@ -347,6 +406,7 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
             rng=rng,
             iteration=state.iteration + 1,
             env_steps=state.env_steps + steps_per_iteration,
+            hyper=hyper,
         )
         return new_state, metrics
 
@@ -356,8 +416,8 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
     def chunk(state: TrainState) -> tuple[TrainState, Metrics]:
         return run_iterations(state, config.iterations_per_chunk)
 
-    def train(key: jax.Array) -> tuple[TrainState, Metrics]:
-        return run_iterations(init(key), num_iterations)
+    def train(key: jax.Array, hyper: Hyperparams | None = None) -> tuple[TrainState, Metrics]:
+        return run_iterations(init(key, hyper), num_iterations)
 
     return Trainer(
         config=config,
@@ -380,7 +440,7 @@ def state_partition(axis: str) -> TrainState:
     from jax.sharding import PartitionSpec as P
 
     return TrainState(params=P(), opt_state=P(), env_state=P(axis), rng=P(), iteration=P(),
-                      env_steps=P())
+                      env_steps=P(), hyper=P())
 
 
 def make_parallel_train(config: TrainConfig, env: Env, devices=None, axis: str = "data") -> Trainer:

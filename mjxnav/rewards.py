@@ -28,6 +28,14 @@ from mjxnav.config import RewardConfig
 TERMS = ("dis", "v", "a", "goal", "ng")
 """Names of the terms, logged as reward/<name>."""
 
+WEIGHTS = ("k_dis", "k_v", "k_a", "k_goal", "k_leave", "k_obs", "k_step")
+"""The weights of `RewardConfig` that may be arrays (per environment, or per sweep member)."""
+
+
+def weights_of(cfg: RewardConfig) -> dict[str, jax.Array]:
+    """The weights of `cfg` as float32 scalars, keyed by `WEIGHTS`."""
+    return {k: jnp.asarray(getattr(cfg, k), jnp.float32) for k in WEIGHTS}
+
 
 def distance_reward(k_dis, prev_dist_m, dist_m, signed: bool = False):
     """Eq. 3: k_dis * (Dis_{t-1} - Dis_t) while approaching the goal, else 0.
@@ -60,13 +68,21 @@ def failure_reward(k_obs, k_step, collided, timed_out_unreached):
 
 
 def reward_terms(cfg: RewardConfig, *, prev_dist_m, dist_m, velocity_xy, prev_velocity_xy,
-                 entered_first, left, collided, timed_out_unreached) -> dict[str, jax.Array]:
-    """All five terms by name (`TERMS`); their sum is the step's reward (Eq. 2)."""
+                 entered_first, left, collided, timed_out_unreached,
+                 weights: dict | None = None) -> dict[str, jax.Array]:
+    """All five terms by name (`TERMS`); their sum is the step's reward (Eq. 2).
+
+    `weights` (keyed by `WEIGHTS`, scalars or arrays) replaces cfg's weights when given;
+    cfg still sets speed_max_mps and distance_mode. With distance_mode "path" the distances
+    passed in are path lengths (`mjxnav.arena.path_distance`), and R_dis is signed.
+    """
+    w = weights if weights is not None else {k: getattr(cfg, k) for k in WEIGHTS}
     speed = jnp.linalg.norm(velocity_xy, axis=-1)
+    signed = cfg.distance_mode in ("signed", "path")
     return {
-        "dis": distance_reward(cfg.k_dis, prev_dist_m, dist_m, cfg.distance_mode == "signed"),
-        "v": speed_reward(cfg.k_v, speed, cfg.speed_max_mps),
-        "a": acceleration_reward(cfg.k_a, velocity_xy, prev_velocity_xy),
-        "goal": goal_reward(cfg.k_goal, cfg.k_leave, entered_first, left),
-        "ng": failure_reward(cfg.k_obs, cfg.k_step, collided, timed_out_unreached),
+        "dis": distance_reward(w["k_dis"], prev_dist_m, dist_m, signed),
+        "v": speed_reward(w["k_v"], speed, cfg.speed_max_mps),
+        "a": acceleration_reward(w["k_a"], velocity_xy, prev_velocity_xy),
+        "goal": goal_reward(w["k_goal"], w["k_leave"], entered_first, left),
+        "ng": failure_reward(w["k_obs"], w["k_step"], collided, timed_out_unreached),
     }

@@ -213,3 +213,47 @@ def test_random_layouts_can_be_flown(seed):
     start, goal = cell(lays.start), cell(lays.goal)
     assert free[np.arange(len(free)), start[:, 0], start[:, 1]].all()
     assert _reachable(free, start, goal).all()
+
+
+@pytest.mark.parametrize("name", ("random", "open", "env4"))
+def test_path_distance_matches_brute_force(name, seed):
+    """The shortest path through the gap against a brute-force search over 20,001 crossing
+    points of each window, on fresh random layouts and points on either side of the wall."""
+    n = 64 if name != "env4" else 16
+    lays = _batch(name, n, seed) if name != "env4" else jax.tree.map(
+        lambda x: jnp.stack([x] * n), arena.scenario(name))
+    rng = np.random.default_rng(seed)
+    lo_b, hi_b = np.asarray(lays.bounds[:, 0]), np.asarray(lays.bounds[:, 1])
+    points = lo_b + rng.uniform(size=(n, 2)) * (hi_b - lo_b)
+    margin = float(rng.uniform(0.0, 0.4))
+    got = np.asarray(jax.jit(jax.vmap(lambda l, p: arena.path_distance(l, p, margin)))(lays, jnp.asarray(points, jnp.float32)))
+    lo, hi, valid = jax.vmap(lambda l: arena.crossing_windows(l, margin))(lays)
+    for i in range(n):
+        p, g, wall_x = points[i], np.asarray(lays.goal[i], np.float64), float(lays.gap[i, 0])
+        direct = np.linalg.norm(g - p)
+        if not (bool(lays.has_gap[i]) and (p[0] - wall_x) * (g[0] - wall_x) < 0):
+            assert got[i] == pytest.approx(direct, rel=1e-5, abs=1e-5)
+            continue
+        best = np.inf
+        for w in range(3):
+            if not bool(valid[i, w]):
+                continue
+            a, b = max(float(lo[i, w]), -50.0), min(float(hi[i, w]), 50.0)
+            ys = np.linspace(a, b, 20001)
+            c = np.stack([np.full_like(ys, wall_x), ys], axis=-1)
+            best = min(best, np.min(np.linalg.norm(c - p, axis=-1) + np.linalg.norm(g - c, axis=-1)))
+        assert best >= direct - 1e-6
+        assert got[i] == pytest.approx(best, abs=2e-3), (name, i, seed)
+
+
+def test_path_distance_is_continuous_through_the_gap():
+    """Crossing the wall inside the gap changes the path length smoothly (a potential)."""
+    lay = arena.scenario("6x6")  # gap y in [0.5, 2.0] at x = 1
+    xs = jnp.linspace(0.5, 1.5, 201)
+    d = jax.vmap(lambda x: arena.path_distance(lay, jnp.stack([x, 1.25]), 0.35))(xs)
+    assert float(jnp.max(jnp.abs(jnp.diff(d)))) < 0.006
+    # Below the gap the path bends round its lower end (y = 0.5 + 0.35).
+    p = jnp.array([0.0, -2.0])
+    corner = jnp.array([1.0, 0.85])
+    expect = jnp.linalg.norm(corner - p) + jnp.linalg.norm(lay.goal - corner)
+    assert float(arena.path_distance(lay, p, 0.35)) == pytest.approx(float(expect), rel=1e-5)

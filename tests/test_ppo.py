@@ -362,7 +362,7 @@ def test_axis_name_split_batch_matches_one_device():
     halves = state.replace(
         env_state=jax.tree.map(lambda x: x.reshape(2, NUM_ENVS, *x.shape[1:]), state.env_state),
         **{k: jax.tree.map(lambda x: jnp.stack([x, x]), getattr(state, k))
-           for k in ("params", "opt_state", "rng", "iteration", "env_steps")})
+           for k in ("params", "opt_state", "rng", "iteration", "env_steps", "hyper")})
     mapped, mapped_metrics = jax.jit(jax.vmap(split.chunk, axis_name="d"))(halves)
     ref, ref_metrics = single.train_chunk(state)
     for a, b in zip(jax.tree.leaves(ref.params), jax.tree.leaves(mapped.params)):
