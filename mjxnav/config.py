@@ -287,6 +287,9 @@ class TrainConfig:
     distributed: bool = False
     """Call jax.distributed.initialize() first, for multi-host runs (coordinator from the
     cluster environment, e.g. SLURM or JAX_COORDINATOR_ADDRESS)."""
+    divergence_limit: float = 1e6
+    """Stop the run (status 3, keeping the last good checkpoint) when an iteration's |loss|,
+    |value loss| or gradient norm exceeds this: divergence with finite numbers, as a NaN."""
 
 
 # ----------------------------------------------------------------------------------- presets
@@ -407,6 +410,27 @@ def _check(ok: bool, name: str, allowed: str, value) -> None:
         raise ConfigError(f"{name} must be {allowed} (got {value!r})")
 
 
+MAX_INT = 2**31 - 1
+"""Largest integer a config field may hold: JAX runs in int32."""
+
+
+def _finite_fields(obj, prefix: str) -> None:
+    """Every float field (or tuple of floats) finite, every int field within int32, recursing into
+    nested configs: NaN or inf is never a meaningful setting."""
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            _finite_fields(v, f"{prefix}{f.name}.")
+            continue
+        for x in (v if isinstance(v, tuple) else (v,)):
+            if isinstance(x, bool):
+                continue
+            if isinstance(x, float):
+                _check(math.isfinite(x), f"{prefix}{f.name}", "a finite number", v)
+            elif isinstance(x, int):
+                _check(-MAX_INT <= x <= MAX_INT, f"{prefix}{f.name}", f"at most {MAX_INT} in size", v)
+
+
 def _positive(obj, prefix: str, *names: str) -> None:
     for n in names:
         v = getattr(obj, n)
@@ -497,6 +521,7 @@ def validate_control(cfg: ControlConfig, physics_dt_s: float = 0.001, prefix: st
 
 def validate_env(cfg: EnvConfig, prefix: str = "env.") -> None:
     """Raise ValueError naming the first out-of-range field of an EnvConfig."""
+    _finite_fields(cfg, prefix)
     parse_arena_mix(cfg.arena)
     _check(cfg.backend in ("mjx", "rigid"), f"{prefix}backend", "one of mjx, rigid", cfg.backend)
     _check(cfg.episode_steps >= 1, f"{prefix}episode_steps", ">= 1", cfg.episode_steps)
@@ -523,9 +548,12 @@ def validate_env(cfg: EnvConfig, prefix: str = "env.") -> None:
 
 def validate_ppo(cfg: PPOConfig, prefix: str = "ppo.") -> None:
     """Raise ValueError naming the first out-of-range field of a PPOConfig."""
+    _finite_fields(cfg, prefix)
     for name in ("num_envs", "unroll_length", "num_minibatches", "num_epochs", "total_timesteps"):
         _check(getattr(cfg, name) >= 1, f"{prefix}{name}", ">= 1", getattr(cfg, name))
     batch = cfg.num_envs * cfg.unroll_length
+    _check(batch <= MAX_INT, f"{prefix}num_envs", f"such that num_envs * unroll_length <= {MAX_INT} "
+           f"(unroll_length={cfg.unroll_length})", cfg.num_envs)
     _check(batch % cfg.num_minibatches == 0, f"{prefix}num_minibatches",
            f"a divisor of num_envs * unroll_length = {batch}", cfg.num_minibatches)
     _positive(cfg, prefix, "learning_rate", "clip_epsilon", "action_variance")
@@ -544,8 +572,14 @@ def validate_ppo(cfg: PPOConfig, prefix: str = "ppo.") -> None:
 
 def validate(cfg: TrainConfig) -> TrainConfig:
     """Check every field of a TrainConfig; return it unchanged or raise a one-line ValueError."""
+    _finite_fields(cfg, "")
     validate_env(cfg.env)
     validate_ppo(cfg.ppo)
+    _check(cfg.divergence_limit > 0, "divergence_limit", "> 0", cfg.divergence_limit)
+    chunk = cfg.ppo.num_envs * cfg.ppo.unroll_length * cfg.iterations_per_chunk
+    _check(chunk <= MAX_INT, "ppo.num_envs", f"such that a chunk of num_envs * unroll_length * "
+           f"iterations_per_chunk steps is at most {MAX_INT} (unroll_length={cfg.ppo.unroll_length}, "
+           f"iterations_per_chunk={cfg.iterations_per_chunk})", cfg.ppo.num_envs)
     for name in ("iterations_per_chunk", "checkpoint_every_chunks", "eval_trials"):
         _check(getattr(cfg, name) >= 1, name, ">= 1", getattr(cfg, name))
     _check(cfg.eval_every_chunks >= 0, "eval_every_chunks", ">= 0", cfg.eval_every_chunks)
