@@ -20,6 +20,7 @@ interrupted write never leaves a half-written checkpoint or policy behind.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import os
@@ -43,6 +44,10 @@ FORMAT = 1
 
 class CheckpointError(ValueError):
     """A checkpoint or policy is missing, unreadable or does not fit the configuration."""
+
+
+class CheckpointDamaged(CheckpointError):
+    """A checkpoint or policy file that cannot be read: truncated, empty, bit-flipped, not an .npz."""
 
 
 def versions() -> dict[str, str]:
@@ -103,13 +108,23 @@ def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
 
 
 def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    """Every array of an .npz, read in full (so the zip CRC of each is checked), pickles refused."""
     if not path.is_file():
         raise CheckpointError(f"no such file: {path}")
     try:
         with np.load(path, allow_pickle=False) as z:
+            if not isinstance(z, np.lib.npyio.NpzFile):
+                raise ValueError("a bare .npy array, not an .npz archive")
             return {k: z[k] for k in z.files}
-    except (OSError, ValueError) as e:
-        raise CheckpointError(f"cannot read {path}: {e}") from None
+    except Exception as e:  # noqa: BLE001 - zipfile, numpy and EOF errors all mean: damaged
+        if path.stat().st_size == 0:
+            reason = "the file is empty (0 bytes)"
+        elif "pickle" in str(e):
+            # Not a zip archive, so numpy took it for a pickle: never suggest loading it as one.
+            reason = "not an .npz archive (truncated, damaged or another kind of file)"
+        else:
+            reason = f"damaged or truncated ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})"
+        raise CheckpointDamaged(f"cannot read {path}: {reason}; read with allow_pickle=False") from None
 
 
 # ------------------------------------------------------------------------------ checkpoints
@@ -145,8 +160,14 @@ def read_checkpoint_meta(path: str | Path) -> dict[str, Any]:
     """The JSON metadata of a checkpoint file."""
     arrays = _read_npz(Path(path))
     if "meta" not in arrays:
-        raise CheckpointError(f"{path} is not an mjxnav checkpoint (no meta)")
-    return json.loads(arrays["meta"].tobytes().decode())
+        raise CheckpointDamaged(f"{path} is not an mjxnav checkpoint (no meta)")
+    try:
+        meta = json.loads(arrays["meta"].tobytes().decode())
+    except ValueError as e:
+        raise CheckpointDamaged(f"{path}: its metadata is damaged ({e})") from None
+    if not isinstance(meta, dict):
+        raise CheckpointDamaged(f"{path}: its metadata is damaged (not a JSON object)")
+    return meta
 
 
 def load_checkpoint(path: str | Path, template):
@@ -163,6 +184,8 @@ def load_checkpoint(path: str | Path, template):
                               f"needs {len(leaves)}: it was written by a different configuration")
     restored = []
     for i, ref in enumerate(leaves):
+        if f"leaf_{i:05d}" not in arrays:
+            raise CheckpointDamaged(f"{path}: array {i} is missing")
         x = arrays[f"leaf_{i:05d}"]
         if x.shape != tuple(ref.shape) or x.dtype != np.dtype(ref.dtype):
             raise CheckpointError(f"{path}: array {i} is {x.dtype}{list(x.shape)} but this "
@@ -229,12 +252,70 @@ class Policy:
     env_config: EnvConfig
     ppo_config: PPOConfig
     source: str
+    note: str = ""
+    """Why this file was picked, when a run directory was given and it is not policy.json."""
+
+
+def _policy_env_steps(json_path: Path) -> int | None:
+    try:
+        steps = json.loads(json_path.read_text()).get("env_steps")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return steps if isinstance(steps, int) else None
+
+
+def _load_from_run_dir(run_dir: Path) -> Policy:
+    """policy.json, unless a checkpoint newer than it exists (a resumed run that stopped before
+    its end): then the newest checkpoint that reads, with a note saying so and why."""
+    found = list_checkpoints(run_dir)
+    policy_json = run_dir / POLICY_JSON
+    skipped = []
+    if policy_json.is_file():
+        policy_steps = _policy_env_steps(policy_json)
+        newer = []
+        for path in found:
+            try:
+                steps = read_checkpoint_meta(path).get("env_steps")
+            except CheckpointError:
+                continue
+            if policy_steps is None:  # a policy.json not written by train: compare the times
+                if path.stat().st_mtime > policy_json.stat().st_mtime + 1.0:
+                    newer.append(path)
+            elif isinstance(steps, int) and steps > policy_steps:
+                newer.append(path)
+        if not newer:
+            return load_policy(policy_json)
+        why = (f"newer than {policy_json.name} (env steps {policy_steps}): the run was resumed "
+               f"and stopped before its end" if policy_steps is not None
+               else f"written after {policy_json.name}")
+        candidates = newer
+    else:
+        if not found:
+            raise CheckpointError(f"{run_dir} holds neither {POLICY_JSON} nor checkpoints")
+        why = f"no {POLICY_JSON} (the run has not finished)"
+        candidates = found
+    for path in reversed(candidates):
+        try:
+            policy = _policy_from_checkpoint(path)
+        except CheckpointDamaged as e:
+            skipped.append(f"skipped damaged {path.name} ({e})")
+            continue
+        steps = read_checkpoint_meta(path).get("env_steps")
+        note = f"using {path} (env steps {steps}): {why}"
+        return dataclasses.replace(policy, note="; ".join([note, *skipped]))
+    if policy_json.is_file():
+        policy = load_policy(policy_json)
+        return dataclasses.replace(policy, note="; ".join([f"using {policy_json}", *skipped]))
+    raise CheckpointError(f"no checkpoint of {run_dir} can be read: {'; '.join(skipped)}")
 
 
 def load_policy(path: str | Path) -> Policy:
     """Load a policy from a run directory, its policy.npz/policy.json, or a checkpoint file.
 
-    A run directory gives its final policy if there is one, else its newest checkpoint.
+    A run directory gives its final policy, unless a newer checkpoint exists (a resumed run
+    that stopped early), or its newest checkpoint if it has no final policy; `Policy.note` says
+    which file was used when it is not policy.json. Any unreadable file raises a one-line
+    CheckpointError.
     """
     from mjxnav.networks import Params, make_networks
 
@@ -242,12 +323,7 @@ def load_policy(path: str | Path) -> Policy:
     if not path.exists():
         raise CheckpointError(f"policy not found: {path}")
     if path.is_dir():
-        if (path / POLICY_JSON).is_file():
-            path = path / POLICY_JSON
-        elif list_checkpoints(path):
-            path = list_checkpoints(path)[-1]
-        else:
-            raise CheckpointError(f"{path} holds neither {POLICY_JSON} nor checkpoints")
+        return _load_from_run_dir(path)
     if path.suffix == ".npz" and _CKPT.search(path.name):
         return _policy_from_checkpoint(path)
     json_path = path if path.suffix == ".json" else path.with_name(POLICY_JSON)
@@ -256,10 +332,17 @@ def load_policy(path: str | Path) -> Policy:
         doc = json.loads(json_path.read_text())
     except (OSError, ValueError) as e:
         raise CheckpointError(f"cannot read {json_path}: {e}") from None
-    if doc.get("format") != FORMAT:
-        raise CheckpointError(f"{json_path}: policy format {doc.get('format')} is not {FORMAT}")
-    env_config = from_dict(EnvConfig, doc["env_config"])
-    ppo_config = from_dict(PPOConfig, doc["ppo_config"])
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise CheckpointError(f"{json_path}: policy format "
+                              f"{doc.get('format') if isinstance(doc, dict) else None} is not {FORMAT}")
+    for key in ("env_config", "ppo_config"):
+        if not isinstance(doc.get(key), dict):
+            raise CheckpointError(f"{json_path} has no {key}: not a policy written by mjxnav")
+    try:
+        env_config = from_dict(EnvConfig, doc["env_config"])
+        ppo_config = from_dict(PPOConfig, doc["ppo_config"])
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{json_path}: its configuration does not load ({e})") from None
     arrays = _read_npz(npz_path)
     networks = make_networks(env_config.observation_size, 2, ppo_config)
 
@@ -268,6 +351,8 @@ def load_policy(path: str | Path) -> Policy:
                 if k.startswith(prefix + "/")}
         return {"params": traverse_util.unflatten_dict(flat, sep="/")}
 
+    if "log_std" not in arrays:
+        raise CheckpointError(f"{npz_path} does not match the network that {json_path} describes")
     params = Params(actor=tree("actor"), critic=tree("critic"), log_std=jax.numpy.asarray(arrays["log_std"]))
     template = jax.eval_shape(networks.init, jax.random.PRNGKey(0))
     got = jax.tree_util.tree_map(lambda x: (x.shape, x.dtype), params)
@@ -281,11 +366,16 @@ def _policy_from_checkpoint(path: Path) -> Policy:
     from mjxnav.networks import make_networks
 
     meta = read_checkpoint_meta(path)
-    config = from_dict(TrainConfig, meta["config"])
+    try:
+        config = from_dict(TrainConfig, meta["config"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: its configuration does not load ({e})") from None
     networks = make_networks(config.env.observation_size, 2, config.ppo)
     template = jax.eval_shape(networks.init, jax.random.PRNGKey(0))
     n_params = len(jax.tree_util.tree_leaves(template))
     arrays = _read_npz(path)
+    if any(f"leaf_{i:05d}" not in arrays for i in range(n_params)):
+        raise CheckpointDamaged(f"{path}: parameter arrays are missing")
     # TrainState flattens params first, so the checkpoint's first leaves are the policy's.
     leaves = [jax.numpy.asarray(arrays[f"leaf_{i:05d}"]) for i in range(n_params)]
     for got, want in zip(leaves, jax.tree_util.tree_leaves(template)):
