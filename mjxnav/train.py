@@ -13,8 +13,12 @@ atomically), and at the end policy.npz + policy.json (the final policy, see
 `mjxnav.checkpoint`) and eval/ (the final evaluation on held-out layouts).
 
 Bad input (an unknown preset or arena, an out-of-range value, an unwritable run directory, a
-missing or incompatible checkpoint) prints one line and exits with status 2. A NaN in the loss
-or the parameters stops the run with status 3, keeping the last good checkpoint.
+missing or incompatible checkpoint) prints one line and exits with status 2, before anything is
+written. A run directory is locked (RUN_DIR/.lock) while a training writes to it: a second
+training in it is refused. `--resume` verifies each checkpoint and falls back to the newest one
+that loads, saying which one is damaged. A NaN in the loss or the parameters, or a loss or
+gradient norm above `divergence_limit`, stops the run with status 3, keeping the last good
+checkpoint.
 """
 
 from __future__ import annotations
@@ -22,8 +26,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
+import itertools
 import json
 import math
+import os
+import socket
 import sys
 import time
 from pathlib import Path
@@ -72,31 +79,120 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, str, Path | None]:
         config_path = run_dir / "config.json"
         if not config_path.is_file():
             raise UsageError(f"--resume: {run_dir} is not a run directory (no config.json)")
-        saved = json.loads(config_path.read_text())
-        base = from_dict(TrainConfig, saved["config"])
+        try:
+            saved = json.loads(config_path.read_text())
+            base = from_dict(TrainConfig, saved["config"])
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+            raise UsageError(f"--resume: {config_path} is damaged and cannot be read "
+                             f"({type(e).__name__}: {str(e)[:120]})") from None
         cfg = tyro.cli(TrainConfig, default=base, args=rest, prog="python -m mjxnav.train")
-        return validate(cfg), saved.get("preset", "?"), run_dir
+        return validate(check_model_timestep(cfg)), saved.get("preset", "?"), run_dir
     name = known.preset or default_preset()
     base = preset(name)
     if known.arena is not None:
         base = dataclasses.replace(base, env=dataclasses.replace(base.env, arena=known.arena))
     cfg = tyro.cli(TrainConfig, default=base, args=rest, prog="python -m mjxnav.train")
-    return validate(cfg), name, None
+    return validate(check_model_timestep(cfg)), name, None
 
 
-def prepare_run_dir(cfg: TrainConfig, preset_name: str) -> Path:
-    """Create a fresh run directory (refusing to overwrite another run) and check it is writable."""
-    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    run_dir = Path(cfg.run_dir or f"runs/{preset_name}-{cfg.env.arena.replace(':', '').replace(',', '+')}-{stamp}")
-    if (run_dir / "config.json").exists():
-        raise UsageError(f"run_dir {run_dir} already holds a run: use --resume {run_dir} or another --run-dir")
+LOCK_FILE = ".lock"
+_locks: dict[str, object] = {}  # resolved run dir -> its open, locked file
+
+
+def lock_run_dir(run_dir: Path) -> None:
+    """Hold an exclusive lock on RUN_DIR/.lock until `unlock_run_dir` or the process ends (the OS
+    releases it when a process dies, however it dies). UsageError if another process holds it."""
+    import fcntl
+
     try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        probe = run_dir / ".write_test"
+        f = open(run_dir / LOCK_FILE, "a+")
+    except OSError as e:
+        raise UsageError(f"run_dir {run_dir} is not writable: {e.strerror or e}") from None
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.seek(0)
+        holder = f.read().strip() or "another process"
+        f.close()
+        raise UsageError(f"run_dir {run_dir} is in use by another training ({holder}): wait for "
+                         "it to end or pick another --run-dir") from None
+    f.seek(0)
+    f.truncate()
+    f.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
+    f.flush()
+    _locks[str(run_dir.resolve())] = f
+
+
+def unlock_run_dir(run_dir: Path) -> None:
+    f = _locks.pop(str(run_dir.resolve()), None)
+    if f is not None:
+        f.close()  # closing the file releases the lock
+
+
+def _check_writable(folder: Path, what: str) -> None:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".write_test.{os.getpid()}"
         probe.write_text("ok")
         probe.unlink()
     except OSError as e:
-        raise UsageError(f"run_dir {run_dir} is not writable: {e.strerror or e}") from None
+        raise UsageError(f"{what} {folder} is not writable: {e.strerror or e}") from None
+
+
+def default_run_dir(cfg: TrainConfig, preset_name: str) -> Path:
+    """runs/<preset>-<arena>-s<seed>-<time>, claimed with an atomic mkdir; a -2, -3, ... suffix
+    when two runs start in the same second."""
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    arena_name = cfg.env.arena.replace(':', '').replace(',', '+')
+    base = f"runs/{preset_name}-{arena_name}-s{cfg.seed}-{stamp}"
+    Path("runs").mkdir(parents=True, exist_ok=True)
+    for i in itertools.count(1):
+        run_dir = Path(base if i == 1 else f"{base}-{i}")
+        try:
+            run_dir.mkdir()
+            return run_dir
+        except FileExistsError:
+            continue
+
+
+def check_model_timestep(cfg: TrainConfig) -> TrainConfig:
+    """cfg, or a UsageError if env.physics_dt_s is not the vehicle model's timestep (checked
+    before the other fields, whose messages would blame the controller rates instead)."""
+    from mjxnav import quadrotor
+
+    try:
+        path = quadrotor.quadrotor_xml_path()
+        dt = float(quadrotor.load_model(path).opt.timestep)
+    except (FileNotFoundError, ValueError) as e:
+        raise UsageError(str(e).splitlines()[0]) from None
+    if not np.isclose(dt, cfg.env.physics_dt_s, rtol=1e-9, atol=0):
+        raise UsageError(f"env.physics_dt_s must equal the vehicle model's timestep {dt:g} s "
+                         f"({path.name}) (got {cfg.env.physics_dt_s!r})")
+    return cfg
+
+
+def prepare_run_dir(cfg: TrainConfig, preset_name: str, lock: bool = True) -> Path:
+    """Create a fresh run directory (refusing to overwrite another run), lock it, and check it
+    and its checkpoints/ are writable."""
+    try:
+        if cfg.run_dir:
+            run_dir = Path(cfg.run_dir)
+            if (run_dir / "config.json").exists():
+                raise UsageError(f"run_dir {run_dir} already holds a run: use --resume {run_dir} "
+                                 "or another --run-dir")
+            run_dir.mkdir(parents=True, exist_ok=True)
+        else:
+            run_dir = default_run_dir(cfg, preset_name)
+    except OSError as e:
+        raise UsageError(f"run_dir {cfg.run_dir or 'runs/'} is not writable: {e.strerror or e}") from None
+    _check_writable(run_dir, "run_dir")
+    if lock:
+        lock_run_dir(run_dir)
+        if (run_dir / "config.json").exists():  # another training got there between the checks
+            unlock_run_dir(run_dir)
+            raise UsageError(f"run_dir {run_dir} already holds a run: use --resume {run_dir} "
+                             "or another --run-dir")
+    _check_writable(run_dir / ckpt.CHECKPOINT_DIR, "checkpoint folder")
     return run_dir
 
 
@@ -170,6 +266,10 @@ class Logger:
 def _same_run(saved: dict, current: dict) -> bool:
     """Whether a checkpoint's config matches the current one up to the run length."""
     def norm(c):
+        try:  # fields added since the checkpoint was written take their defaults
+            c = to_dict(from_dict(TrainConfig, c))
+        except (ConfigError, TypeError, ValueError):
+            pass
         c = json.loads(json.dumps(c))
         c.get("ppo", {}).pop("total_timesteps", None)
         c.pop("progress", None)
@@ -177,34 +277,101 @@ def _same_run(saved: dict, current: dict) -> bool:
     return norm(saved) == norm(current)
 
 
-def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool) -> dict:
-    """Train (or resume) in run_dir; returns the final summary. See the module docstring."""
-    from mjxnav import evaluate, ppo
+@dataclasses.dataclass
+class Built:
+    """What a run needs before anything is written: the environment and the trainer."""
+
+    env: object
+    trainer: object
+
+
+def build(cfg: TrainConfig) -> Built:
+    """The environment and the trainer of cfg; a one-line UsageError for what only shows here
+    (a physics_dt_s that is not the model's timestep, too many devices)."""
+    from mjxnav import ppo
     from mjxnav.env import NavEnv
 
-    env = NavEnv(cfg.env)
+    try:
+        env = NavEnv(cfg.env)
+    except ConfigError:
+        raise
+    except (ValueError, FileNotFoundError) as e:
+        raise UsageError(str(e).splitlines()[0]) from None
     devices = jax.devices()
     if cfg.num_devices:
         if cfg.num_devices > len(devices):
             raise UsageError(f"num_devices must be at most the {len(devices)} devices JAX sees "
                              f"(got {cfg.num_devices})")
         devices = devices[:cfg.num_devices]
-    trainer = ppo.make_parallel_train(cfg, env, devices)
+    return Built(env, ppo.make_parallel_train(cfg, env, devices))
+
+
+DIVERGENCE_METRICS = ("ppo/loss", "ppo/value_loss", "ppo/grad_norm")
+"""Per-iteration metrics whose magnitude above `divergence_limit` stops the run."""
+
+
+def _divergence(metrics: dict, limit: float) -> str | None:
+    """A description of the first metric of DIVERGENCE_METRICS above limit, or None."""
+    for name in DIVERGENCE_METRICS:
+        if name in metrics:
+            v = np.abs(np.asarray(metrics[name], np.float64))
+            if np.any(v > limit):
+                return f"{name} reached {float(np.max(v)):.3g} (above divergence_limit={limit:g})"
+    return None
+
+
+def load_resume_state(run_dir: Path, trainer, key, config: dict):
+    """(state, checkpoint meta, path) from the newest checkpoint of run_dir that loads. Damaged
+    files (truncated, empty, bit-flipped) are reported, moved aside to `<name>.damaged`, and the
+    next older one is tried; a checkpoint of another configuration is refused."""
+    found = ckpt.list_checkpoints(run_dir)
+    if not found:
+        raise UsageError(f"--resume: {run_dir} has no checkpoint to resume from")
+    template = jax.eval_shape(trainer.init, key)
+    damaged = []
+    for path in reversed(found):
+        try:
+            saved = ckpt.read_checkpoint_meta(path)
+            if not _same_run(saved.get("config", {}), config):
+                raise UsageError(f"--resume: {path} was written with another configuration")
+            state, meta = ckpt.load_checkpoint(path, template)
+        except ckpt.CheckpointDamaged as e:
+            aside = path.with_name(path.name + ".damaged")
+            os.replace(path, aside)
+            print(f"warning: checkpoint {path.name} is damaged ({e}); moved it to {aside.name}, "
+                  "trying the next older one", file=sys.stderr)
+            damaged.append(path.name)
+            continue
+        if damaged:
+            print(f"resuming from {path.name}, the newest intact checkpoint (damaged: "
+                  f"{', '.join(damaged)})", file=sys.stderr)
+        return state, meta, path
+    raise UsageError(f"--resume: every checkpoint of {run_dir} is damaged ({', '.join(damaged)}, "
+                     "moved aside as *.damaged): nothing to resume from")
+
+
+def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
+        built: Built | None = None) -> dict:
+    """Train (or resume) in run_dir; returns the final summary. See the module docstring."""
+    from mjxnav import evaluate
+
+    built = built or build(cfg)
+    env, trainer = built.env, built.trainer
     writer = jax.process_index() == 0
     key = jax.random.PRNGKey(cfg.seed)
     meta = {"config": to_dict(cfg), "preset": preset_name}
     start_iteration = 0
+    # Time and metrics of the earlier segments of a resumed run (saved in every checkpoint).
+    prior = {"wall_s": 0.0, "compile_s": 0.0, "steady_time_s": 0.0, "steady_steps": 0,
+             "eval_s": 0.0, "chunk_time_s": 0.0, "chunk_steps": 0, "segments": 0}
+    last_metrics = None
     if resume:
-        found = ckpt.list_checkpoints(run_dir)
-        if not found:
-            raise UsageError(f"--resume: {run_dir} has no checkpoint to resume from")
-        template = jax.eval_shape(trainer.init, key)
-        if not _same_run(ckpt.read_checkpoint_meta(found[-1]).get("config", {}), meta["config"]):
-            raise UsageError(f"--resume: {found[-1]} was written with another configuration")
-        state, _ = ckpt.load_checkpoint(found[-1], template)
+        state, saved, found = load_resume_state(run_dir, trainer, key, meta["config"])
         state = trainer.to_device(state)
         start_iteration = int(state.iteration)
-        print(f"resuming {run_dir} from {found[-1].name} (iteration {start_iteration})", file=sys.stderr)
+        prior.update(saved.get("timing", {}))
+        last_metrics = saved.get("last_metrics")
+        print(f"resuming {run_dir} from {found.name} (iteration {start_iteration})", file=sys.stderr)
     else:
         if writer:
             ckpt.atomic_write_json(run_dir / "config.json", meta)
@@ -226,13 +393,27 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool) -> dict
     t_start = time.time()
     compile_s = None
     steady_time, steady_steps = 0.0, 0
+    chunk_time, chunk_count = 0.0, 0
     eval_s = 0.0  # periodic evaluations, excluded from train_wall_s
-    last_metrics = None
+
+    def timing() -> dict:
+        """The run's time so far, over every segment."""
+        return {"wall_s": prior["wall_s"] + time.time() - t_start,
+                "compile_s": prior["compile_s"] + (compile_s or 0.0),
+                "steady_time_s": prior["steady_time_s"] + steady_time,
+                "steady_steps": prior["steady_steps"] + steady_steps,
+                "eval_s": prior["eval_s"] + eval_s,
+                "chunk_time_s": prior["chunk_time_s"] + chunk_time,
+                "chunk_steps": prior["chunk_steps"] + chunk_count * chunk_steps,
+                "segments": prior["segments"] + 1}
+
     for chunk in range(first_chunk, trainer.num_chunks):
         t0 = time.time()
         state, metrics = trainer.train_chunk(state)
         metrics = jax.device_get(metrics)
         dt = time.time() - t0
+        chunk_time += dt
+        chunk_count += 1
         if compile_s is None:
             compile_s = dt
         else:
@@ -241,16 +422,18 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool) -> dict
         summary = {k: float(np.mean(v)) for k, v in metrics.items()}
         iteration = int(state.iteration)
         env_steps = int(state.env_steps)
-        if summary["nan"] > 0:
+        diverged = _divergence(metrics, cfg.divergence_limit)
+        if summary["nan"] > 0 or diverged:
             logger.close()
             good = ckpt.list_checkpoints(run_dir)
             where = f"the last good checkpoint is {good[-1]}" if good else "no checkpoint was written yet"
-            raise FloatingPointError(f"NaN in the loss or parameters during iterations "
+            what = "NaN in the loss or parameters" if summary["nan"] > 0 else f"training diverged: {diverged}"
+            raise FloatingPointError(f"{what} during iterations "
                                      f"{iteration - cfg.iterations_per_chunk + 1}..{iteration}; "
                                      f"stopped, {where}")
         rate = steady_steps / steady_time if steady_time > 0 else chunk_steps / dt
-        record = {"iteration": iteration, "env_steps": env_steps, "wall_s": time.time() - t_start,
-                  "steps_per_s": rate, **summary}
+        record = {"iteration": iteration, "env_steps": env_steps,
+                  "wall_s": prior["wall_s"] + time.time() - t_start, "steps_per_s": rate, **summary}
         if cfg.eval_every_chunks and (chunk + 1) % cfg.eval_every_chunks == 0 and chunk + 1 < trainer.num_chunks:
             t_eval = time.time()
             params = trainer.to_host(state).params if trainer.num_devices > 1 else state.params
@@ -259,16 +442,23 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool) -> dict
             record.update({f"eval/{k}": v for k, v in results[cfg.eval_arena].items()
                            if isinstance(v, (int, float))})
             eval_s += time.time() - t_eval
-            record["eval_s"] = eval_s
+            record["eval_s"] = prior["eval_s"] + eval_s
         logger.log(record)
         last_metrics = summary
         progress.update(env_steps, rate, summary, final=chunk + 1 == trainer.num_chunks)
         if (chunk + 1) % cfg.checkpoint_every_chunks == 0 or chunk + 1 == trainer.num_chunks:
             host_state = trainer.to_host(state)  # every process takes part in the gather
             if writer:
-                ckpt.save_checkpoint(run_dir, host_state, meta)
+                try:
+                    ckpt.save_checkpoint(run_dir, host_state,
+                                         {**meta, "timing": timing(), "last_metrics": summary})
+                except OSError as e:
+                    logger.close()
+                    raise UsageError(f"cannot write a checkpoint in {run_dir / ckpt.CHECKPOINT_DIR}: "
+                                     f"{e.strerror or e}; the last good checkpoint is kept") from None
     cache_size = trainer.train_chunk._cache_size()
-    train_s = time.time() - t_start - eval_s
+    total = timing()
+    train_s = total["wall_s"] - total["eval_s"]
     logger.close()
 
     params = trainer.to_host(state).params
@@ -279,17 +469,25 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool) -> dict
     ckpt.save_policy(run_dir, params, cfg, {"env_steps": int(state.env_steps), "seed": cfg.seed})
     evaluate.write_results(run_dir / "eval", results, policy, cfg.eval_trials, cfg.eval_seed, True)
     final = results[cfg.eval_arena]
+    if total["steady_time_s"] > 0:
+        steps_per_s, rate_note = total["steady_steps"] / total["steady_time_s"], "after compilation"
+    elif total["chunk_time_s"] > 0:  # every segment ran a single chunk
+        steps_per_s, rate_note = total["chunk_steps"] / total["chunk_time_s"], "including compilation"
+    else:
+        steps_per_s, rate_note = None, "no chunk trained"
     summary = {
         "env_steps": int(state.env_steps),
         "iterations": int(state.iteration),
         "train_wall_s": train_s,
-        "periodic_eval_s": eval_s,
-        "compile_s": compile_s,
-        "steps_per_s": steady_steps / steady_time if steady_time > 0 else None,
+        "periodic_eval_s": total["eval_s"],
+        "compile_s": total["compile_s"],
+        "steps_per_s": steps_per_s,
+        "steps_per_s_measured": rate_note,
+        "segments": total["segments"],
         "compilations_of_train_chunk": cache_size,
         "final_train_metrics": last_metrics,
         "eval": {"scenario": cfg.eval_arena, "trials": cfg.eval_trials, **final},
-        "total_wall_s": time.time() - t_start,
+        "total_wall_s": prior["wall_s"] + time.time() - t_start,
     }
     ckpt.atomic_write_json(run_dir / "summary.json", summary)
     lo, hi = final["success_ci95"]
@@ -302,12 +500,23 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool) -> dict
 
 
 def main(argv: list[str] | None = None) -> int:
+    run_dir, locked = None, False
     try:
         cfg, preset_name, resume_dir = parse_args(argv)
         if cfg.distributed:
             jax.distributed.initialize()
-        run_dir = resume_dir if resume_dir is not None else prepare_run_dir(cfg, preset_name)
-        run(cfg, run_dir, preset_name, resume=resume_dir is not None)
+        built = build(cfg)  # every check that needs the model, before anything is written
+        writer = jax.process_index() == 0
+        if resume_dir is not None:
+            run_dir = resume_dir
+            if writer:
+                lock_run_dir(run_dir)
+                locked = True
+                _check_writable(run_dir / ckpt.CHECKPOINT_DIR, "checkpoint folder")
+        else:
+            run_dir = prepare_run_dir(cfg, preset_name, lock=writer)
+            locked = writer
+        run(cfg, run_dir, preset_name, resume=resume_dir is not None, built=built)
     except (UsageError, ckpt.CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
@@ -317,9 +526,19 @@ def main(argv: list[str] | None = None) -> int:
     except FloatingPointError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_NAN
+    except OSError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_USAGE
     except KeyboardInterrupt:
-        print("\ninterrupted; resume with --resume RUN_DIR from the last checkpoint", file=sys.stderr)
+        if run_dir is None:
+            print("\ninterrupted before the run started; nothing was written", file=sys.stderr)
+        else:
+            print(f"\ninterrupted; resume with --resume {run_dir} from the last checkpoint",
+                  file=sys.stderr)
         return 130
+    finally:
+        if locked:
+            unlock_run_dir(run_dir)
     return 0
 
 
