@@ -1371,7 +1371,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--num-envs must list sizes >= 1")
     if args.tag is not None and not re.fullmatch(r"[A-Za-z0-9_.-]+", args.tag):
         p.error("--tag may hold letters, digits, '_', '.' and '-' only")
+    if args.budget_s is not None and not (0 < args.budget_s < math.inf):  # NaN fails too
+        _fail(f"--budget-s must be a finite number of seconds > 0 (got {args.budget_s})")
     return args
+
+
+def _fail(message: str) -> None:
+    """A one-line error and exit status 2."""
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(2)
 
 
 def settings_from_args(args: argparse.Namespace) -> Settings:
@@ -1415,6 +1423,13 @@ def main(argv: list[str] | None = None) -> int:
     """CLI entry point; returns 0, or 1 when a section or a point failed (not for OOM)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
+    try:  # an unwritable --out shows now, not after the first measurement
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        probe = Path(args.out) / f".write_test.{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        _fail(f"--out {args.out} is not writable: {e.strerror or e}")
     settings = settings_from_args(args)
     tag = args.tag or ("quick" if args.quick else "full")
     report = run(settings, args.sections, args.out, tag, argv, args.seed)

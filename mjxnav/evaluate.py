@@ -13,7 +13,9 @@ speed, minimum clearance between the footprint and any obstacle, and LiDAR utili
 share of beams returning under the maximum range, averaged over the flights).
 
 `python -m mjxnav.evaluate --policy RUN_DIR` writes DIR/results.json, DIR/results.md and the
-figures of `mjxnav.plots`.
+figures of `mjxnav.plots`. The default DIR is RUN_DIR/eval, or, when that already holds an
+evaluation (the training run's own, say), the first free RUN_DIR/eval-2, eval-3, ...: nothing
+is replaced unless `--out` names it.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import argparse
 import dataclasses
 import functools
 import math
+import os
 import sys
 import zlib
 from pathlib import Path
@@ -231,7 +234,8 @@ def _parse(argv):
                    help="comma-separated scenario names (default: all)")
     p.add_argument("--trials", type=int, default=100, help="trials per scenario (default 100)")
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation layouts and noise")
-    p.add_argument("--out", default=None, help="output folder (default: POLICY_RUN_DIR/eval)")
+    p.add_argument("--out", default=None, help="output folder (default: POLICY_RUN_DIR/eval, or "
+                   "eval-2, eval-3, ... beside it when eval/ already holds results)")
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
     p.add_argument("--jitter-m", type=float, default=0.0, help="jitter start positions by +- this")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -242,30 +246,59 @@ def _parse(argv):
         raise ValueError(f"--scenarios must list names from {', '.join(SCENARIOS)} (got {args.scenarios!r})")
     if args.trials < 1:
         raise ValueError(f"--trials must be >= 1 (got {args.trials})")
-    if args.jitter_m < 0:
-        raise ValueError(f"--jitter-m must be >= 0 (got {args.jitter_m})")
+    if not (args.jitter_m >= 0 and math.isfinite(args.jitter_m)):
+        raise ValueError(f"--jitter-m must be a finite number >= 0 (got {args.jitter_m})")
     return args, scenarios
+
+
+def _default_out(run_dir: Path) -> Path:
+    """RUN_DIR/eval, or the first of eval-2, eval-3, ... when it already holds results."""
+    for i in range(1, 10_000):
+        out = run_dir / ("eval" if i == 1 else f"eval-{i}")
+        if not (out / "results.json").exists():
+            if i > 1:
+                print(f"{run_dir / 'eval'} holds an earlier evaluation: writing {out} beside it "
+                      "(--out to choose)", file=sys.stderr)
+            return out
+    raise ValueError(f"{run_dir} holds too many evaluations: pass --out")
+
+
+def _check_writable(out: Path) -> None:
+    """Create out and write a probe file in it: an unwritable output shows before the evaluation."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".write_test.{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise OSError(f"output folder {out} is not writable: {e.strerror or e}") from None
 
 
 def main(argv=None) -> int:
     try:
         args, scenarios = _parse(argv)
         policy = load_policy(args.policy)
+        if policy.note:
+            print(policy.note, file=sys.stderr)
         source = Path(args.policy)
-        out = Path(args.out) if args.out else (source if source.is_dir() else source.parent) / "eval"
-        out.mkdir(parents=True, exist_ok=True)
+        out = Path(args.out) if args.out else _default_out(source if source.is_dir() else source.parent)
+        _check_writable(out)
     except (ValueError, CheckpointError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     deterministic = not args.stochastic
     summaries, rollouts = evaluate(policy, scenarios, args.trials, args.seed, deterministic, args.jitter_m)
-    write_results(out, summaries, policy, args.trials, args.seed, deterministic,
-                  {"jitter_m": args.jitter_m})
-    if not args.no_figures:
-        from mjxnav import plots
+    try:
+        write_results(out, summaries, policy, args.trials, args.seed, deterministic,
+                      {"jitter_m": args.jitter_m})
+        if not args.no_figures:
+            from mjxnav import plots
 
-        for name, rollout in rollouts.items():
-            plots.evaluation_figures(rollout, name, out, policy.env_config)
+            for name, rollout in rollouts.items():
+                plots.evaluation_figures(rollout, name, out, policy.env_config)
+    except OSError as e:
+        print(f"error: cannot write the results to {out}: {e.strerror or e}", file=sys.stderr)
+        return 2
     print(markdown_table(summaries))
     print(f"wrote {out / 'results.json'}")
     return 0

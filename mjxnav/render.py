@@ -14,7 +14,8 @@ Two renderers:
   camera, with the LiDAR beams (red: a return within range, pale: none) and the path drawn.
 - `matplotlib`: a top-down animation of the same flight (arena, path, beams, vehicle), which
   needs no GL. `--renderer auto` (the default) tries MuJoCo in a subprocess first and falls
-  back to matplotlib with a one-line message when no GL context can be made.
+  back to matplotlib with a one-line message when no GL context can be made; an explicit
+  `--renderer mujoco` never falls back: it fails with the reason.
 
 Outputs by suffix: `.png` the last frame (the whole path, the last scan); `.gif` an animation
 through Pillow; `.mp4` H.264 through an ffmpeg executable (`ffmpeg` on PATH or the one bundled
@@ -28,6 +29,7 @@ import argparse
 import collections
 import dataclasses
 import itertools
+import math
 import os
 import shutil
 import subprocess
@@ -383,8 +385,8 @@ def render(flight: Flight, env_config, out: str | Path, renderer: str = "auto", 
            cameras=("top", "chase")) -> tuple[Path, str, str]:
     """Render a recorded flight to `out`; returns (path written, renderer used, notes).
 
-    With `renderer="auto"` or `"mujoco"`, MuJoCo is tried and any failure falls back to
-    matplotlib, the note saying why.
+    With `renderer="auto"`, MuJoCo is tried and any failure falls back to matplotlib, the note
+    saying why; with `renderer="mujoco"` a failure raises RuntimeError with the reason.
     """
     instants = frame_instants(flight, fps, hover_s)
     if Path(out).suffix == ".png":
@@ -398,6 +400,9 @@ def render(flight: Flight, env_config, out: str | Path, renderer: str = "auto", 
             frames = itertools.chain([next(stream)], stream)
             used = "mujoco"
         except Exception as e:  # noqa: BLE001 - any GL failure means: draw without GL
+            if renderer == "mujoco":
+                raise RuntimeError(f"MuJoCo rendering failed ({type(e).__name__}: "
+                                   f"{str(e)[:120]})") from None
             notes.append(f"MuJoCo rendering failed ({type(e).__name__}: {str(e)[:120]}); "
                          "using the matplotlib top-down view")
     if used == "matplotlib":
@@ -438,12 +443,27 @@ def _parse(argv):
         raise ValueError(f"--out must end in {', '.join(SUFFIXES)} (got {args.out!r})")
     if args.trial < 0 or args.fps <= 0 or args.width < 16 or args.height < 16:
         raise ValueError("--trial must be >= 0, --fps > 0, --width and --height >= 16")
+    for name in ("fps", "hover_s"):
+        if not math.isfinite(getattr(args, name)):
+            raise ValueError(f"--{name.replace('_', '-')} must be a finite number (got {getattr(args, name)})")
     return args
+
+
+def _check_writable(out: Path) -> None:
+    """Create the output's folder and write a probe file in it, before the flight is flown."""
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        probe = out.parent / f".write_test.{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise ValueError(f"--out {out}: its folder is not writable ({e.strerror or e})") from None
 
 
 def main(argv=None) -> int:
     try:
         args = _parse(argv)
+        _check_writable(Path(args.out))
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -453,6 +473,10 @@ def main(argv=None) -> int:
         if ok:
             # MuJoCo picks its GL backend when first imported: set it before anything imports it.
             os.environ.setdefault("MUJOCO_GL", "egl")
+        elif renderer == "mujoco":
+            print(f"error: --renderer mujoco: {reason} (--renderer matplotlib draws without GL)",
+                  file=sys.stderr)
+            return 2
         else:
             print(f"{reason}; using the matplotlib top-down view", file=sys.stderr)
             renderer = "matplotlib"
@@ -463,11 +487,18 @@ def main(argv=None) -> int:
     except CheckpointError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if policy.note:
+        print(policy.note, file=sys.stderr)
     flight = record_flight(policy, args.scenario, args.trial, args.seed, not args.stochastic)
     cameras = tuple(c.strip() for c in args.cameras.split(",") if c.strip())
-    path, used, notes = render(flight, policy.env_config, args.out, renderer, args.fps,
-                               None if args.hover_s < 0 else args.hover_s, args.width, args.height,
-                               cameras)
+    try:
+        path, used, notes = render(flight, policy.env_config, args.out, renderer, args.fps,
+                                   None if args.hover_s < 0 else args.hover_s, args.width,
+                                   args.height, cameras)
+    except (OSError, RuntimeError) as e:
+        print(f"error: cannot write {args.out}: {e.strerror if isinstance(e, OSError) and e.strerror else e}",
+              file=sys.stderr)
+        return 2
     if notes:
         print(notes, file=sys.stderr)
     print(f"wrote {path} ({used}, {args.scenario} trial {args.trial}: {flight.outcome}, "
