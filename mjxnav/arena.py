@@ -46,10 +46,25 @@ ASSETS_DIR = Path(__file__).resolve().parents[1] / "assets"
 """The repository's assets folder (override with the MJXNAV_ASSETS environment variable)."""
 
 
+def _packaged_assets() -> Path | None:
+    """mjxnav/assets inside an installed package (pyproject.toml ships assets/ there)."""
+    import importlib.resources
+
+    try:
+        root = importlib.resources.files("mjxnav") / "assets"
+    except (ImportError, TypeError):
+        return None
+    return Path(str(root)) if root.is_dir() else None
+
+
 def asset_path(name: str) -> Path:
-    """Path of a file in the assets folder: `assets/` at the repository root, or
-    $MJXNAV_ASSETS if set."""
-    root = Path(os.environ.get("MJXNAV_ASSETS", ASSETS_DIR))
+    """Path of a file in the assets folder: $MJXNAV_ASSETS if set, else the package data of an
+    installed mjxnav (mjxnav/assets, found through importlib.resources), else `assets/` at the
+    root of a source checkout."""
+    if "MJXNAV_ASSETS" in os.environ:
+        root = Path(os.environ["MJXNAV_ASSETS"])
+    else:
+        root = _packaged_assets() or ASSETS_DIR
     path = root / name
     if not path.is_file():
         raise FileNotFoundError(f"asset {name!r} not found in {root} (set MJXNAV_ASSETS)")
@@ -528,6 +543,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.out is None and args.png is None:
             raise ConfigError("give --out FILE.xml and/or --png FILE.png")
+        wall_h = ArenaConfig().wall_height_m
+        if not (0 < args.flight_height_m < wall_h):  # NaN fails too
+            raise ConfigError(f"--flight-height-m must be in (0, {wall_h:g}) m, below the walls' "
+                              f"height (got {args.flight_height_m})")
+        if args.png is not None and Path(args.png).suffix.lower() != ".png":
+            raise ConfigError(f"--png must name a .png file (got {args.png!r})")
         key = None if args.seed is None else jax.random.PRNGKey(args.seed)
         layout = scenario(args.scenario, key)
         if args.out:
