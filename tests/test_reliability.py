@@ -298,3 +298,141 @@ def test_checkpoint_write_failing_mid_run_is_one_line(tmp_path, monkeypatch, cap
     monkeypatch.setattr(ckpt, "save_checkpoint", fail)
     assert _train(tmp_path / "midrun") == train.EXIT_USAGE
     _one_error_line(capsys, "cannot write a checkpoint")
+
+
+# ------------------------------------------------- evaluate, render, arena, bench: the command lines
+
+
+def _policy_files(finished, tmp_path, how):
+    out = tmp_path / "policy"
+    out.mkdir()
+    for name in (ckpt.POLICY_JSON, ckpt.POLICY_ARRAYS):
+        shutil.copy(finished / name, out / name)
+    npz, doc = out / ckpt.POLICY_ARRAYS, json.loads((out / ckpt.POLICY_JSON).read_text())
+    if how == "truncated":
+        npz.write_bytes(npz.read_bytes()[:300])
+    elif how == "empty":
+        npz.write_bytes(b"")
+    elif how == "no_env_config":
+        del doc["env_config"]
+        (out / ckpt.POLICY_JSON).write_text(json.dumps(doc))
+    return out
+
+
+@pytest.mark.parametrize("how", ["truncated", "empty", "no_env_config"])
+def test_unreadable_policy_is_one_line_for_evaluate_and_render(finished, tmp_path, how, capsys):
+    from mjxnav import evaluate, render
+
+    policy = _policy_files(finished, tmp_path, how)
+    needle = "env_config" if how == "no_env_config" else "cannot read"
+    assert evaluate.main(["--policy", str(policy), "--out", str(tmp_path / "e")]) == 2
+    _one_error_line(capsys, needle)
+    assert render.main(["--policy", str(policy), "--out", str(tmp_path / "f.png"),
+                        "--renderer", "matplotlib"]) == 2
+    _one_error_line(capsys, needle)
+
+
+def test_evaluate_default_out_keeps_the_training_evaluation(finished, tmp_path, capsys):
+    from mjxnav import evaluate
+
+    run_dir = _copy(finished, tmp_path)
+    before = (run_dir / "eval" / "results.json").read_bytes()
+    assert evaluate.main(["--policy", str(run_dir), "--scenarios", "6x6", "--trials", "1",
+                          "--no-figures"]) == 0
+    assert (run_dir / "eval" / "results.json").read_bytes() == before
+    assert json.loads((run_dir / "eval-2" / "results.json").read_text())["trials"] == 1
+    assert "writing" in capsys.readouterr().err
+
+
+def test_evaluate_and_render_say_which_policy_they_use(extended, tmp_path, capsys):
+    from mjxnav import evaluate, render
+
+    run_dir = extended[0]
+    assert evaluate.main(["--policy", str(run_dir), "--scenarios", "6x6", "--trials", "1",
+                          "--no-figures", "--out", str(tmp_path / "e")]) == 0
+    doc = json.loads((tmp_path / "e" / "results.json").read_text())
+    assert doc["policy"] == str(ckpt.list_checkpoints(run_dir)[-1])
+    assert "newer than policy.json" in capsys.readouterr().err
+    assert render.main(["--policy", str(run_dir), "--scenario", "6x6", "--out", str(tmp_path / "f.png"),
+                        "--renderer", "matplotlib"]) == 0
+    assert "newer than policy.json" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--jitter-m", "nan"], "--jitter-m must be a finite number"),
+    (["--jitter-m", "inf"], "--jitter-m must be a finite number"),
+    (["--out", "/proc/mjxnav-eval"], "is not writable"),
+])
+def test_evaluate_bad_values(finished, argv, needle, capsys):
+    from mjxnav import evaluate
+
+    assert evaluate.main(["--policy", str(finished), "--scenarios", "6x6", "--trials", "1", *argv]) == 2
+    _one_error_line(capsys, needle)
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--fps", "nan"], "--fps must be a finite number"),
+    (["--hover-s", "nan"], "--hover-s must be a finite number"),
+    (["--out", "/proc/mjxnav-render/f.png"], "not writable"),
+])
+def test_render_bad_values(finished, argv, needle, capsys):
+    from mjxnav import render
+
+    assert render.main(["--policy", str(finished), "--renderer", "matplotlib", "--out",
+                        "x.png", *argv]) == 2
+    _one_error_line(capsys, needle)
+
+
+def test_explicit_mujoco_renderer_never_falls_back(finished, tmp_path, monkeypatch, capsys):
+    from mjxnav import render
+
+    monkeypatch.setattr(render, "gl_available", lambda: (False, "no GL context (MUJOCO_GL=egl): test"))
+    out = tmp_path / "f.png"
+    assert render.main(["--policy", str(finished), "--renderer", "mujoco", "--out", str(out)]) == 2
+    _one_error_line(capsys, "--renderer mujoco: no GL context")
+    assert not out.exists()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no GL here")
+        yield  # pragma: no cover
+
+    monkeypatch.setattr(render, "mujoco_frames", broken)
+    import jax
+
+    from mjxnav import arena
+    from mjxnav.config import EnvConfig
+
+    layout = jax.tree_util.tree_map(np.asarray, arena.scenario("env2"))
+    flight = render.Flight(layout=layout, position=np.ones((3, 3)), quat=np.tile([1.0, 0, 0, 0], (3, 1)),
+                           ranges=np.full((3, 417), 5.0), outcome="timeout", reached_step=-1,
+                           control_period_s=0.02)
+    with pytest.raises(RuntimeError, match="no GL here"):
+        render.render(flight, EnvConfig(), out, renderer="mujoco")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--flight-height-m", "-5"], "--flight-height-m must be in"),
+    (["--flight-height-m", "nan"], "--flight-height-m must be in"),
+    (["--png", "x.txt"], "--png must name a .png file"),
+])
+def test_arena_bad_values(tmp_path, argv, needle, capsys):
+    from mjxnav import arena
+
+    assert arena.main(["--scenario", "6x6", "--out", str(tmp_path / "a.xml"), *argv]) == 2
+    _one_error_line(capsys, needle)
+    assert not (tmp_path / "a.xml").exists()
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--budget-s", "-5"], "--budget-s must be a finite number"),
+    (["--budget-s", "nan"], "--budget-s must be a finite number"),
+    (["--out", "/proc/mjxnav-bench"], "is not writable"),
+])
+def test_bench_bad_values(argv, needle, capsys):
+    from mjxnav import bench
+
+    with pytest.raises(SystemExit) as e:
+        bench.main(["--quick", "--sections", "env", *argv])
+    assert e.value.code == 2
+    _one_error_line(capsys, needle)
