@@ -57,10 +57,37 @@ def default_preset() -> str:
     return "cpu" if jax.default_backend() == "cpu" else "gpu"
 
 
-def parse_args(argv: list[str] | None) -> tuple[TrainConfig, str, Path | None]:
-    """(config, preset name, resume dir or None) from the command line."""
+def _cli(base: TrainConfig, args: list[str]) -> TrainConfig:
+    """tyro's parse of the field options, its boxed error message turned into one line."""
+    import contextlib
+    import io
+    import re
+
     import tyro
 
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            return tyro.cli(TrainConfig, default=base, args=args, prog="python -m mjxnav.train")
+    except SystemExit as e:
+        if not e.code:  # --help
+            raise
+        lines = []
+        for line in err.getvalue().splitlines()[1:]:  # below the box's title
+            if "────" in line:
+                break
+            line = re.sub(r"[│╭╮╰╯]", " ", line).strip()
+            if line:
+                lines.append(line)
+        message = " ".join(lines) or "could not parse the options (see --help)"
+        err = io.StringIO()  # nothing of the box is shown
+        raise UsageError(re.sub(r"\s+", " ", message)) from None
+    finally:
+        sys.stderr.write(err.getvalue())
+
+
+def parse_args(argv: list[str] | None) -> tuple[TrainConfig, str, Path | None]:
+    """(config, preset name, resume dir or None) from the command line."""
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--preset", default=None)
     pre.add_argument("--arena", default=None)
@@ -85,13 +112,13 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, str, Path | None]:
         except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
             raise UsageError(f"--resume: {config_path} is damaged and cannot be read "
                              f"({type(e).__name__}: {str(e)[:120]})") from None
-        cfg = tyro.cli(TrainConfig, default=base, args=rest, prog="python -m mjxnav.train")
+        cfg = _cli(base, rest)
         return validate(check_model_timestep(cfg)), saved.get("preset", "?"), run_dir
     name = known.preset or default_preset()
     base = preset(name)
     if known.arena is not None:
         base = dataclasses.replace(base, env=dataclasses.replace(base.env, arena=known.arena))
-    cfg = tyro.cli(TrainConfig, default=base, args=rest, prog="python -m mjxnav.train")
+    cfg = _cli(base, rest)
     return validate(check_model_timestep(cfg)), name, None
 
 
