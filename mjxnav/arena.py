@@ -39,6 +39,11 @@ from flax import struct
 
 from mjxnav.config import SCENARIOS, ArenaConfig, ConfigError, parse_arena_mix, validate_arena
 
+ENCLOSURE_WALL_SLOTS = (0, 1, 2, 3)
+"""Wall slots of the enclosure (+y, -y, +x, -x sides) in generated layouts (see `_walls`)."""
+INTERIOR_WALL_SLOTS = (4, 5)
+"""Wall slots of the interior wall (below and above the gap) in generated layouts."""
+
 PARK_XY_M = 1000.0
 """Unused geoms are parked at x, y >= this (and below the floor): far outside any arena."""
 
@@ -112,6 +117,7 @@ def _walls(cfg: ArenaConfig, half_x, half_y, enclosed: bool, wall_x, gap_lo, gap
     the opening [gap_lo, gap_hi]; a zero-length segment is marked invalid.
     """
     t = cfg.wall_thickness_m
+    # Slot order: ENCLOSURE_WALL_SLOTS, then INTERIOR_WALL_SLOTS (evaluation reads it).
     boxes = [
         _box(-half_x - t, half_x + t, half_y, half_y + t),  # +y side
         _box(-half_x - t, half_x + t, -half_y - t, -half_y),  # -y side

@@ -12,8 +12,16 @@ to the first goal reach (over the trials that reached it), path length, mean and
 speed, minimum clearance between the footprint and any obstacle, and LiDAR utilization (the
 share of beams returning under the maximum range, averaged over the flights).
 
-`python -m mjxnav.evaluate --policy RUN_DIR` writes DIR/results.json, DIR/results.md and the
-figures of `mjxnav.plots`.
+Every failed trial also gets exactly one failure class (`FAILURE_CLASSES`, computed from the
+recorded positions and the layout by `failure_classes`), reported as `failure/<class>_rate`
+(a share of all trials, so the classes sum to 1 - success rate) with Wilson intervals.
+
+Anything with the `Actor` interface flies the same harness: a trained `Policy` (wrapped in
+`PolicyActor`) or one of the reference planners of `mjxnav.planners`.
+
+`python -m mjxnav.evaluate --policy RUN_DIR` (or `--planner privileged|lidar`) writes
+DIR/results.json, DIR/results.md, the figures of `mjxnav.plots` and, per scenario with
+failures, `<scenario>_failures.png` (a few example flights of each failure class).
 """
 
 from __future__ import annotations
@@ -31,9 +39,11 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mjxnav import arena
+from typing import Any, Protocol
+
+from mjxnav import arena, lidar
 from mjxnav.checkpoint import CheckpointError, Policy, atomic_write, atomic_write_json, device_info, load_policy, versions
-from mjxnav.config import SCENARIOS, ArenaConfig
+from mjxnav.config import SCENARIOS, ArenaConfig, EnvConfig
 
 DEFAULT_SCENARIOS = ("random", "6x6", "9x9", "12x12", "open", "env1", "env2", "env3", "env4")
 
@@ -68,8 +78,40 @@ def scenario_layouts(scenario: str, trials: int, seed: int, arena_config, jitter
     return layouts
 
 
+class Actor(Protocol):
+    """What flies an evaluation: a batched, jittable map from observations to actions.
+
+    `init(params, layouts, obs)` gives the actor's carry (any pytree, e.g. a planner's per-env
+    mode or distance field) for N environments at their reset: layouts (N, ...) and obs
+    (N, observation_size). `act(params, carry, obs, info, key)` maps the batched observation
+    (N, observation_size), the env's batched `state.info` and one PRNG key to actions (N, 2) in
+    [-1, 1] (the env scales them by `max_speed_cmd_mps`) and the next carry. Implementations
+    must be hashable (frozen dataclasses): the compiled rollout is cached per (env, actor).
+    """
+
+    def init(self, params: Any, layouts: arena.Layout, obs: jax.Array) -> Any: ...
+
+    def act(self, params: Any, carry: Any, obs: jax.Array, info: dict,
+            key: jax.Array) -> tuple[jax.Array, Any]: ...
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyActor:
+    """A trained policy as an `Actor`: `networks.act` on the batch, no carry; params are the
+    policy's parameters (a jit argument, so one compiled rollout serves every checkpoint)."""
+
+    networks: Any
+    deterministic: bool = True
+
+    def init(self, params, layouts, obs):
+        return ()
+
+    def act(self, params, carry, obs, info, key):
+        return self.networks.act(params, obs, key, self.deterministic), carry
+
+
 @functools.lru_cache(maxsize=8)
-def _rollout_fn(env, networks, deterministic: bool):
+def _rollout_fn(env, actor):
     steps = env.config.episode_steps
     beams = env.config.lidar.num_beams
 
@@ -78,11 +120,12 @@ def _rollout_fn(env, networks, deterministic: bool):
         k_reset, k_act = jax.random.split(key)
         state = jax.vmap(env.reset_to)(layouts, jax.random.split(k_reset, n))
         names = [k for k in state.metrics if k.startswith("episode/")]
+        actor_carry = actor.init(params, layouts, state.obs)
 
         def body(carry, step_key):
-            state, recorded, result, max_speed = carry
+            state, actor_carry, recorded, result, max_speed = carry
             ranges0 = (state.obs[0, 4:4 + beams] + 1.0) * (env.config.lidar.range_m / 2)
-            action = networks.act(params, state.obs, step_key, deterministic)
+            action, actor_carry = actor.act(params, actor_carry, state.obs, state.info, step_key)
             state = jax.vmap(env.step)(state, action)
             alive = ~recorded
             first = (state.done > 0) & alive
@@ -90,11 +133,11 @@ def _rollout_fn(env, networks, deterministic: bool):
             speed = jnp.linalg.norm(state.info["final_velocity"][:, :2], axis=-1)
             max_speed = jnp.where(alive, jnp.maximum(max_speed, speed), max_speed)
             out = (state.info["final_position"], state.info["final_velocity"], alive, ranges0)
-            return (state, recorded | first, result, max_speed), out
+            return (state, actor_carry, recorded | first, result, max_speed), out
 
         zeros = jnp.zeros((n,), jnp.float32)
-        init = (state, jnp.zeros((n,), bool), {k: zeros for k in names}, zeros)
-        (_, recorded, result, max_speed), (pos, vel, alive, ranges) = jax.lax.scan(
+        init = (state, actor_carry, jnp.zeros((n,), bool), {k: zeros for k in names}, zeros)
+        (_, _, recorded, result, max_speed), (pos, vel, alive, ranges) = jax.lax.scan(
             body, init, jax.random.split(k_act, steps))
         outcome = {k.removeprefix("episode/"): v for k, v in result.items()}
         outcome["max_speed_mps"] = max_speed
@@ -105,10 +148,156 @@ def _rollout_fn(env, networks, deterministic: bool):
     return jax.jit(run)
 
 
-def run_trials(policy: Policy, env, layouts, seed: int = 0, deterministic: bool = True) -> Rollout:
-    """Fly one episode per layout (leading axis N) with the policy; see the module docstring."""
-    fn = _rollout_fn(env, policy.networks, bool(deterministic))
-    return fn(policy.params, layouts, jax.random.PRNGKey(seed))
+def as_actor(policy, deterministic: bool = True) -> tuple[Any, Any]:
+    """(actor, params) of a `Policy` (wrapped in `PolicyActor`) or of an `Actor` (params None)."""
+    if isinstance(policy, Policy):
+        return PolicyActor(policy.networks, bool(deterministic)), policy.params
+    return policy, None
+
+
+def run_trials(policy, env, layouts, seed: int = 0, deterministic: bool = True) -> Rollout:
+    """Fly one episode per layout (leading axis N) with a `Policy` or an `Actor`; see the
+    module docstring. Rollout.outcome also gets `failure_class` (see `failure_classes`)."""
+    actor, params = as_actor(policy, deterministic)
+    rollout = _rollout_fn(env, actor)(params, layouts, jax.random.PRNGKey(seed))
+    classes = failure_classes(rollout, env.config)
+    return rollout.replace(outcome={**rollout.outcome, "failure_class": classes})
+
+
+# ------------------------------------------------------------------------ failure classes
+
+FAILURE_CLASSES = (
+    "collision_gap_end", "collision_wall", "collision_enclosure", "collision_cylinder",
+    "collision_bounds", "timeout_gap_unseen", "timeout_before_gap", "timeout_after_gap",
+    "timeout_no_gap", "reached_then_left",
+)
+"""Why a trial failed; `failure_classes` gives each failed trial exactly one of them.
+
+- collision_gap_end: the nearest obstacle at the collision is the interior wall and the
+  contact point (the nearest point of the wall's surface) is within `GAP_END_M` of one of the
+  gap's two ends (the points (wall_x, gap_lo) and (wall_x, gap_hi) on the wall's center line);
+- collision_wall: the interior wall elsewhere (or any wall slot beyond the generated ones);
+- collision_enclosure: one of the four enclosure walls;
+- collision_cylinder: the nearest obstacle is a cylinder;
+- collision_bounds: left the flight region (the open arena) or the altitude limits, or the
+  state went non-finite; checked first, since then no obstacle need be near;
+- timeout_gap_unseen: a timeout without a reach in which the gap was never seen (`gap_seen`);
+- timeout_before_gap: a timeout, the gap seen but the goal side never reached;
+- timeout_after_gap: a timeout after reaching the goal side of the interior wall: the
+  vehicle's center more than half the wall's thickness beyond the wall's center line, on the
+  goal's side (in the open arena, going around the wall counts too);
+- timeout_no_gap: a timeout in a layout without an interior wall (Table 3's env1), where the
+  three gap classes do not apply;
+- reached_then_left: the goal radius was reached but the vehicle was outside it at the end
+  (a timeout, whatever the gap).
+"""
+
+SUCCESS_CLASS = -1
+"""The class index `failure_classes` gives a trial that succeeded."""
+
+GAP_END_M = 0.5
+"""A collision with the interior wall whose contact point lies this close to a gap end (m) is
+`collision_gap_end`: within about two vehicle radii, where a flight cuts the corner."""
+
+
+def gap_seen(layout: arena.Layout, xy: jax.Array, yaw: jax.Array, lidar_config) -> jax.Array:
+    """Whether the LiDAR at xy (2,) m with heading yaw (rad) sees the gap: the gap's center
+    (wall_x, (gap_lo + gap_hi) / 2) lies within `range_m`, inside the field of view
+    (|bearing - yaw| <= fov / 2, the rear blind sector excluded) and in the clear: an exact ray
+    cast toward it (`lidar.ray_box` / `ray_circle`) meets no wall or cylinder before it. A beam
+    of the real fan passes within half a beam spacing (0.65 deg) of that ray. False for
+    layouts without a gap."""
+    wall_x, lo, hi = layout.gap[0], layout.gap[1], layout.gap[2]
+    center = jnp.stack([wall_x, (lo + hi) / 2])
+    rel = center - xy
+    dist = jnp.linalg.norm(rel)
+    direction = rel / jnp.maximum(dist, 1e-9)
+    bearing = jnp.arctan2(direction[1], direction[0]) - yaw
+    bearing = jnp.arctan2(jnp.sin(bearing), jnp.cos(bearing))
+    in_fov = jnp.abs(bearing) <= jnp.deg2rad(lidar_config.fov_deg) / 2
+    t_wall = lidar.ray_box(xy[0], xy[1], direction[0], direction[1], layout.wall_center[:, 0],
+                           layout.wall_center[:, 1], layout.wall_half[:, 0], layout.wall_half[:, 1],
+                           layout.wall_yaw)
+    t_cyl = lidar.ray_circle(xy[0], xy[1], direction[0], direction[1], layout.cyl_center[:, 0],
+                             layout.cyl_center[:, 1], layout.cyl_radius)
+    t_hit = jnp.minimum(jnp.min(jnp.where(layout.wall_valid, t_wall, jnp.inf)),
+                        jnp.min(jnp.where(layout.cyl_valid, t_cyl, jnp.inf)))
+    clear = t_hit >= dist - 1e-3
+    return layout.has_gap & (dist <= lidar_config.range_m) & in_fov & clear
+
+
+def _nearest_box_point(p, center, half, yaw):
+    """Nearest point (2,) of an oriented 2-D box to p (2,) (p itself when inside)."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    d = p - center
+    local = jnp.stack([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+    q = jnp.clip(local, -half, half)
+    return center + jnp.stack([c * q[0] - s * q[1], s * q[0] + c * q[1]])
+
+
+def _classify_one(layout, position, alive, success, collision, reached, env_config: EnvConfig,
+                  gap_end_m: float):
+    """Class index of one trial: position (T, 3), alive (T,), the rest scalars."""
+    cfg = env_config
+    idx = {name: i for i, name in enumerate(FAILURE_CLASSES)}
+    last = jnp.maximum(jnp.sum(alive) - 1, 0)
+    end = position[last]
+    xy = end[:2]
+    bounds = (~arena.in_bounds(layout, xy) | (end[2] < cfg.min_altitude_m)
+              | (end[2] > cfg.max_altitude_m))
+
+    d_wall = jax.vmap(arena._box_sdf, in_axes=(None, 0, 0, 0))(
+        xy, layout.wall_center, layout.wall_half, layout.wall_yaw)
+    d_wall = jnp.where(layout.wall_valid, d_wall, jnp.inf)
+    d_cyl = jnp.where(layout.cyl_valid,
+                      jnp.linalg.norm(xy - layout.cyl_center, axis=-1) - layout.cyl_radius, jnp.inf)
+    slot = jnp.argmin(d_wall)
+    cylinder = jnp.min(d_cyl) < d_wall[slot]
+    interior = jnp.isin(slot, jnp.array(arena.INTERIOR_WALL_SLOTS))
+    enclosure = jnp.isin(slot, jnp.array(arena.ENCLOSURE_WALL_SLOTS))
+    contact = _nearest_box_point(xy, layout.wall_center[slot], layout.wall_half[slot],
+                                 layout.wall_yaw[slot])
+    ends = jnp.stack([jnp.stack([layout.gap[0], layout.gap[1]]),
+                      jnp.stack([layout.gap[0], layout.gap[2]])])
+    near_end = layout.has_gap & (jnp.min(jnp.linalg.norm(contact - ends, axis=-1)) <= gap_end_m)
+
+    side = jnp.sign(layout.goal[0] - layout.gap[0])
+    beyond = (position[:, 0] - layout.gap[0]) * side > cfg.arena_config.wall_thickness_m / 2
+    passed = jnp.any(beyond & alive)
+    # Scans are taken where the previous step ended (the start for the first one).
+    scan_xy = jnp.concatenate([layout.start[None], position[:-1, :2]], axis=0)
+    seen = jax.vmap(lambda p: gap_seen(layout, p, layout.start_yaw, cfg.lidar))(scan_xy)
+    seen = jnp.any(seen & alive)
+
+    collision_class = jnp.select(
+        [bounds, cylinder, interior & near_end, interior, enclosure],
+        [idx["collision_bounds"], idx["collision_cylinder"], idx["collision_gap_end"],
+         idx["collision_wall"], idx["collision_enclosure"]], idx["collision_wall"])
+    timeout_class = jnp.select(
+        [reached, ~layout.has_gap, passed, seen],
+        [idx["reached_then_left"], idx["timeout_no_gap"], idx["timeout_after_gap"],
+         idx["timeout_before_gap"]], idx["timeout_gap_unseen"])
+    return jnp.where(success, SUCCESS_CLASS,
+                     jnp.where(collision, collision_class, timeout_class)).astype(jnp.int32)
+
+
+@functools.partial(jax.jit, static_argnames=("env_config", "gap_end_m"))
+def _classify(layouts, position, alive, success, collision, reached, env_config, gap_end_m):
+    return jax.vmap(_classify_one, in_axes=(0, 1, 1, 0, 0, 0, None, None))(
+        layouts, position, alive, success, collision, reached, env_config, gap_end_m)
+
+
+def failure_classes(rollout: Rollout, env_config: EnvConfig | None = None,
+                    gap_end_m: float = GAP_END_M) -> jax.Array:
+    """(N,) int32: each trial's index into `FAILURE_CLASSES`, `SUCCESS_CLASS` (-1) if it
+    succeeded. Jitted and vmapped over trials; reads the rollout's layouts, positions (the
+    collision point is the last position of the trial's episode), alive mask and outcome
+    (success, collision, reached). The heading for `gap_seen` is the layout's start heading,
+    which the controller holds (the Rollout does not record attitude)."""
+    o = rollout.outcome
+    return _classify(rollout.layouts, jnp.asarray(rollout.position), jnp.asarray(rollout.alive),
+                     jnp.asarray(o["success"]) > 0, jnp.asarray(o["collision"]) > 0,
+                     jnp.asarray(o["reached"]) > 0, env_config or EnvConfig(), float(gap_end_m))
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -148,21 +337,33 @@ def summarize(outcome: dict, identical: bool = False) -> dict:
     out["lidar_utilization"] = float(o["lidar_utilization"].mean())
     out["return"] = float(o["return"].mean())
     out["episode_length_s"] = float(o["length"].mean())
+    if "failure_class" in o:
+        # Shares of all trials, so that they add up to the failure rate 1 - success_rate.
+        classes = o["failure_class"].astype(int)
+        for i, name in enumerate(FAILURE_CLASSES):
+            hit = classes == i
+            k = int(hit.sum())
+            out[f"failure/{name}_rate"] = k / n
+            out[f"failure/{name}_ci95"] = list(wilson_interval(int(hit[0]), 1) if identical
+                                               else wilson_interval(k, n))
     return out
 
 
-def evaluate(policy: Policy, scenarios=DEFAULT_SCENARIOS, trials: int = 100, seed: int = 0,
+def evaluate(policy, scenarios=DEFAULT_SCENARIOS, trials: int = 100, seed: int = 0,
              deterministic: bool = True, jitter_m: float = 0.0, env=None, arena_config=None):
     """Summaries and rollouts of a policy on each scenario: ({name: summary}, {name: Rollout}).
 
-    Without `env`, the policy flies in its own environment config except for the arena
-    settings, which are `arena_config` (default: the standard `ArenaConfig()`), so policies
-    trained with other arena settings (a smaller model capacity, say) meet the same layouts.
+    `policy` is a `Policy` or an `Actor` (a planner of `mjxnav.planners`, say). Without `env`,
+    it flies in its own environment config (a Policy's `env_config`, an Actor's `env_config`
+    attribute, else `EnvConfig()`) except for the arena settings, which are `arena_config`
+    (default: the standard `ArenaConfig()`), so policies trained with other arena settings (a
+    smaller model capacity, say) meet the same layouts.
     """
     from mjxnav.env import NavEnv
 
     if env is None:
-        env_config = dataclasses.replace(policy.env_config, arena_config=arena_config or ArenaConfig())
+        own = getattr(policy, "env_config", None) or EnvConfig()
+        env_config = dataclasses.replace(own, arena_config=arena_config or ArenaConfig())
         env = NavEnv(env_config)
     summaries, rollouts = {}, {}
     for name in scenarios:
@@ -199,12 +400,38 @@ def markdown_table(summaries: dict) -> str:
             f"{pct(s, 'timeout')} | {num(s['time_to_goal_s'])} | {num(s['path_length_m'])} | "
             f"{s['mean_speed_mps']:.2f} / {s['max_speed_mps']:.2f} | {s['min_clearance_m']:.2f} | "
             f"{100 * s['lidar_utilization']:.0f} % |")
-    return "\n".join(rows)
+    failures = failure_table(summaries)
+    return "\n".join(rows) + ("\n\n" + failures if failures else "")
 
 
-def write_results(out_dir: str | Path, summaries: dict, policy: Policy, trials: int, seed: int,
+def failure_table(summaries: dict) -> str:
+    """A markdown table of the failure classes (shares of all trials, 95 % CI), one column per
+    class that occurs in some scenario; "" when no summary has failure classes or none failed."""
+
+    def pct(s, k):
+        lo, hi = s[f"failure/{k}_ci95"]
+        return f"{100 * s[f'failure/{k}_rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+    with_classes = {n: s for n, s in summaries.items() if "failure/collision_wall_rate" in s}
+    present = [c for c in FAILURE_CLASSES
+               if any(s[f"failure/{c}_rate"] > 0 for s in with_classes.values())]
+    if not present:
+        return ""
+    rows = ["| scenario | failed | " + " | ".join(c.replace("_", " ") for c in present) + " |",
+            "| --- | --- | " + " | ".join("---" for _ in present) + " |"]
+    for name, s in with_classes.items():
+        cells = " | ".join(pct(s, c) for c in present)
+        rows.append(f"| {name} | {100 * (1 - s['success_rate']):.1f} % | {cells} |")
+    absent = [c for c in FAILURE_CLASSES if c not in present]
+    note = (f"\n\nFailure classes as shares of all trials; none in any scenario: "
+            f"{', '.join(absent)}." if absent else "\n\nFailure classes as shares of all trials.")
+    return "\n".join(rows) + note
+
+
+def write_results(out_dir: str | Path, summaries: dict, policy, trials: int, seed: int,
                   deterministic: bool, extra: dict | None = None) -> dict:
-    """Write results.json and results.md into out_dir; return the JSON document."""
+    """Write results.json and results.md into out_dir; return the JSON document. `policy` is a
+    `Policy` or anything with a `source` string (a planner)."""
     doc = {
         "scenarios": summaries,
         "policy": policy.source,
@@ -226,14 +453,20 @@ def write_results(out_dir: str | Path, summaries: dict, policy: Policy, trials: 
 
 def _parse(argv):
     p = argparse.ArgumentParser(prog="python -m mjxnav.evaluate", description=__doc__.split("\n\n")[0])
-    p.add_argument("--policy", required=True, help="run directory, policy.json/policy.npz or checkpoint")
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--policy", help="run directory, policy.json/policy.npz or checkpoint")
+    who.add_argument("--planner", choices=("privileged", "lidar"),
+                     help="fly a reference planner of mjxnav.planners instead of a policy")
     p.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS),
                    help="comma-separated scenario names (default: all)")
     p.add_argument("--trials", type=int, default=100, help="trials per scenario (default 100)")
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation layouts and noise")
-    p.add_argument("--out", default=None, help="output folder (default: POLICY_RUN_DIR/eval)")
+    p.add_argument("--out", default=None,
+                   help="output folder (default: POLICY_RUN_DIR/eval, or eval-<planner>)")
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
     p.add_argument("--jitter-m", type=float, default=0.0, help="jitter start positions by +- this")
+    p.add_argument("--backend", choices=("mjx", "rigid"), default=None,
+                   help="physics backend (default: the policy's own; mjx for a planner)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     args = p.parse_args(argv)
     scenarios = tuple(s.strip() for s in args.scenarios.split(",") if s.strip())
@@ -250,22 +483,39 @@ def _parse(argv):
 def main(argv=None) -> int:
     try:
         args, scenarios = _parse(argv)
-        policy = load_policy(args.policy)
-        source = Path(args.policy)
-        out = Path(args.out) if args.out else (source if source.is_dir() else source.parent) / "eval"
+        if args.planner:
+            from mjxnav import planners
+
+            policy = planners.make(args.planner, EnvConfig(backend=args.backend or "mjx"))
+            out = Path(args.out or f"eval-{args.planner}")
+        else:
+            policy = load_policy(args.policy)
+            if args.backend:
+                policy = dataclasses.replace(
+                    policy, env_config=dataclasses.replace(policy.env_config, backend=args.backend))
+            source = Path(args.policy)
+            out = Path(args.out) if args.out else (source if source.is_dir() else source.parent) / "eval"
         out.mkdir(parents=True, exist_ok=True)
     except (ValueError, CheckpointError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except SystemExit as e:  # argparse's own usage errors
+        return int(e.code or 0)
     deterministic = not args.stochastic
     summaries, rollouts = evaluate(policy, scenarios, args.trials, args.seed, deterministic, args.jitter_m)
-    write_results(out, summaries, policy, args.trials, args.seed, deterministic,
-                  {"jitter_m": args.jitter_m})
+    extra = {"jitter_m": args.jitter_m, "backend": policy.env_config.backend}
+    if args.planner:
+        extra["planner"] = policy.describe()
+    write_results(out, summaries, policy, args.trials, args.seed, deterministic, extra)
     if not args.no_figures:
         from mjxnav import plots
 
         for name, rollout in rollouts.items():
             plots.evaluation_figures(rollout, name, out, policy.env_config)
+            if np.any(np.asarray(rollout.outcome["failure_class"]) >= 0):
+                plots.save(plots.failures_figure(rollout, FAILURE_CLASSES, name,
+                                                 policy.env_config.goal_radius_m),
+                           out / f"{name}_failures.png")
     print(markdown_table(summaries))
     print(f"wrote {out / 'results.json'}")
     return 0

@@ -270,6 +270,44 @@ def paths_figure(layouts, paths: Sequence[np.ndarray], outcomes: Sequence[str], 
     return fig
 
 
+def failures_figure(rollout, class_names: Sequence[str], scenario: str = "",
+                    goal_radius_m: float = 1.0, per_class: int = 3) -> Figure:
+    """Typical failures: one row per failure class that occurs, the first `per_class` trials
+    of that class in their own layouts, each path drawn with its end marked (x).
+
+    Args:
+      rollout: an `evaluate.Rollout` whose outcome holds "failure_class" (N,) ints: an index
+        into `class_names`, negative for a success.
+      class_names: the class names, e.g. `evaluate.FAILURE_CLASSES`.
+    """
+    classes = np.asarray(rollout.outcome["failure_class"]).astype(int)
+    present = [i for i in range(len(class_names)) if np.any(classes == i)]
+    if not present:
+        raise ValueError("no failed trial to draw")
+    rows, cols = len(present), per_class
+    fig = new_figure(2.7 * cols, 2.6 * rows)
+    axes = fig.subplots(rows, cols, squeeze=False)
+    n = len(classes)
+    for r, c in enumerate(present):
+        trials = np.flatnonzero(classes == c)
+        for j, ax in enumerate(axes[r]):
+            if j >= len(trials):
+                ax.set_axis_off()
+                continue
+            i = int(trials[j])
+            color = OUTCOME_COLORS["collision" if class_names[c].startswith("collision") else "timeout"]
+            draw_layout(ax, layout_at(rollout.layouts, i), goal_radius_m, margin_m=0.3)
+            path = trial_path(rollout, i)
+            ax.plot(path[:, 0], path[:, 1], lw=1.1, color=color, zorder=3)
+            ax.plot(*path[-1], "x", color="black", ms=7, mew=1.8, zorder=5)
+            ax.set_title(f"{class_names[c]} ({len(trials)}/{n}): trial {i}", fontsize=7)
+            ax.tick_params(labelsize=6)
+            ax.set_xlabel("")
+            ax.set_ylabel("")
+    fig.suptitle(f"{scenario + ': ' if scenario else ''}typical failures, by class", fontsize=10)
+    return fig
+
+
 def jax_tree_slice(layouts, n: int):
     """The first n trials of a batched Layout, as numpy."""
     import jax

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mjxnav import checkpoint, evaluate, ppo, render
-from mjxnav.config import preset
+from mjxnav.config import ArenaConfig, preset
 from mjxnav.env import NavEnv
 
 SCENARIOS = ("6x6", "random", "env1")
@@ -77,15 +77,24 @@ def test_every_metric_in_range(cli_run):
         assert _in(s["min_clearance_worst_m"], -1, s["min_clearance_m"] + 1e-6), name
         assert _in(s["min_clearance_m"], -1, 20), name
         assert _in(s["episode_length_s"], cfg.control_period_s, episode_s + 1e-6), name
+        # Every failed trial has exactly one class: the shares add up to the failure rate.
+        shares = [s[f"failure/{c}_rate"] for c in evaluate.FAILURE_CLASSES]
+        assert sum(shares) == pytest.approx(1 - s["success_rate"]), name
+        if name == "env1":  # no interior wall: no gap classes
+            assert all(s[f"failure/{c}_rate"] == 0 for c in evaluate.FAILURE_CLASSES
+                       if "gap" in c and c != "timeout_no_gap"), name
 
 
 def test_markdown_and_figures(cli_run, capsys):
     table = (cli_run / "results.md").read_text()
     assert table.startswith("| scenario |") and all(f"| {s} |" in table for s in SCENARIOS)
+    doc = json.loads((cli_run / "results.json").read_text())
     for name in SCENARIOS:
         for kind in ("trajectories", "lidar", "timeseries"):
             path = cli_run / f"{name}_{kind}.png"
             assert path.is_file() and path.stat().st_size > 5_000, path
+        failures = cli_run / f"{name}_failures.png"
+        assert failures.is_file() == (doc["scenarios"][name]["success_rate"] < 1), name
 
 
 def test_reproducible_and_seeded(policy_dir):
@@ -119,3 +128,88 @@ def test_render_cli(policy_dir, tmp_path, capsys):
                         "--renderer", "matplotlib"])
     assert code == 0 and out.is_file() and out.stat().st_size > 5_000
     assert "wrote" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------ failure classes
+
+
+def _layout(name, **changes):
+    lay = jax.tree_util.tree_map(lambda a: a[0], evaluate.scenario_layouts(name, 1, 0, ArenaConfig()))
+    return lay.replace(**{k: jax.numpy.asarray(v, getattr(lay, k).dtype) for k, v in changes.items()})
+
+
+def _hand_built(cases, steps=40):
+    """A Rollout of hand-built flights: each case (layout, waypoints (k, 2), outcome names),
+    flown along the waypoints at constant speed; the last position is where it ends."""
+    layouts = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *[c[0] for c in cases])
+    position = np.ones((steps, len(cases), 3))
+    for n, (_, waypoints, _) in enumerate(cases):
+        w = np.asarray(waypoints, float)
+        seg = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(w, axis=0), axis=-1))])
+        s = np.linspace(0, seg[-1], steps + 1)[1:]
+        position[:, n, 0] = np.interp(s, seg, w[:, 0])
+        position[:, n, 1] = np.interp(s, seg, w[:, 1])
+    outcome = {k: np.array([float(k in c[2]) for c in cases])
+               for k in ("success", "collision", "timeout", "reached")}
+    return evaluate.Rollout(layouts=layouts, position=position,
+                            velocity=np.zeros_like(position), alive=np.ones((steps, len(cases)), bool),
+                            ranges=np.zeros((steps, 417)), outcome=outcome)
+
+
+def test_failure_classes_of_hand_built_flights():
+    env2 = _layout("env2")  # room 6 x 6, interior wall x = 0.5 (0.2 thick), gap y -0.5..1.0
+    env1 = _layout("env1")  # no interior wall; cylinders r 0.3 at (0.25, 0), (0.25, 0.6)
+    big = _layout("12x12", start=[-5.0, -4.0])  # gap (1.0, 0.5..2.0), its center 8 m away
+    occluded = env2.replace(  # a cylinder on the line of sight from the start to the gap center
+        cyl_center=env2.cyl_center.at[0].set(jax.numpy.array([-0.5, -0.375])),
+        cyl_radius=env2.cyl_radius.at[0].set(0.3), cyl_valid=env2.cyl_valid.at[0].set(True))
+    start = [-1.5, -1.0]
+    cases = {
+        "success": (env2, [start, [0.5, 0.25], [2.5, 0.0]], ("success", "reached")),
+        # the footprint touches the wall 0.2 m beside the gap's upper end (0.5, 1.0)
+        "collision_gap_end": (env2, [start, [0.17, 1.2]], ("collision",)),
+        "collision_wall": (env2, [start, [0.17, 2.6]], ("collision",)),
+        "collision_enclosure": (env2, [start, [-2.8, -1.0]], ("collision",)),
+        "collision_cylinder": (env1, [[-2.0, 0.0], [-0.27, 0.0]], ("collision",)),
+        "collision_bounds": (env2, [start, [-1.0, -1.0]], ("collision",)),  # (altitude, below)
+        "timeout_gap_unseen": (big, [[-5.0, -4.0], [-4.8, -4.1]], ("timeout",)),
+        "occluded": (occluded, [start, [-1.55, -1.02]], ("timeout",)),
+        "timeout_before_gap": (env2, [start, [-1.2, -0.9]], ("timeout",)),
+        "timeout_after_gap": (env2, [start, [0.0, 0.25], [1.0, 0.25], [1.2, -2.0]], ("timeout",)),
+        "timeout_no_gap": (env1, [[-2.0, 0.0], [-1.0, -1.5]], ("timeout",)),
+        "reached_then_left": (env2, [start, [0.5, 0.25], [2.5, 0.0], [1.2, -2.0]],
+                              ("timeout", "reached")),
+        "collision_after_reach": (env2, [start, [0.5, 0.25], [2.5, 0.0], [2.8, 2.75]],
+                                  ("collision", "reached")),
+    }
+    rollout = _hand_built(list(cases.values()))
+    rollout.position[-1, 5, 2] = 0.1  # "collision_bounds": it dropped below min_altitude_m
+    got = np.asarray(evaluate.failure_classes(rollout, preset("tiny").env))
+    names = ["success" if c < 0 else evaluate.FAILURE_CLASSES[c] for c in got]
+    want = [n if n in evaluate.FAILURE_CLASSES or n == "success" else None for n in cases]
+    want[list(cases).index("occluded")] = "timeout_gap_unseen"
+    want[list(cases).index("collision_after_reach")] = "collision_enclosure"
+    assert names == want
+
+    # Facing away from the gap 2 m behind: in the blind rear sector, so never seen.
+    facing_back = env2.replace(start=jax.numpy.array([-1.5, 0.25]), start_yaw=jax.numpy.array(np.pi))
+    yaw0 = env2.replace(start=jax.numpy.array([-1.5, 0.25]))
+    rollout = _hand_built([(facing_back, [[-1.5, 0.25], [-1.6, 0.25]], ("timeout",)),
+                           (yaw0, [[-1.5, 0.25], [-1.6, 0.25]], ("timeout",))])
+    got = np.asarray(evaluate.failure_classes(rollout))
+    assert [evaluate.FAILURE_CLASSES[c] for c in got] == ["timeout_gap_unseen", "timeout_before_gap"]
+
+
+def test_failure_shares_in_summaries():
+    rollout = _hand_built([(_layout("env2"), [[-1.5, -1.0], [0.17, 1.2]], ("collision",))] * 3
+                          + [(_layout("env2"), [[-1.5, -1.0], [-1.2, -0.9]], ("timeout",))])
+    outcome = {**rollout.outcome, "failure_class": evaluate.failure_classes(rollout)}
+    for k in ("return", "length", "time_to_goal_s", "path_length_m", "mean_speed_mps",
+              "max_speed_mps", "min_clearance_m", "lidar_utilization"):
+        outcome[k] = np.zeros(4)
+    s = evaluate.summarize(outcome)
+    assert s["failure/collision_gap_end_rate"] == 0.75 and s["failure/timeout_before_gap_rate"] == 0.25
+    lo, hi = s["failure/collision_gap_end_ci95"]
+    assert (lo, hi) == pytest.approx(evaluate.wilson_interval(3, 4))
+    table = evaluate.markdown_table({"env2": s})
+    assert "| scenario | failed | collision gap end | timeout before gap |" in table
