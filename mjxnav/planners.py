@@ -12,9 +12,12 @@ the env multiplies by `max_speed_cmd_mps` (3 m/s) and hands to the cascaded cont
   (`distance_field`, a `lax.while_loop` of vectorized sweeps until nothing changes). Each step
   it steers toward the lowest cost-to-go among `directions` points on a circle of radius
   `lookahead_m` around the vehicle (pure pursuit on the field), at a cruise speed that slows
-  with the remaining cost-to-go and near obstacles. It reads the vehicle's position from
-  `info["prev_xy"]` (the env's position at the end of the last step) and the layout from
-  `info["layout"]`.
+  with the remaining cost-to-go, near obstacles and in sharp turns; inside the goal region it
+  aims at the goal's center and stops there. It reads the vehicle's position and velocity
+  from `info["prev_xy"]` / `info["prev_velocity"]` (the env's state at the end of the last
+  step) and the layout from `info["layout"]`. The plan is made for the trial's layout at
+  reset; after the first episode ends the env draws fresh layouts that the evaluation does
+  not score, and the planner is not replanned for them.
 - `LidarPlanner` (the classical baseline a learned policy must beat). It reads only the
   observation: the 417 ranges, the goal offset and the velocity. A VFH-style direction choice
   on the scan's free distances (how far the vehicle's footprint can travel along each of
@@ -22,9 +25,12 @@ the env multiplies by `max_speed_cmd_mps` (3 m/s) and hands to the cascaded cont
   in `GO` mode it takes the admissible heading closest to the goal; when that heading turns
   more than `follow_enter_deg` away from the goal it commits to a side and follows the
   obstacle (`FOLLOW`: the first admissible heading rotating from the goal direction toward
-  that side, keeping `follow_standoff_m` from the wall, so the gap shows up), turns back at a
-  dead end (nothing admissible up to the blind sector) and returns to `GO` once the goal
-  direction is free again. Its only memory is (mode, side) per env, carried in the rollout.
+  that side, keeping `follow_standoff_m` from the wall, so the gap shows up, and creeping
+  into corners where a gap may hide), turns back at a dead end (nothing admissible up to the
+  blind sector) and returns to `GO` once the goal direction is free far ahead and the vehicle
+  is closer to the goal than where it began following (Bug2's leave rule). Its only memory
+  is (mode, side, distance at the hit point) per env, carried in the rollout. It knows the
+  vehicle's heading as the constant `heading_rad` (the controller holds it), nothing else.
 
 Shapes: every public function takes one environment (vmap it); `init` / `act` are the batched
 `Actor` methods. Units: metres, seconds, radians unless a name says `_deg`.
@@ -390,7 +396,8 @@ class LidarPlanner:
         new_side = jnp.where(jnp.abs(room(1.0) - room(-1.0)) > 1.0, room_side, lean)
 
         go_blocked = ~jnp.isfinite(go_cost[j_go])
-        enter = (state.mode == GO) & (go_blocked | (jnp.abs(delta[j_go]) > jnp.deg2rad(self.follow_enter_deg)))
+        turned_away = jnp.abs(delta[j_go]) > jnp.deg2rad(self.follow_enter_deg)
+        enter = (state.mode == GO) & (go_blocked | turned_away)
         leave_cost = jnp.where(visible & (free >= jnp.minimum(self.leave_need_m, dist)),
                                jnp.abs(delta), jnp.inf)
         leave = ((state.mode == FOLLOW) & (jnp.min(leave_cost) <= jnp.deg2rad(self.follow_exit_deg))
