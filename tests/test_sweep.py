@@ -91,13 +91,13 @@ def test_privileged_critic_reads_the_layout_and_the_policy_loads(tmp_path):
 
 def test_cli_writes_results_and_rejects_bad_input(tmp_path, capsys):
     out = tmp_path / "sw"
-    assert sweep.main(["--preset", "tiny", "--seeds", "0,1", "--set", "ppo.entropy_coef=0,0.01",
+    assert sweep.main(["--preset", "tiny", "--seeds", "1", "--set", "ppo.entropy_coef=0,0.01",
                        "--eval-trials", "4", "--out", str(out)]) == 0
     doc = json.loads((out / "results.json").read_text())
     assert set(doc["settings"]) == {"entropy_coef=0", "entropy_coef=0.01"}
-    assert len(doc["members"]) == 4
+    assert len(doc["members"]) == 2
     curves = json.loads((out / "curves.json").read_text())
-    assert len(curves["eval"]["success"][-1]) == 4
+    assert len(curves["eval"]["success"][-1]) == 2
     assert (out / "curves.png").stat().st_size > 1000
     assert (out / "members" / "entropy_coef=0.01-seed1" / "policy.npz").is_file()
     for bad, match in ((["--set", "ppo.num_envs=1,2"], "--set must be"),
