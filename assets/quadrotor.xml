@@ -1,6 +1,6 @@
 <!--
   A 450-class X quadrotor close to the PX4 Iris (PX4-SITL_gazebo-classic models/iris; numbers in
-  shared/FACTS.md). The single source of truth for the vehicle: mjxnav.quadrotor reads mass,
+  docs/sources.md). The single source of truth for the vehicle: mjxnav.quadrotor reads mass,
   inertia, rotor positions, yaw coefficients, thrust limits and the motor time constant from the
   compiled model by name, and the controller's mixer is built from them.
 
@@ -14,7 +14,7 @@
   <compiler angle="radian" autolimits="true"/>
 
   <!-- 1 kHz physics (paper Section 2.1: the rate loop runs at 1 kHz), semi-implicit Euler as
-       measured in FACTS.md. Contacts are off: collisions are decided analytically from the
+       measured in docs/sources.md. Contacts are off: collisions are decided analytically from the
        arena geometry, and the vehicle never touches anything in flight. -->
   <option timestep="0.001" integrator="Euler" gravity="0 0 -9.81">
     <flag contact="disable"/>
@@ -33,14 +33,14 @@
            one constant, so we use their mean, 0.01875 s: a symmetric up-and-down excursion then
            takes as long in total as with the asymmetric motor. filterexact integrates the lag
            exactly (act += (ctrl - act)(1 - exp(-dt / tau))), so the 1 ms step adds no error.
-           actearly is off: the force of a step comes from the current act, as in FACTS.md. -->
+           actearly is off: the force of a step comes from the current act, as in docs/sources.md. -->
       <general dyntype="filterexact" dynprm="0.01875" gaintype="fixed" gainprm="1"
                biastype="none" ctrlrange="0 7.0664" actrange="0 7.0664" actearly="false"/>
     </default>
   </default>
 
   <asset>
-    <!-- mjx.ray indexes mat_rgba and crashes on a model without materials (FACTS.md). -->
+    <!-- mjx.ray indexes mat_rgba and crashes on a model without materials (docs/sources.md). -->
     <material name="quadrotor_frame" rgba="0.15 0.15 0.18 1"/>
     <material name="quadrotor_front" rgba="0.85 0.2 0.15 1"/>
     <material name="quadrotor_prop" rgba="0.6 0.65 0.7 0.5"/>
@@ -86,7 +86,7 @@
 
   <actuator>
     <!-- gear = (force 0 0 1, moment 0 0 +-0.06): thrust along the site z axis and a rotor drag
-         yaw moment of 0.06 m x T (Iris momentConstant, FACTS.md).
+         yaw moment of 0.06 m x T (Iris momentConstant, docs/sources.md).
          A rotor spinning counter-clockwise seen from above (PX4 motors 1 and 2) pushes the body
          clockwise, so its moment is -0.06 T; the other diagonal spins clockwise, +0.06 T. -->
     <general name="rotor_fr" class="quadrotor" site="rotor_fr" gear="0 0 1 0 0 -0.06"/>

@@ -263,7 +263,7 @@ def run(budget_name: str = "small", seeds=(0,), out_dir: str | Path | None = Non
                              "description": "start -> gap - offset -> gap + offset -> goal, "
                                             "proportional velocity command capped at speed_mps"},
         "paper": {"figure_8": {"6x6": "about 100 %", "9x9": "70-90 %", "12x12": "about 50 %"},
-                  "source": "shared/paper/lidar-drl-navigation.txt, Section 4.2"},
+                  "source": "the paper (docs/sources.md), Section 4.2"},
         "results": results,
         "training": training,
         "wall_s": time.time() - t_start,

@@ -89,7 +89,7 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
         "eval_seed": EVAL_SEED,
         "paper": {"table3": "the same policy avoided the obstacles and hovered at the goal in all "
                             "four layouts (real flights, Figures 12-14)",
-                  "source": "shared/paper/lidar-drl-navigation.txt, Section 4.3"},
+                  "source": "the paper (docs/sources.md), Section 4.3"},
         "training": {"config": common.config_record(config), "env_steps_per_seed": sweep.env_steps,
                      "train_wall_s": sweep.train_s, "compile_s": sweep.compile_s, "eval_wall_s": eval_s,
                      "nan_seeds": sweep.nan_seeds, "history": sweep.history,

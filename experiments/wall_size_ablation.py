@@ -93,7 +93,7 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
         "eval_scenarios": list(EVAL_SCENARIOS),
         "paper": {"random_success": PAPER_RANDOM_SUCCESS,
                   "open_policy": "reaches the goal in the open arena, fails in every enclosed one",
-                  "source": "shared/paper/lidar-drl-navigation.txt, Section 4.2"},
+                  "source": "the paper (docs/sources.md), Section 4.2"},
         "results": results,
         "training": training,
         "wall_s": time.time() - t_start,

@@ -5,8 +5,8 @@ that build a fresh config (`preset("gpu")`); the CLI (`python -m mjxnav.train`) 
 field with `--section.field value`. `validate(config)` raises a `ConfigError` (a `ValueError`)
 whose one-line message names the field and the allowed range.
 
-Where a value comes from the paper (shared/paper, Tables 1-2) or from PX4 / the Iris model
-(shared/FACTS.md), the field's docstring says so.
+Where a value comes from the paper (docs/sources.md, Tables 1-2) or from PX4 / the Iris model
+(docs/sources.md), the field's docstring says so.
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ class LidarConfig:
 class ControlConfig:
     """Cascaded PX4-like controller: velocity 50 Hz -> attitude 250 Hz -> body rate 1 kHz.
 
-    Gains start from PX4's multicopter defaults (FACTS.md) and are tuned for the Iris-like
+    Gains start from PX4's multicopter defaults (docs/sources.md) and are tuned for the Iris-like
     vehicle in assets/quadrotor.xml (see tests/test_control.py for the responses they give).
     """
 
@@ -259,7 +259,7 @@ class PPOConfig:
     normalize_advantages: bool = True
     """Normalize advantages per minibatch."""
     hidden_sizes: tuple[int, ...] = (64, 64)
-    """Hidden widths of the actor and of the critic (not given by the paper; FACTS.md)."""
+    """Hidden widths of the actor and of the critic (not given by the paper; docs/sources.md)."""
     action_std: Literal["fixed", "learned"] = "fixed"
     """"fixed": covariance action_variance * I (Eq. 1); "learned": a state-independent log-std."""
     privileged_critic: bool = False

@@ -1,6 +1,6 @@
 """Cascaded PX4-like multicopter controller as pure, jittable functions.
 
-The cascade of the paper's Figure 2, with PX4's structure and default gains (shared/FACTS.md):
+The cascade of the paper's Figure 2, with PX4's structure and default gains (docs/sources.md):
 
     velocity command (vx, vy) world, m/s
       -> velocity loop, 50 Hz: horizontal PI with D on the measured acceleration; altitude P

@@ -1,10 +1,10 @@
 """Actor and critic networks and the Gaussian policy (Section 3.4, Eq. 1).
 
 The actor and the critic are *separate* MLPs with the same hidden widths
-(`PPOConfig.hidden_sizes`, 64-64 by default, FACTS.md), LeakyReLU between the input and the
+(`PPOConfig.hidden_sizes`, 64-64 by default, docs/sources.md), LeakyReLU between the input and the
 hidden layers and between the hidden and the output layer (Section 3.4), and a linear output: the
 actor outputs the 2-D mean of the action distribution, the critic one value (the paper's
-"actor q = 1, critic q = 2" is a slip, FACTS.md).
+"actor q = 1, critic q = 2" is a slip, docs/sources.md).
 
 The policy is a diagonal Gaussian over an *unbounded* action `u`; the environment receives
 `clip(u, -1, 1)` and log-probabilities are always taken on `u`. Its standard deviation is either

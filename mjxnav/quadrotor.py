@@ -3,7 +3,7 @@
 `VehicleParams.from_model` reads mass, inertia, rotor geometry, thrust limits and motor lag
 from a compiled `mujoco.MjModel` by name (assets/quadrotor.xml is the single source of truth;
 the model may also hold an arena). `Quadrotor(mj_model, env_config)` picks the physics backend
-once (STYLE point 7):
+once (build-time choice of pipelines):
 
 - "mjx": `mujoco.mjx.step`, the reference; the state is an `mjx.Data`.
 - "rigid": a hand-written free rigid body that repeats MJX's semi-implicit Euler step for this
@@ -389,7 +389,7 @@ class Quadrotor:
             phys, ctrl = carry
             ctrl = control.attitude_stage(g, ctrl, self.kinematics(phys).quat)
             # Unrolling the 4 rate periods of an attitude period lets XLA fuse across physics
-            # steps (FACTS.md: an unroll of 4 is the fastest MJX substep loop on an H200).
+            # steps (docs/sources.md: an unroll of 4 is the fastest MJX substep loop on an H200).
             return _repeat(rate_period, g.attitude_period // g.rate_period, (phys, ctrl),
                            unroll=True)
 
