@@ -402,27 +402,13 @@ def config_record(config: TrainConfig) -> dict:
 def write_outputs(out_dir: str | Path, doc: dict, markdown: str) -> list[Path]:
     """results.json and results.md in out_dir, created if missing (atomic writes); returns their
     paths."""
-    from mjxnav.checkpoint import atomic_write, atomic_write_json
+    from mjxnav.checkpoint import atomic_write, atomic_write_json, jsonable
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out_dir / "results.json", _jsonable(doc))
+    atomic_write_json(out_dir / "results.json", jsonable(doc))
     atomic_write(out_dir / "results.md", (markdown.rstrip() + "\n").encode())
     return [out_dir / "results.json", out_dir / "results.md"]
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def save_paths(path: str | Path, rollouts: dict, max_trials: int = 12, every: int = 2) -> Path:

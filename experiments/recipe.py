@@ -61,7 +61,7 @@ def main(argv=None) -> int:
     import numpy as np
 
     from mjxnav import plots, sweep
-    from mjxnav.checkpoint import atomic_write, atomic_write_json
+    from mjxnav.checkpoint import atomic_write, atomic_write_json, jsonable
     from mjxnav.config import ConfigError, validate
 
     p = argparse.ArgumentParser(prog="python -m experiments.recipe", description=__doc__.split("\n\n")[0])
@@ -103,7 +103,7 @@ def main(argv=None) -> int:
               f"{100 * group['collision_rate']:.1f} %, timeout {100 * group['timeout_rate']:.1f} %",
               file=sys.stderr, flush=True)
         # Written after every variant, so a call stopped by its time limit keeps what finished.
-        atomic_write_json(out / "comparison.json", sweep._jsonable({"seeds": seeds, "args": vars(args),
+        atomic_write_json(out / "comparison.json", jsonable({"seeds": seeds, "args": vars(args),
                                                                      "variants": rows}))
     lines = ["| variant | overrides | success (mean of seeds) | per seed | pooled 95 % CI | collision | timeout | train s | M steps/s |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]

@@ -334,7 +334,7 @@ def write_outputs(out: Path, config: TrainConfig, result: SweepResult, argv) -> 
         "finished": datetime.datetime.now().isoformat(timespec="seconds"),
     }
     ckpt.atomic_write_json(out / "config.json", record)
-    ckpt.atomic_write_json(out / "curves.json", _jsonable({"members": [m.name for m in result.members],
+    ckpt.atomic_write_json(out / "curves.json", ckpt.jsonable({"members": [m.name for m in result.members],
                                                            **result.curves}))
     results = {"eval": {"scenario": config.eval_arena, "trials": config.eval_trials,
                         "seed": config.eval_seed},
@@ -342,7 +342,7 @@ def write_outputs(out: Path, config: TrainConfig, result: SweepResult, argv) -> 
                "members": {m.name: s for m, s in zip(result.members, result.finals)},
                "nan_members": result.nan_members, "timing": result.timing,
                "device": ckpt.device_info()}
-    ckpt.atomic_write_json(out / "results.json", _jsonable(results))
+    ckpt.atomic_write_json(out / "results.json", ckpt.jsonable(results))
     ckpt.atomic_write(out / "results.md", (markdown(result, groups, config) + "\n").encode())
     paths = [out / "config.json", out / "curves.json", out / "results.json", out / "results.md",
              curves_figure(result, out / "curves.png")]
@@ -352,18 +352,6 @@ def write_outputs(out: Path, config: TrainConfig, result: SweepResult, argv) -> 
                          {"seed": m.seed, "env_steps": result.timing["env_steps_per_member"],
                           "sweep_member": m.name})
     return paths
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 # ------------------------------------------------------------------------------ command line
