@@ -291,8 +291,8 @@ def markdown(result: SweepResult, groups: dict, config: TrainConfig) -> str:
                      f"{pct(s['collision_rate'])} | {pct(s['timeout_rate'])} | {pct(s['reached_rate'])} |")
     t = result.timing
     rate = t["steps_per_s_all_members"]
-    lines += ["", f"Compile {t['compile_s']:.1f} s, training {t['train_s']:.1f} s "
-              f"({rate / 1e6:.2f} M env steps/s over all members)" if rate else "",
+    speed = f" ({rate / 1e6:.2f} M env steps/s over all members)" if rate else ""
+    lines += ["", f"Compile {t['compile_s']:.1f} s, training {t['train_s']:.1f} s{speed}, "
               f"evaluations {t['eval_s']:.1f} s; the chunk compiled {t['compilations_of_chunk']} time(s)."]
     if result.nan_members:
         lines.append(f"Non-finite loss or parameters (kept their last finite policy): "
