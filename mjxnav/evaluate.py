@@ -158,10 +158,14 @@ def as_actor(policy, deterministic: bool = True) -> tuple[Any, Any]:
     return policy, None
 
 
-def run_trials(policy, env, layouts, seed: int = 0, deterministic: bool = True) -> Rollout:
+def run_trials(policy, env, layouts, seed: int = 0, deterministic: bool = True,
+               params: Any = None) -> Rollout:
     """Fly one episode per layout (leading axis N) with a `Policy` or an `Actor`; see the
-    module docstring. Rollout.outcome also gets `failure_class` (see `failure_classes`)."""
-    actor, params = as_actor(policy, deterministic)
+    module docstring. `params` are passed to an Actor's `init`/`act` (a jit argument, e.g. a
+    foreign trainer's weights, so that one compiled rollout serves every set). Rollout.outcome
+    also gets `failure_class` (see `failure_classes`)."""
+    actor, own = as_actor(policy, deterministic)
+    params = own if params is None else params
     rollout = _rollout_fn(env, actor)(params, layouts, jax.random.PRNGKey(seed))
     classes = failure_classes(rollout, env.config)
     return rollout.replace(outcome={**rollout.outcome, "failure_class": classes})

@@ -213,3 +213,33 @@ def test_failure_shares_in_summaries():
     assert (lo, hi) == pytest.approx(evaluate.wilson_interval(3, 4))
     table = evaluate.markdown_table({"env2": s})
     assert "| scenario | failed | collision gap end | timeout before gap |" in table
+
+
+def test_actor_params_are_a_jit_argument(policy_dir):
+    """An Actor given `params=` (a foreign trainer's weights, as experiments.brax_baseline
+    passes brax's) flies exactly what the same weights fly as a Policy, and new weights reuse
+    the compiled rollout."""
+    import dataclasses
+
+    policy = checkpoint.load_policy(policy_dir)
+    env = NavEnv(policy.env_config)
+    layouts = evaluate.scenario_layouts("random", TRIALS, 5, env.config.arena_config)
+
+    @dataclasses.dataclass(frozen=True)
+    class Foreign:
+        networks: object
+
+        def init(self, params, layouts, obs):
+            return ()
+
+        def act(self, params, carry, obs, info, key):
+            return self.networks.act(params, obs, key, True), carry
+
+    actor = Foreign(policy.networks)
+    a = evaluate.run_trials(actor, env, layouts, seed=2, params=policy.params)
+    b = evaluate.run_trials(policy, env, layouts, seed=2)
+    np.testing.assert_array_equal(np.asarray(a.position), np.asarray(b.position))
+    other = jax.tree.map(lambda x: x * 0.5, policy.params)
+    c = evaluate.run_trials(actor, env, layouts, seed=2, params=other)
+    assert not np.allclose(np.asarray(a.position), np.asarray(c.position))
+    assert evaluate._rollout_fn(env, actor)._cache_size() == 1
