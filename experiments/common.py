@@ -30,7 +30,6 @@ import json
 import math
 import platform
 import sys
-import time
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -198,7 +197,8 @@ HISTORY_METRICS = ("episode/success", "episode/collision", "episode/timeout", "e
 
 def train_sweep(config: TrainConfig, seeds: Sequence[int], run_dir: str | Path | None = None,
                 progress: Callable[[str], None] | None = log) -> Sweep:
-    """Train `config` once per seed, all seeds in one vmapped program (see the module docstring).
+    """Train `config` once per seed, all seeds in one vmapped program: `mjxnav.sweep.run_sweep`
+    with one member per seed and no held-out evaluation (the experiments run their own).
 
     With `run_dir`, each seed's final policy is saved to `run_dir/<arena>-seed<s>/` (policy.npz,
     policy.json; no checkpoints). Returns the policies in memory either way.
@@ -206,53 +206,18 @@ def train_sweep(config: TrainConfig, seeds: Sequence[int], run_dir: str | Path |
     import jax
     import jax.numpy as jnp
 
-    from mjxnav import checkpoint, ppo
-    from mjxnav.env import NavEnv
+    from mjxnav import checkpoint, sweep
 
     seeds = list(seeds)
-    env = NavEnv(config.env)
-    trainer = ppo.make_train(config, env)
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    init = jax.jit(jax.vmap(trainer.init))
-    chunk = jax.jit(jax.vmap(trainer.chunk), donate_argnums=0)
-    t0 = time.time()
-    state = init(keys)
-    history = {"env_steps": [], **{k: [] for k in HISTORY_METRICS}}
-    compile_s = 0.0
-    last_report = time.time()
-    # Host copies (the state's buffers are donated to the next chunk).
-    good_params = jax.device_get(state.params)
-    nan_seeds: set[int] = set()
-    for c in range(trainer.num_chunks):
-        t_chunk = time.time()
-        state, metrics = chunk(state)
-        metrics = jax.device_get(metrics)
-        if c == 0:
-            compile_s = time.time() - t_chunk
-        nan = np.asarray(metrics["nan"]).max(axis=1) > 0  # (S,)
-        if nan.any():
-            nan_seeds |= {s for s, bad in zip(seeds, nan) if bad}
-        # Keep, per seed, the parameters of the last chunk that stayed finite.
-        good_params = jax.tree.map(
-            lambda new, old: np.where(nan.reshape((-1,) + (1,) * (old.ndim - 1)), old, new),
-            jax.device_get(state.params), good_params)
-        steps = (c + 1) * trainer.steps_per_iteration * config.iterations_per_chunk
-        history["env_steps"].append(steps)
-        for k in HISTORY_METRICS:
-            history[k].append(np.asarray(metrics[k]).mean(axis=1).tolist())
-        if progress and (time.time() - last_report > 30 or c + 1 == trainer.num_chunks):
-            last_report = time.time()
-            rate = steps * len(seeds) / max(time.time() - t0, 1e-9)
-            mean = lambda k: float(np.mean(history[k][-1]))  # noqa: E731
-            progress(f"{config.env.arena}: {steps / 1e6:.2f}M/{trainer.num_chunks * trainer.steps_per_iteration * config.iterations_per_chunk / 1e6:.2f}M "
-                     f"steps x {len(seeds)} seeds, {rate / 1e3:.1f}k steps/s, return "
-                     f"{mean('episode/return'):.2f}, success {100 * mean('episode/success'):.0f} %, "
-                     f"reached {100 * mean('episode/reached'):.0f} %, collision "
-                     f"{100 * mean('episode/collision'):.0f} %")
-    train_s = time.time() - t0
+    members = sweep.make_members(seeds, {})
+    result = sweep.run_sweep(config, members, progress, evaluate_every=0, final_eval=False)
+    train = result.curves["train"]
+    history = {"env_steps": list(result.curves["env_steps"]), **{k: train[k] for k in HISTORY_METRICS}}
+    steps = result.timing["env_steps_per_member"]
+    networks = result.networks
     policies = []
     for i, seed in enumerate(seeds):
-        params = jax.tree.map(lambda x: np.asarray(x[i]), good_params)
+        params = jax.tree.map(lambda x: np.asarray(x[i]), result.params)
         seed_config = dataclasses.replace(config, seed=seed)
         source = f"in memory: {config.env.arena} seed {seed}"
         if run_dir is not None:
@@ -260,10 +225,11 @@ def train_sweep(config: TrainConfig, seeds: Sequence[int], run_dir: str | Path |
             checkpoint.save_policy(out, params, seed_config, {"seed": seed, "env_steps": steps})
             source = str(out / checkpoint.POLICY_ARRAYS)
         params = jax.tree.map(jnp.asarray, params)
-        policies.append(checkpoint.Policy(trainer.networks, params, config.env, config.ppo, source))
+        policies.append(checkpoint.Policy(networks, params, config.env, config.ppo, source))
+    nan_seeds = sorted(m.seed for m in members if m.name in set(result.nan_members))
     return Sweep(arena=config.env.arena, seeds=seeds, config=config, policies=policies,
-                 env_steps=steps, compile_s=compile_s, train_s=train_s, history=history,
-                 nan_seeds=sorted(nan_seeds))
+                 env_steps=steps, compile_s=result.timing["compile_s"],
+                 train_s=result.timing["train_s"], history=history, nan_seeds=nan_seeds)
 
 
 # ------------------------------------------------------------------------------ evaluation

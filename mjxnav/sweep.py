@@ -58,7 +58,8 @@ SWEEPABLE = tuple(f"ppo.{k}" for k in HYPERPARAMS) + tuple(f"env.reward.{k}" for
 """Fields `--set` accepts."""
 TRAIN_CURVES = ("episode/success", "episode/collision", "episode/timeout", "episode/reached",
                 "episode/return", "episode/count", "ppo/policy_std", "ppo/approx_kl",
-                "ppo/explained_variance", "ppo/value_loss", "ppo/entropy")
+                "ppo/explained_variance", "ppo/value_loss", "ppo/entropy",
+                "episode/lidar_utilization")
 """Training figures recorded per chunk and member (means over the chunk's iterations)."""
 
 
@@ -147,14 +148,22 @@ class SweepResult:
     params: object
     """Final parameters, every leaf (M, ...) (a member that went non-finite: its last finite)."""
     curves: dict
-    finals: list[dict]
-    """Per member, `mjxnav.evaluate.summarize`'s dict of the final evaluation."""
+    finals: list[dict] | None
+    """Per member, `mjxnav.evaluate.summarize`'s dict of the final evaluation (None without)."""
     nan_members: list[str]
     timing: dict
+    networks: object = None
+    """The members' `mjxnav.networks.Networks` (one architecture for all)."""
 
 
-def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | None = None) -> SweepResult:
-    """Train every member of the sweep in one vmapped program and evaluate them (module doc)."""
+def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | None = None,
+              final_eval: bool = True) -> SweepResult:
+    """Train every member of the sweep in one vmapped program and evaluate them (module doc).
+
+    `evaluate_every` (chunks; default `config.eval_every_chunks`, 0 for never) sets the periodic
+    held-out evaluations; `final_eval=False` skips the one at the end too (callers that
+    evaluate on scenarios of their own, as `experiments/`), leaving `finals` None. `log` gets
+    progress lines (None for silence)."""
     from mjxnav import evaluate, ppo
     from mjxnav.env import NavEnv
 
@@ -218,7 +227,7 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
         for k in TRAIN_CURVES:
             curves["train"][k].append(np.asarray(metrics[k]).mean(axis=1).tolist())
         last = c + 1 == trainer.num_chunks
-        if last or (every and (c + 1) % every == 0):
+        if (last and final_eval) or (every and (c + 1) % every == 0 and not last):
             t_eval = time.time()
             summaries = evaluate_all(good)
             eval_s += time.time() - t_eval
@@ -230,7 +239,7 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
             if last:
                 finals = summaries
             best = max(range(len(members)), key=lambda i: summaries[i]["success_rate"])
-            log(f"{steps / 1e6:.1f}M steps per member: held-out success "
+            log and log(f"{steps / 1e6:.1f}M steps per member: held-out success "
                 + " ".join(f"{100 * s['success_rate']:.0f}" for s in summaries)
                 + f" % (best {members[best].name})")
         elif log and (c % 10 == 0):
@@ -246,7 +255,8 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
         "compilations_of_chunk": chunk._cache_size(),
     }
     return SweepResult(members=list(members), params=good, curves=curves, finals=finals,
-                       nan_members=sorted(nan_members), timing=timing)
+                       nan_members=sorted(nan_members), timing=timing,
+                       networks=trainer.networks)
 
 
 # ------------------------------------------------------------------------------ reporting
