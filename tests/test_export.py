@@ -1,0 +1,130 @@
+"""The ONNX export and the NumPy runner against the JAX policy, and the export CLI's errors."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+pytest.importorskip("onnx")
+pytest.importorskip("onnxruntime")
+
+import onnx  # noqa: E402
+
+from mjxnav import export  # noqa: E402
+from mjxnav.checkpoint import load_policy  # noqa: E402
+from mjxnav.env import NavEnv  # noqa: E402
+
+POLICY = "policies/cpu"
+TOLERANCE = 1e-5
+
+
+@pytest.fixture(scope="module")
+def policy():
+    return load_policy(POLICY)
+
+
+@pytest.fixture(scope="module")
+def onnx_path(policy, tmp_path_factory):
+    return export.export(policy, tmp_path_factory.mktemp("onnx") / "policy.onnx")
+
+
+def jax_actions(policy, obs):
+    return np.asarray(policy.networks.act(policy.params, jnp.asarray(obs), None, True))
+
+
+def rollout_observations(policy, envs=8, steps=100):
+    """Observations of the policy's own flights in fresh layouts of its arena."""
+    env = NavEnv(policy.env_config)
+
+    def roll(key):
+        state = jax.vmap(env.reset)(jax.random.split(key, envs))
+
+        def body(s, _):
+            s = jax.vmap(env.step)(s, policy.networks.act(policy.params, s.obs, None, True))
+            return s, s.obs
+
+        return jax.lax.scan(body, state, None, length=steps)[1]
+
+    return np.asarray(jax.jit(roll)(jax.random.PRNGKey(7))).reshape(-1, env.observation_size)
+
+
+def test_onnx_and_numpy_match_the_jax_policy(policy, onnx_path):
+    session = export.onnx_session(onnx_path)
+    numpy_policy = export.NumpyPolicy.from_npz(f"{POLICY}/policy.npz")
+    rng = np.random.default_rng(0)
+    random_obs = rng.uniform(-1.0, 1.0, (2000, 423)).astype(np.float32)
+    flown_obs = rollout_observations(policy)
+    assert np.ptp(flown_obs[:, 4:421]) > 1.0  # the flights saw walls
+    for obs in (random_obs, flown_obs):
+        want = jax_actions(policy, obs)
+        got = session.run(None, {"obs": obs})[0]
+        assert got.shape == want.shape == (len(obs), 2) and got.dtype == np.float32
+        assert np.max(np.abs(got - want)) <= TOLERANCE
+        assert np.max(np.abs(numpy_policy(obs) - want)) <= TOLERANCE
+        assert np.all(np.abs(got) <= 1.0)
+    # Some actions saturate, so the clip is exercised.
+    assert np.any(np.abs(jax_actions(policy, random_obs)) == 1.0)
+
+
+def test_graph_has_a_symbolic_batch_no_randomness_and_metadata(policy, onnx_path):
+    model = onnx.load(onnx_path)
+    (inp,), (out,) = model.graph.input, model.graph.output
+    assert inp.name == "obs" and out.name == "action"
+    assert [d.dim_param or d.dim_value for d in inp.type.tensor_type.shape.dim] == ["batch", 423]
+    assert [d.dim_param or d.dim_value for d in out.type.tensor_type.shape.dim] == ["batch", 2]
+    ops = {n.op_type for n in model.graph.node}
+    assert ops == {"MatMul", "Add", "LeakyRelu", "Clip"}
+    meta = {p.key: p.value for p in model.metadata_props}
+    assert float(meta["action_scale_mps"]) == policy.env_config.max_speed_cmd_mps == 3.0
+    assert float(meta["control_period_s"]) == policy.env_config.control_period_s == 0.02
+    assert meta["mjxnav_version"]
+    layout = json.loads(meta["observation_layout"])
+    assert layout["lidar"]["slice"] == [4, 421] and layout["prev_action"]["slice"] == [421, 423]
+    session = export.onnx_session(onnx_path)
+    for batch in (1, 5):  # any batch size, the same rows the same actions
+        obs = np.full((batch, 423), 0.3, np.float32)
+        actions = session.run(None, {"obs": obs})[0]
+        assert actions.shape == (batch, 2) and np.all(actions == actions[:1])
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "mjxnav.export", *args], capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_cli_writes_the_graph(tmp_path):
+    out = tmp_path / "deploy" / "policy.onnx"
+    result = run_cli("--policy", POLICY, "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert out.is_file() and f"wrote {out}" in result.stdout
+    onnx.checker.check_model(onnx.load(out))
+
+
+@pytest.mark.parametrize("case", ["missing", "old_format", "unwritable", "folder"])
+def test_cli_bad_input_gets_one_line(tmp_path, case):
+    policy, out = POLICY, tmp_path / "policy.onnx"
+    if case == "missing":
+        policy = str(tmp_path / "no_such_run")
+    elif case == "old_format":
+        run = tmp_path / "old"
+        shutil.copytree(POLICY, run)
+        doc = json.loads((run / "policy.json").read_text())
+        doc["format"] = 0
+        (run / "policy.json").write_text(json.dumps(doc))
+        policy = str(run)
+    elif case == "unwritable":
+        blocker = tmp_path / "a_file"
+        blocker.write_text("")
+        out = blocker / "policy.onnx"  # a folder that is a file
+    else:
+        out = tmp_path
+    result = run_cli("--policy", policy, "--out", str(out))
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert "Traceback" not in result.stderr and not (tmp_path / "policy.onnx").is_file()
