@@ -1,0 +1,548 @@
+"""Sim-to-sim: the exported policy flown by C MuJoCo, checked against the MJX evaluation.
+
+`python -m mjxnav.sim2sim --policy RUN_DIR --out DIR` flies the policy's ONNX graph
+(`mjxnav.export`, run by onnxruntime, or `--runtime numpy`) in every scenario twice, on the
+same held-out layouts (`mjxnav.evaluate.scenario_layouts`):
+
+- **C MuJoCo**: each layout's scene is its `arena.to_mjcf` export, compiled by
+  `mujoco.MjModel.from_xml_string` and stepped by `mujoco.mj_step` at the scene's 1 ms; the
+  LiDAR is `mujoco.mj_multiRay` on that scene (all beams in one call, obstacle geom group only,
+  the vehicle's body excluded), an implementation independent of `mjxnav.lidar`; collisions
+  are read from the compiled scene's geoms (`SceneObstacles`), not from the Layout. The
+  controller is mjxnav's cascade (`mjxnav.control`, velocity 50 Hz, attitude 250 Hz, rate
+  1 kHz) jitted on the CPU and batched over the trials: it is the one piece of JAX in the loop,
+  so this comparison checks the physics, the sensor and the policy runtime, not the
+  controller's code. The episode rules are `mjxnav.env`'s: a collision (footprint touching an
+  obstacle, leaving the flight region or the altitude band) ends a trial, and a trial that
+  lasts `episode_steps` steps succeeds if it ends inside the goal radius.
+- **MJX**: `mjxnav.evaluate.run_trials` of the JAX policy in `NavEnv` with the `mjx` backend
+  (`--mjx-backend rigid` for the hand-written one).
+
+Table 3's layouts (env1..env4) are fixed and the policy is deterministic, so their start
+positions are jittered by +-`--table3-jitter-m` (0.2 m) for distinct trials; the other
+scenarios draw fresh layouts per trial. Per scenario the results give both success rates with
+95 % Wilson intervals, collision and timeout rates, the paired trials whose outcome differs,
+and whether the two rates agree (each lies inside the other's 95 % interval). It also measures
+the policy's inference latency per action (batch 1) on one CPU core, onnxruntime and NumPy, in
+a child process pinned to that core with one thread.
+
+Writes DIR/results.json, DIR/results.md and DIR/policy.onnx. `onnxruntime` comes with the
+`export` extra.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mjxnav import arena
+from mjxnav.checkpoint import (CheckpointError, Policy, atomic_write, atomic_write_json,
+                               device_info, load_policy, versions)
+from mjxnav.config import SCENARIOS, ArenaConfig, EnvConfig
+from mjxnav.evaluate import run_trials, scenario_layouts, wilson_interval
+from mjxnav.export import ExportError, NumpyPolicy, export, onnx_session
+
+DEFAULT_SCENARIOS = ("6x6", "9x9", "12x12", "random", "env1", "env2", "env3", "env4")
+TABLE3_JITTER_M = 0.2
+"""Start jitter (+- m) that makes the fixed Table 3 layouts distinct trials."""
+
+
+# ---------------------------------------------------------------------------------- scene
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneObstacles:
+    """The walls and cylinders of a compiled scene, read from its geoms (group
+    `arena.OBSTACLE_GROUP`, static), for the collision check. Boxes: center (Nb, 3) m,
+    rotation (Nb, 3, 3), half-sizes (Nb, 3) m; cylinders: center (Nc, 3) m, radius (Nc,) m,
+    half-height (Nc,) m."""
+
+    box_center: np.ndarray
+    box_rotation: np.ndarray
+    box_half: np.ndarray
+    cyl_center: np.ndarray
+    cyl_radius: np.ndarray
+    cyl_half_height: np.ndarray
+
+    @classmethod
+    def of(cls, model, data) -> SceneObstacles:
+        import mujoco
+
+        static = model.body_weldid[model.geom_bodyid] == 0
+        group = static & (model.geom_group == arena.OBSTACLE_GROUP)
+        box = group & (model.geom_type == mujoco.mjtGeom.mjGEOM_BOX)
+        cyl = group & (model.geom_type == mujoco.mjtGeom.mjGEOM_CYLINDER)
+        return cls(box_center=data.geom_xpos[box].copy(),
+                   box_rotation=data.geom_xmat[box].reshape(-1, 3, 3).copy(),
+                   box_half=model.geom_size[box].copy(),
+                   cyl_center=data.geom_xpos[cyl].copy(), cyl_radius=model.geom_size[cyl, 0].copy(),
+                   cyl_half_height=model.geom_size[cyl, 1].copy())
+
+    def clearance(self, position: np.ndarray) -> float:
+        """Horizontal distance (m) from the point position (3,) to the nearest obstacle that
+        spans its height (negative inside one; inf if none): the 2-D cut the footprint sees."""
+        local = np.einsum("bji,bj->bi", self.box_rotation, position - self.box_center)
+        spans = np.abs(local[:, 2]) <= self.box_half[:, 2]
+        q = np.abs(local[:, :2]) - self.box_half[:, :2]
+        d_box = np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+        rel = position - self.cyl_center
+        d_cyl = np.linalg.norm(rel[:, :2], axis=-1) - self.cyl_radius
+        d_cyl = np.where(np.abs(rel[:, 2]) <= self.cyl_half_height, d_cyl, np.inf)
+        return float(min(np.min(np.where(spans, d_box, np.inf), initial=np.inf),
+                         np.min(d_cyl, initial=np.inf)))
+
+
+class Lidar:
+    """The 2-D LiDAR as `mj_multiRay` from the vehicle's position, horizontal, at its heading.
+
+    Beam i at yaw - fov/2 + i fov / (num_beams - 1); obstacle group only, the vehicle's body
+    excluded; a miss (or anything beyond range_m) reads range_m. Noise as `mjxnav.lidar`:
+    Gaussian range noise on returns, clipped to [0, range_m], then dropouts read range_m."""
+
+    def __init__(self, lidar_config, vehicle_body: int, rng: np.random.Generator | None = None):
+        cfg = lidar_config
+        self.config = cfg
+        fov = np.deg2rad(cfg.fov_deg)
+        n = cfg.num_beams
+        self.fan = np.zeros(1) if n == 1 else -fov / 2 + np.arange(n) * (fov / (n - 1))
+        self.body = vehicle_body
+        self.groups = np.zeros(6, np.uint8)
+        self.groups[arena.OBSTACLE_GROUP] = 1
+        self.vec = np.zeros((n, 3))
+        self.geomid = np.zeros(n, np.int32)
+        self.dist = np.zeros(n)
+        self.rng = rng
+
+    def scan(self, model, data, position: np.ndarray, yaw: float) -> np.ndarray:
+        """Ranges (num_beams,) m."""
+        import mujoco
+
+        cfg = self.config
+        angles = yaw + self.fan
+        self.vec[:, 0], self.vec[:, 1] = np.cos(angles), np.sin(angles)
+        mujoco.mj_multiRay(model, data, position, self.vec.reshape(-1), self.groups, 1, self.body,
+                           self.geomid, self.dist, None, cfg.num_beams, cfg.range_m)
+        ranges = np.where(self.dist < 0, cfg.range_m, np.minimum(self.dist, cfg.range_m))
+        if self.rng is not None and (cfg.noise_std_m > 0 or cfg.dropout_prob > 0):
+            noisy = ranges + cfg.noise_std_m * self.rng.standard_normal(ranges.shape)
+            ranges = np.where(ranges < cfg.range_m, np.clip(noisy, 0.0, cfg.range_m), ranges)
+            ranges = np.where(self.rng.random(ranges.shape) < cfg.dropout_prob, cfg.range_m, ranges)
+        return ranges
+
+
+def quat_yaw(q: np.ndarray) -> np.ndarray:
+    """Heading (rad) of the body x axis of quaternions (..., 4) (w, x, y, z)."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+# ------------------------------------------------------------------------------ controller
+
+
+@functools.lru_cache(maxsize=4)
+def _controller(env_config: EnvConfig):
+    """(gains, hover thrust (4,) N, jitted batched create/velocity/attitude/rate stages)."""
+    import jax
+    import mujoco
+
+    from mjxnav import control
+    from mjxnav.quadrotor import VehicleParams
+
+    params = VehicleParams.from_model(mujoco.MjModel.from_xml_string(arena.to_mjcf(
+        arena.empty_layout(env_config.arena_config), env_config.arena_config)))
+    gains = control.Gains.create(env_config.control, params)
+    batched = lambda f: jax.jit(jax.vmap(functools.partial(f, gains)))  # noqa: E731
+    stages = {
+        "create": jax.jit(jax.vmap(lambda yaw: control.ControllerState.create(gains, yaw))),
+        "velocity": batched(control.velocity_stage),
+        "attitude": batched(control.attitude_stage),
+        "rate": batched(control.rate_stage),
+    }
+    return gains, np.asarray(params.hover_thrust_n(), np.float64), stages
+
+
+# ---------------------------------------------------------------------------------- flights
+
+
+@dataclasses.dataclass
+class Flights:
+    """Outcomes of N trials flown in C MuJoCo; per-trial arrays (N,)."""
+
+    success: np.ndarray
+    collision: np.ndarray
+    timeout: np.ndarray
+    reached: np.ndarray
+    length: np.ndarray  # steps flown
+    final_position: np.ndarray  # (N, 3) m, where each trial ended
+    observations: np.ndarray  # (steps, obs_size) of trial 0, for runtime checks
+    wall_s: float
+    timing_s: dict  # seconds spent in physics + controller, LiDAR, policy
+
+
+def _layout_list(layouts) -> list:
+    import jax
+
+    leaves = jax.tree_util.tree_map(np.asarray, layouts)
+    n = leaves.start.shape[0]
+    return [jax.tree_util.tree_map(lambda x, i=i: x[i], leaves) for i in range(n)]
+
+
+def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = False) -> Flights:
+    """Fly one episode per layout (Layout batch, leading axis N) in C MuJoCo.
+
+    `act` maps observations (n, obs_size) float32 to actions (n, 2) in [-1, 1] (an
+    onnxruntime session's run, or a `NumpyPolicy`); see the module docstring for the loop."""
+    import jax.numpy as jnp
+    import mujoco
+
+    cfg = env_config
+    gains, hover, stages = _controller(cfg)
+    trials = _layout_list(layouts)
+    n = len(trials)
+    models, datas, obstacles = [], [], []
+    for lay in trials:
+        model = mujoco.MjModel.from_xml_string(arena.to_mjcf(
+            lay, cfg.arena_config, cfg.control.flight_height_m, cfg.goal_radius_m))
+        if not np.isclose(model.opt.timestep, cfg.physics_dt_s):
+            raise ValueError(f"scene timestep {model.opt.timestep} s is not {cfg.physics_dt_s} s")
+        data = mujoco.MjData(model)
+        data.act[:] = hover
+        data.ctrl[:] = hover
+        mujoco.mj_forward(model, data)
+        models.append(model)
+        datas.append(data)
+        obstacles.append(SceneObstacles.of(model, data))
+    body = mujoco.mj_name2id(models[0], mujoco.mjtObj.mjOBJ_BODY, arena.VEHICLE_BODY)
+    lidar = Lidar(cfg.lidar, body, np.random.default_rng(seed))
+    goal = np.stack([lay.goal for lay in trials]).astype(np.float64)
+    lo = np.stack([lay.bounds[0] for lay in trials])
+    hi = np.stack([lay.bounds[1] for lay in trials])
+
+    qpos = np.stack([d.qpos.copy() for d in datas])  # (N, 7): the free joint only
+    qvel = np.stack([d.qvel.copy() for d in datas])  # (N, 6)
+    ctrl = stages["create"](jnp.asarray(np.stack([lay.start_yaw for lay in trials]), jnp.float32))
+    prev_action = np.zeros((n, 2))
+
+    def observe(i, position, velocity, yaw, action):
+        ranges = lidar.scan(models[i], datas[i], position, yaw)
+        obs = np.concatenate([(goal[i] - position[:2]) / cfg.goal_scale_m,
+                              velocity[:2] / cfg.velocity_scale_mps,
+                              2.0 * ranges / cfg.lidar.range_m - 1.0, action])
+        return np.clip(np.nan_to_num(obs), -1.0, 1.0)
+
+    def observe_all(alive_idx):
+        yaw = quat_yaw(qpos[:, 3:7])
+        return np.stack([observe(i, qpos[i, :3], qvel[i, :3], yaw[i], prev_action[i])
+                         for i in alive_idx])
+
+    alive = np.ones(n, bool)
+    result = {k: np.zeros(n, bool) for k in ("success", "collision", "timeout")}
+    reached = np.linalg.norm(goal - qpos[:, :2], axis=-1) < cfg.goal_radius_m
+    length = np.zeros(n, np.int32)
+    final_position = qpos[:, :3].copy()
+    recorded = []
+    t_phys = t_lidar = t_policy = 0.0
+    start = time.perf_counter()
+    t0 = time.perf_counter()
+    obs = observe_all(np.arange(n))
+    t_lidar += time.perf_counter() - t0
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    for step in range(1, cfg.episode_steps + 1):
+        idx = np.flatnonzero(alive)
+        if idx.size == 0:
+            break
+        if record_obs and alive[0]:
+            recorded.append(obs[0])
+        t0 = time.perf_counter()
+        action = np.zeros((n, 2))
+        action[idx] = np.clip(np.nan_to_num(np.asarray(act(obs.astype(np.float32)), np.float64)),
+                              -1.0, 1.0)
+        t1 = time.perf_counter()
+        command = f32(action * cfg.max_speed_cmd_mps)
+        for k in range(cfg.substeps):
+            if k % gains.velocity_period == 0:
+                ctrl = stages["velocity"](ctrl, f32(qpos[:, :3]), f32(qvel[:, :3]), command)
+            if k % gains.attitude_period == 0:
+                ctrl = stages["attitude"](ctrl, f32(qpos[:, 3:7]))
+            if k % gains.rate_period == 0:
+                ctrl = stages["rate"](ctrl, f32(qvel[:, 3:6]))
+                rotor = np.asarray(ctrl.rotor_cmd, np.float64)
+            for i in idx:
+                d = datas[i]
+                d.ctrl[:] = rotor[i]
+                mujoco.mj_step(models[i], d)
+                qpos[i] = d.qpos
+                qvel[i] = d.qvel
+        t2 = time.perf_counter()
+        prev_action = action
+        position = qpos[idx, :3]
+        xy = position[:, :2]
+        inside = np.linalg.norm(goal[idx] - xy, axis=-1) < cfg.goal_radius_m
+        reached[idx] |= inside
+        finite = np.all(np.isfinite(qpos[idx]), axis=-1) & np.all(np.isfinite(qvel[idx]), axis=-1)
+        clearance = np.array([obstacles[i].clearance(qpos[i, :3]) if ok else -np.inf
+                              for i, ok in zip(idx, finite)]) - cfg.arena_config.vehicle_radius_m
+        in_bounds = np.all((xy >= lo[idx]) & (xy <= hi[idx]), axis=-1)
+        collided = ((clearance < 0) | ~in_bounds | (position[:, 2] < cfg.min_altitude_m)
+                    | (position[:, 2] > cfg.max_altitude_m) | ~finite)
+        truncated = (step >= cfg.episode_steps) & ~collided
+        result["collision"][idx] = collided
+        result["success"][idx] = truncated & inside
+        result["timeout"][idx] = truncated & ~inside
+        length[idx] = step
+        final_position[idx] = position
+        alive[idx[collided | truncated]] = False
+        t_phys += t2 - t1
+        t_policy += t1 - t0
+        t0 = time.perf_counter()
+        if alive.any():
+            obs = observe_all(np.flatnonzero(alive))
+        t_lidar += time.perf_counter() - t0
+    return Flights(success=result["success"], collision=result["collision"],
+                   timeout=result["timeout"], reached=reached, length=length,
+                   final_position=final_position,
+                   observations=np.asarray(recorded, np.float32).reshape(-1, cfg.observation_size),
+                   wall_s=time.perf_counter() - start,
+                   timing_s={"physics_and_controller": t_phys, "lidar_and_observation": t_lidar,
+                             "policy": t_policy})
+
+
+# -------------------------------------------------------------------------------- latency
+
+
+def measure_latency(onnx_path: str | Path, npz_path: str | Path, repeats: int = 5000) -> dict:
+    """Inference time per action (batch 1, seconds: median, 99th percentile, mean) of the
+    onnxruntime session (one thread) and of `NumpyPolicy`, in this process."""
+    session = onnx_session(onnx_path, threads=1)
+    numpy_policy = NumpyPolicy.from_npz(npz_path)
+    obs = np.random.default_rng(0).uniform(-1, 1, (1, session.get_inputs()[0].shape[1]))
+    obs = obs.astype(np.float32)
+    runners = {"onnxruntime": lambda: session.run(None, {"obs": obs}),
+               "numpy": lambda: numpy_policy(obs)}
+    out = {}
+    for name, run in runners.items():
+        for _ in range(200):
+            run()
+        times = np.empty(repeats)
+        for i in range(repeats):
+            t0 = time.perf_counter()
+            run()
+            times[i] = time.perf_counter() - t0
+        out[name] = {"median_s": float(np.median(times)), "p99_s": float(np.percentile(times, 99)),
+                     "mean_s": float(times.mean()), "repeats": repeats}
+    return out
+
+
+def latency_on_one_core(onnx_path: str | Path, npz_path: str | Path, repeats: int = 5000) -> dict:
+    """`measure_latency` in a child process pinned to one CPU core, every thread pool (BLAS,
+    OpenMP, onnxruntime) at one thread; adds the core and the runtime versions."""
+    core = min(os.sched_getaffinity(0))
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+           "MKL_NUM_THREADS": "1"}
+    code = ("import json, os, sys; os.sched_setaffinity(0, {%d}); "
+            "from mjxnav.sim2sim import measure_latency; "
+            "print(json.dumps(measure_latency(sys.argv[1], sys.argv[2], int(sys.argv[3]))))" % core)
+    done = subprocess.run([sys.executable, "-c", code, str(onnx_path), str(npz_path), str(repeats)],
+                          env=env, capture_output=True, text=True, check=True)
+    import onnxruntime
+
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    return {**result, "core": core, "cpu": _cpu_name(),
+            "versions": {"onnxruntime": onnxruntime.__version__, "numpy": np.__version__}}
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown"
+
+
+# ------------------------------------------------------------------------------ comparison
+
+
+def _rates(success, collision, timeout) -> dict:
+    n = len(success)
+    out = {"trials": n}
+    for name, hits in (("success", success), ("collision", collision), ("timeout", timeout)):
+        k = int(np.sum(hits))
+        out[f"{name}_rate"] = k / n
+        out[f"{name}_ci95"] = list(wilson_interval(k, n))
+    return out
+
+
+def agree(a: dict, b: dict) -> bool:
+    """Whether two success rates agree: each lies inside the other's 95 % interval."""
+    inside = lambda r, ci: ci[0] - 1e-12 <= r <= ci[1] + 1e-12  # noqa: E731
+    return (inside(a["success_rate"], b["success_ci95"])
+            and inside(b["success_rate"], a["success_ci95"]))
+
+
+def compare(policy: Policy, act, scenarios=DEFAULT_SCENARIOS, trials: int = 100, seed: int = 0,
+            table3_jitter_m: float = TABLE3_JITTER_M, mjx_backend: str = "mjx",
+            log=print) -> dict:
+    """Fly `act` in C MuJoCo and the JAX policy in MJX on the same layouts of each scenario;
+    {scenario: summary} (see the module docstring). Arena settings are the standard ones
+    (`ArenaConfig()`), as in `mjxnav.evaluate.evaluate`."""
+    from mjxnav.env import NavEnv
+
+    env_config = dataclasses.replace(policy.env_config, arena_config=ArenaConfig(),
+                                     backend=mjx_backend)
+    env = NavEnv(env_config)
+    out = {}
+    for name in scenarios:
+        jitter = table3_jitter_m if name in arena.TABLE3 else 0.0
+        layouts = scenario_layouts(name, trials, seed, env_config.arena_config, jitter)
+        t0 = time.perf_counter()
+        rollout = run_trials(policy, env, layouts, seed)
+        o = {k: np.asarray(v) > 0 for k, v in rollout.outcome.items() if k in
+             ("success", "collision", "timeout")}
+        mjx_s = time.perf_counter() - t0
+        flights = fly(act, layouts, env_config, seed)
+        mjx = _rates(o["success"], o["collision"], o["timeout"])
+        mujoco = _rates(flights.success, flights.collision, flights.timeout)
+        out[name] = {
+            "trials": trials, "start_jitter_m": jitter,
+            "mjx": {**mjx, "wall_s": mjx_s},
+            "mujoco": {**mujoco, "wall_s": flights.wall_s, "timing_s": flights.timing_s},
+            "paired_outcome_differences": int(np.sum(
+                (o["success"] != flights.success) | (o["collision"] != flights.collision))),
+            "agree": agree(mjx, mujoco),
+        }
+        log(f"{name}: MJX {100 * mjx['success_rate']:.0f} %, C MuJoCo "
+            f"{100 * mujoco['success_rate']:.0f} % ({trials} trials, {flights.wall_s:.0f} s in "
+            f"C MuJoCo, {mjx_s:.0f} s in MJX)")
+    return out
+
+
+def markdown_table(summaries: dict, mjx_backend: str = "mjx") -> str:
+    def pct(s, k):
+        lo, hi = s[f"{k}_ci95"]
+        return f"{100 * s[f'{k}_rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}]"
+
+    engine = "MJX" if mjx_backend == "mjx" else f"JAX ({mjx_backend})"
+    rows = [f"| scenario | trials | success, {engine} [95 % CI] | success, C MuJoCo [95 % CI] | "
+            f"collision, {engine} / C MuJoCo | trials with another outcome | agree |",
+            "| --- | --- | --- | --- | --- | --- | --- |"]
+    for name, s in summaries.items():
+        trials = str(s["trials"]) + (f" (start +-{s['start_jitter_m']:g} m)"
+                                     if s["start_jitter_m"] else "")
+        rows.append(f"| {name} | {trials} | {pct(s['mjx'], 'success')} | "
+                    f"{pct(s['mujoco'], 'success')} | {100 * s['mjx']['collision_rate']:.0f} % / "
+                    f"{100 * s['mujoco']['collision_rate']:.0f} % | "
+                    f"{s['paired_outcome_differences']} | {'yes' if s['agree'] else '**no**'} |")
+    return "\n".join(rows)
+
+
+def latency_table(latency: dict) -> str:
+    rows = ["| runtime | median us | 99th percentile us | mean us |", "| --- | --- | --- | --- |"]
+    for name in ("onnxruntime", "numpy"):
+        t = latency[name]
+        rows.append(f"| {name} | {1e6 * t['median_s']:.1f} | {1e6 * t['p99_s']:.1f} | "
+                    f"{1e6 * t['mean_s']:.1f} |")
+    return "\n".join(rows)
+
+
+# ------------------------------------------------------------------------------------ CLI
+
+
+def _parse(argv):
+    p = argparse.ArgumentParser(prog="python -m mjxnav.sim2sim",
+                                description="Fly the exported policy in C MuJoCo and compare "
+                                "with the MJX evaluation.")
+    p.add_argument("--policy", required=True, help="run directory, policy.json/policy.npz or checkpoint")
+    p.add_argument("--out", default=None, help="output folder (default: RUN_DIR/sim2sim)")
+    p.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS),
+                   help="comma-separated scenario names")
+    p.add_argument("--trials", type=int, default=100, help="trials per scenario (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the evaluation layouts")
+    p.add_argument("--table3-jitter-m", type=float, default=TABLE3_JITTER_M,
+                   help="start jitter of the fixed env1..env4 layouts, +- m (default 0.2)")
+    p.add_argument("--runtime", choices=("onnxruntime", "numpy"), default="onnxruntime",
+                   help="what runs the policy in the C MuJoCo loop")
+    p.add_argument("--mjx-backend", choices=("mjx", "rigid"), default="mjx",
+                   help="physics backend of the JAX evaluation (default mjx)")
+    p.add_argument("--latency-repeats", type=int, default=5000,
+                   help="timed inferences per runtime (0: skip the latency measurement)")
+    args = p.parse_args(argv)
+    scenarios = tuple(s.strip() for s in args.scenarios.split(",") if s.strip())
+    bad = [s for s in scenarios if s not in SCENARIOS]
+    if bad or not scenarios:
+        raise ValueError(f"--scenarios must list names from {', '.join(SCENARIOS)} (got {args.scenarios!r})")
+    if args.trials < 1:
+        raise ValueError(f"--trials must be >= 1 (got {args.trials})")
+    if not (0 <= args.table3_jitter_m < 1):
+        raise ValueError(f"--table3-jitter-m must be in [0, 1) m (got {args.table3_jitter_m})")
+    if args.latency_repeats < 0:
+        raise ValueError(f"--latency-repeats must be >= 0 (got {args.latency_repeats})")
+    return args, scenarios
+
+
+def main(argv=None) -> int:
+    try:
+        args, scenarios = _parse(argv)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except SystemExit as e:
+        return int(e.code or 0)
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        print('error: sim2sim runs the policy with onnxruntime: pip install -e ".[export]"',
+              file=sys.stderr)
+        return 2
+    try:
+        policy = load_policy(args.policy)
+        if policy.note:
+            print(policy.note, file=sys.stderr)
+        source = Path(args.policy)
+        out = Path(args.out) if args.out else (source if source.is_dir() else source.parent) / "sim2sim"
+        onnx_path = export(policy, out / "policy.onnx")
+    except (CheckpointError, ExportError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    npz_path = Path(policy.source)
+    if args.runtime == "onnxruntime":
+        session = onnx_session(onnx_path, threads=1)
+        act = lambda obs: session.run(None, {"obs": obs})[0]  # noqa: E731
+    else:
+        act = NumpyPolicy.from_policy(policy)
+    start = time.perf_counter()
+    summaries = compare(policy, act, scenarios, args.trials, args.seed, args.table3_jitter_m,
+                        args.mjx_backend, log=lambda s: print(s, file=sys.stderr))
+    latency = (latency_on_one_core(onnx_path, npz_path, args.latency_repeats)
+               if args.latency_repeats else None)
+    doc = {"scenarios": summaries, "policy": policy.source, "runtime": args.runtime,
+           "mjx_backend": args.mjx_backend, "trials": args.trials, "seed": args.seed,
+           "table3_jitter_m": args.table3_jitter_m, "latency_per_action": latency,
+           "wall_s": time.perf_counter() - start, "versions": versions(), "device": device_info(),
+           "command": "python -m mjxnav.sim2sim " + " ".join(argv if argv is not None else sys.argv[1:])}
+    table = markdown_table(summaries, args.mjx_backend)
+    md = table + ("\n\nInference per action, batch 1, one CPU core (" + latency["cpu"] + "):\n\n"
+                  + latency_table(latency) if latency else "")
+    try:
+        atomic_write_json(out / "results.json", doc)
+        atomic_write(out / "results.md", (md + "\n").encode())
+    except OSError as e:
+        print(f"error: cannot write the results to {out}: {e.strerror or e}", file=sys.stderr)
+        return 2
+    print(md)
+    print(f"wrote {out / 'results.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""Sim-to-sim: C MuJoCo's LiDAR, collision geometry and flights against the JAX ones."""
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+
+pytest.importorskip("onnxruntime")
+
+from mjxnav import arena, lidar, sim2sim  # noqa: E402
+from mjxnav.checkpoint import load_policy  # noqa: E402
+from mjxnav.config import ArenaConfig, LidarConfig  # noqa: E402
+from mjxnav.env import NavEnv  # noqa: E402
+from mjxnav.evaluate import run_trials, scenario_layouts  # noqa: E402
+from mjxnav.export import NumpyPolicy  # noqa: E402
+
+POLICY = "policies/cpu"
+
+
+def scene(layout):
+    model = mujoco.MjModel.from_xml_string(arena.to_mjcf(layout))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    return model, data
+
+
+def test_multiray_lidar_and_scene_clearance_match_the_analytic_ones():
+    rng = np.random.default_rng(3)
+    body = None
+    for k in range(4):
+        layout = arena.scenario("random", jax.random.PRNGKey(100 + k))
+        model, data = scene(layout)
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, arena.VEHICLE_BODY)
+        sensor = sim2sim.Lidar(LidarConfig(), body)
+        obstacles = sim2sim.SceneObstacles.of(model, data)
+        lo, hi = np.asarray(layout.bounds)
+        for _ in range(5):
+            xy = rng.uniform(lo + 0.3, hi - 0.3)
+            yaw = rng.uniform(-np.pi, np.pi)
+            want = np.asarray(lidar.scan(layout, jax.numpy.asarray(xy, jax.numpy.float32), yaw))
+            got = sim2sim.Lidar.scan(sensor, model, data, np.array([*xy, 1.0]), yaw)
+            assert np.max(np.abs(got - want)) < 1e-4
+            assert np.min(got) < 5.0  # an enclosure is always in range somewhere
+            clearance = float(arena.distance_to_obstacles(layout, jax.numpy.asarray(xy)))
+            assert abs(obstacles.clearance(np.array([*xy, 1.0])) - clearance) < 1e-5
+
+
+def test_c_mujoco_flights_match_the_jax_ones():
+    """Short flights of the committed policy in C MuJoCo (NumPy runner) and in the rigid
+    backend: the same outcomes, and the vehicle ends within a centimetre."""
+    policy = load_policy(POLICY)
+    config = dataclasses.replace(policy.env_config, arena_config=ArenaConfig(), episode_steps=60)
+    layouts = jax.tree_util.tree_map(
+        lambda a, b: jax.numpy.concatenate([a, b]),
+        scenario_layouts("6x6", 2, 0, config.arena_config),
+        scenario_layouts("random", 2, 0, config.arena_config))
+    flights = sim2sim.fly(NumpyPolicy.from_policy(policy), layouts, config, record_obs=True)
+    rollout = run_trials(policy, NavEnv(config), layouts)
+    length = np.asarray(rollout.outcome["length"]).astype(int)
+    np.testing.assert_array_equal(flights.length, length)
+    for name in ("success", "collision", "timeout"):
+        np.testing.assert_array_equal(getattr(flights, name), np.asarray(rollout.outcome[name]) > 0)
+    end = np.asarray(rollout.position)[length - 1, np.arange(4)]
+    assert np.max(np.linalg.norm(flights.final_position - end, axis=-1)) < 0.01
+    moved = np.linalg.norm(flights.final_position[:, :2] - np.asarray(layouts.start), axis=-1)
+    assert np.all(moved > 0.2)
+    assert flights.observations.shape == (60, 423)
+
+
+def test_cli_writes_the_comparison(tmp_path):
+    out = tmp_path / "s2s"
+    result = subprocess.run(
+        [sys.executable, "-m", "mjxnav.sim2sim", "--policy", POLICY, "--out", str(out),
+         "--scenarios", "env2", "--trials", "2", "--mjx-backend", "rigid",
+         "--latency-repeats", "50"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    doc = json.loads((out / "results.json").read_text())
+    s = doc["scenarios"]["env2"]
+    assert s["trials"] == 2 and s["start_jitter_m"] == 0.2 and isinstance(s["agree"], bool)
+    assert {"success_rate", "success_ci95", "collision_rate"} <= set(s["mujoco"])
+    for runtime in ("onnxruntime", "numpy"):
+        assert 0 < doc["latency_per_action"][runtime]["median_s"] < 1e-3
+    assert (out / "policy.onnx").is_file() and "| env2 |" in (out / "results.md").read_text()
+
+
+def test_cli_bad_input_gets_one_line(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "mjxnav.sim2sim", "--policy",
+                             str(tmp_path / "none")], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    assert result.stderr.strip().startswith("error: ") and len(result.stderr.strip().splitlines()) == 1
