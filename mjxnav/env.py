@@ -18,12 +18,14 @@ Episodes end on collision (termination: the footprint of radius
 flight region, drops below `min_altitude_m` or climbs above `max_altitude_m`) or after
 `episode_steps` steps (truncation: `info["truncation"] == 1`, and learners should bootstrap
 from `info["final_obs"]`). The environment resets itself on the step an episode ends, drawing a
-*fresh* layout, start and goal; brax's AutoResetWrapper would replay the first one forever and
-must not be used. `state.obs` is then the new episode's first observation, and
+*fresh* layout, start and goal; brax's AutoResetWrapper would replay the first one forever, so
+`step` refuses to run under it (for brax's trainer use `mjxnav.brax_training_wrap`). `state.obs`
+is then the new episode's first observation, and
 `info["final_obs"]` the last observation of the episode that ended (its LiDAR part is the
 scan of the step before, which saves a second scan per step; set `EnvConfig.exact_final_obs`
 to rescan). On other steps `final_obs` equals `obs`. Likewise `info["final_position"]` and
 `info["final_velocity"]` (3,) hold the vehicle's state at the end of the step, before any reset.
+Keys that a wrapper adds to `info` or `metrics` pass through `step` unchanged.
 
 Privileged information (never in `obs`): `info["privileged"]` (`PRIVILEGED_FEATURES`) of the
 state `obs` describes, `info["final_privileged"]` of the one `final_obs` describes. The reward
@@ -130,6 +132,10 @@ class NavEnv(Env):
         """One 0.02 s control period under the velocity command `action` (see module doc)."""
         cfg = self.config
         info = state.info
+        if "first_obs" in info:
+            raise ValueError("NavEnv resets itself with a fresh layout; brax's AutoResetWrapper "
+                             "would replay each environment's first one: train with "
+                             "wrap_env_fn=mjxnav.brax_training_wrap (see mjxnav/brax_training.py)")
         layout = info["layout"]
         k_layout, k_begin, k_scan, k_final, k_next = jax.random.split(info["rng"], 5)
 
@@ -216,7 +222,9 @@ class NavEnv(Env):
         next_info["final_velocity"] = jnp.nan_to_num(kin.velocity)
 
         steps_f = step.astype(jnp.float32)
-        metrics = {f"reward/{t}": v for t, v in terms.items()}
+        # Metrics a wrapper added (brax's EvalWrapper: "reward") keep their place in the
+        # pytree, so a scan over steps sees the same structure; the wrapper updates them.
+        metrics = {**state.metrics, **{f"reward/{t}": v for t, v in terms.items()}}
         metrics.update({
             "episode/done": done.astype(jnp.float32),
             "episode/return": stepped_info["episode_return"],
