@@ -9,12 +9,12 @@ same held-out layouts (`mjxnav.evaluate.scenario_layouts`):
   LiDAR is `mujoco.mj_multiRay` on that scene (all beams in one call, obstacle geom group only,
   the vehicle's body excluded), an implementation independent of `mjxnav.lidar`; collisions
   are read from the compiled scene's geoms (`SceneObstacles`), not from the Layout. The
-  controller is mjxnav's cascade (`mjxnav.control`, velocity 50 Hz, attitude 250 Hz, rate
-  1 kHz) jitted on the CPU and batched over the trials: it is the one piece of JAX in the loop,
-  so this comparison checks the physics, the sensor and the policy runtime, not the
-  controller's code. The episode rules are `mjxnav.env`'s: a collision (footprint touching an
-  obstacle, leaving the flight region or the altitude band) ends a trial, and a trial that
-  lasts `episode_steps` steps succeeds if it ends inside the goal radius.
+  controller is the cascade of `mjxnav.control` (velocity 50 Hz, attitude 250 Hz, rate 1 kHz)
+  in NumPy (`mjxnav.control_numpy`), batched over the trials. No JAX runs in the loop (it only
+  draws the layouts and the controller gains beforehand). The episode rules are
+  `mjxnav.env`'s: a collision (footprint touching an obstacle, leaving the flight region or
+  the altitude band) ends a trial, and a trial that lasts `episode_steps` steps succeeds if it
+  ends inside the goal radius.
 - **MJX**: `mjxnav.evaluate.run_trials` of the JAX policy in `NavEnv` with the `mjx` backend
   (`--mjx-backend rigid` for the hand-written one).
 
@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mjxnav import arena
+from mjxnav import arena, control_numpy
 from mjxnav.checkpoint import (CheckpointError, Policy, atomic_write, atomic_write_json,
                                device_info, load_policy, versions)
 from mjxnav.config import SCENARIOS, ArenaConfig, EnvConfig
@@ -150,8 +150,8 @@ def quat_yaw(q: np.ndarray) -> np.ndarray:
 
 @functools.lru_cache(maxsize=4)
 def _controller(env_config: EnvConfig):
-    """(gains, hover thrust (4,) N, jitted batched create/velocity/attitude/rate stages)."""
-    import jax
+    """(NumPy gains, hover thrust (4,) N) of the vehicle in the exported scene, computed once
+    (`control.Gains.create`, the only JAX here, before any flight)."""
     import mujoco
 
     from mjxnav import control
@@ -159,15 +159,8 @@ def _controller(env_config: EnvConfig):
 
     params = VehicleParams.from_model(mujoco.MjModel.from_xml_string(arena.to_mjcf(
         arena.empty_layout(env_config.arena_config), env_config.arena_config)))
-    gains = control.Gains.create(env_config.control, params)
-    batched = lambda f: jax.jit(jax.vmap(functools.partial(f, gains)))  # noqa: E731
-    stages = {
-        "create": jax.jit(jax.vmap(lambda yaw: control.ControllerState.create(gains, yaw))),
-        "velocity": batched(control.velocity_stage),
-        "attitude": batched(control.attitude_stage),
-        "rate": batched(control.rate_stage),
-    }
-    return gains, np.asarray(params.hover_thrust_n(), np.float64), stages
+    gains = control_numpy.gains_of(control.Gains.create(env_config.control, params))
+    return gains, np.asarray(params.hover_thrust_n(), np.float64)
 
 
 # ---------------------------------------------------------------------------------- flights
@@ -201,11 +194,10 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
 
     `act` maps observations (n, obs_size) float32 to actions (n, 2) in [-1, 1] (an
     onnxruntime session's run, or a `NumpyPolicy`); see the module docstring for the loop."""
-    import jax.numpy as jnp
     import mujoco
 
     cfg = env_config
-    gains, hover, stages = _controller(cfg)
+    gains, hover = _controller(cfg)
     trials = _layout_list(layouts)
     n = len(trials)
     models, datas, obstacles = [], [], []
@@ -229,7 +221,7 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
 
     qpos = np.stack([d.qpos.copy() for d in datas])  # (N, 7): the free joint only
     qvel = np.stack([d.qvel.copy() for d in datas])  # (N, 6)
-    ctrl = stages["create"](jnp.asarray(np.stack([lay.start_yaw for lay in trials]), jnp.float32))
+    ctrl = control_numpy.NumpyControllerState.create(gains, np.stack([lay.start_yaw for lay in trials]))
     prev_action = np.zeros((n, 2))
 
     def observe(i, position, velocity, yaw, action):
@@ -255,7 +247,6 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
     t0 = time.perf_counter()
     obs = observe_all(np.arange(n))
     t_lidar += time.perf_counter() - t0
-    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     for step in range(1, cfg.episode_steps + 1):
         idx = np.flatnonzero(alive)
         if idx.size == 0:
@@ -267,18 +258,17 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
         action[idx] = np.clip(np.nan_to_num(np.asarray(act(obs.astype(np.float32)), np.float64)),
                               -1.0, 1.0)
         t1 = time.perf_counter()
-        command = f32(action * cfg.max_speed_cmd_mps)
+        command = action * cfg.max_speed_cmd_mps
         for k in range(cfg.substeps):
             if k % gains.velocity_period == 0:
-                ctrl = stages["velocity"](ctrl, f32(qpos[:, :3]), f32(qvel[:, :3]), command)
+                ctrl = control_numpy.velocity_stage(gains, ctrl, qpos[:, :3], qvel[:, :3], command)
             if k % gains.attitude_period == 0:
-                ctrl = stages["attitude"](ctrl, f32(qpos[:, 3:7]))
+                ctrl = control_numpy.attitude_stage(gains, ctrl, qpos[:, 3:7])
             if k % gains.rate_period == 0:
-                ctrl = stages["rate"](ctrl, f32(qvel[:, 3:6]))
-                rotor = np.asarray(ctrl.rotor_cmd, np.float64)
+                ctrl = control_numpy.rate_stage(gains, ctrl, qvel[:, 3:6])
             for i in idx:
                 d = datas[i]
-                d.ctrl[:] = rotor[i]
+                d.ctrl[:] = ctrl.rotor_cmd[i]
                 mujoco.mj_step(models[i], d)
                 qpos[i] = d.qpos
                 qvel[i] = d.qvel
