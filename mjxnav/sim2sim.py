@@ -176,7 +176,8 @@ class Flights:
     reached: np.ndarray
     length: np.ndarray  # steps flown
     final_position: np.ndarray  # (N, 3) m, where each trial ended
-    observations: np.ndarray  # (steps, obs_size) of trial 0, for runtime checks
+    observations: np.ndarray  # (M, obs_size) float32, every observation the policy read
+    # (recorded with record_obs, else empty), for runtime checks
     wall_s: float
     timing_s: dict  # seconds spent in physics + controller, LiDAR, policy
 
@@ -251,8 +252,8 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
         idx = np.flatnonzero(alive)
         if idx.size == 0:
             break
-        if record_obs and alive[0]:
-            recorded.append(obs[0])
+        if record_obs:
+            recorded.append(obs)
         t0 = time.perf_counter()
         action = np.zeros((n, 2))
         action[idx] = np.clip(np.nan_to_num(np.asarray(act(obs.astype(np.float32)), np.float64)),
@@ -300,7 +301,8 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
     return Flights(success=result["success"], collision=result["collision"],
                    timeout=result["timeout"], reached=reached, length=length,
                    final_position=final_position,
-                   observations=np.asarray(recorded, np.float32).reshape(-1, cfg.observation_size),
+                   observations=np.concatenate(recorded or [np.zeros((0, cfg.observation_size))]
+                                               ).astype(np.float32),
                    wall_s=time.perf_counter() - start,
                    timing_s={"physics_and_controller": t_phys, "lidar_and_observation": t_lidar,
                              "policy": t_policy})

@@ -1,11 +1,11 @@
 """The ONNX export and the NumPy runner against the JAX policy, and the export CLI's errors."""
 
+import dataclasses
 import json
 import shutil
 import subprocess
 import sys
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -15,9 +15,10 @@ pytest.importorskip("onnxruntime")
 
 import onnx  # noqa: E402
 
-from mjxnav import export  # noqa: E402
+from mjxnav import export, sim2sim  # noqa: E402
 from mjxnav.checkpoint import load_policy  # noqa: E402
-from mjxnav.env import NavEnv  # noqa: E402
+from mjxnav.config import ArenaConfig  # noqa: E402
+from mjxnav.evaluate import scenario_layouts  # noqa: E402
 
 POLICY = "policies/cpu"
 TOLERANCE = 1e-5
@@ -37,20 +38,13 @@ def jax_actions(policy, obs):
     return np.asarray(policy.networks.act(policy.params, jnp.asarray(obs), None, True))
 
 
-def rollout_observations(policy, envs=8, steps=100):
-    """Observations of the policy's own flights in fresh layouts of its arena."""
-    env = NavEnv(policy.env_config)
-
-    def roll(key):
-        state = jax.vmap(env.reset)(jax.random.split(key, envs))
-
-        def body(s, _):
-            s = jax.vmap(env.step)(s, policy.networks.act(policy.params, s.obs, None, True))
-            return s, s.obs
-
-        return jax.lax.scan(body, state, None, length=steps)[1]
-
-    return np.asarray(jax.jit(roll)(jax.random.PRNGKey(7))).reshape(-1, env.observation_size)
+def flown_observations(policy, trials=4, steps=100):
+    """What the policy read flying fresh layouts of its arena in C MuJoCo (`sim2sim.fly`, no
+    JAX in the loop)."""
+    config = dataclasses.replace(policy.env_config, arena_config=ArenaConfig(), episode_steps=steps)
+    layouts = scenario_layouts("random", trials, 3, config.arena_config)
+    flights = sim2sim.fly(export.NumpyPolicy.from_policy(policy), layouts, config, record_obs=True)
+    return flights.observations
 
 
 def test_onnx_and_numpy_match_the_jax_policy(policy, onnx_path):
@@ -58,7 +52,7 @@ def test_onnx_and_numpy_match_the_jax_policy(policy, onnx_path):
     numpy_policy = export.NumpyPolicy.from_npz(f"{POLICY}/policy.npz")
     rng = np.random.default_rng(0)
     random_obs = rng.uniform(-1.0, 1.0, (2000, 423)).astype(np.float32)
-    flown_obs = rollout_observations(policy)
+    flown_obs = flown_observations(policy)
     assert np.ptp(flown_obs[:, 4:421]) > 1.0  # the flights saw walls
     for obs in (random_obs, flown_obs):
         want = jax_actions(policy, obs)

@@ -69,7 +69,7 @@ def test_c_mujoco_flights_match_the_jax_ones():
     assert np.max(np.linalg.norm(flights.final_position - end, axis=-1)) < 0.01
     moved = np.linalg.norm(flights.final_position[:, :2] - np.asarray(layouts.start), axis=-1)
     assert np.all(moved > 0.2)
-    assert flights.observations.shape == (60, 423)
+    assert flights.observations.shape == (int(flights.length.sum()), 423)
 
 
 def test_cli_writes_the_comparison(tmp_path):
