@@ -22,7 +22,8 @@ Table 3's layouts (env1..env4) are fixed and the policy is deterministic, so the
 positions are jittered by +-`--table3-jitter-m` (0.2 m) for distinct trials; the other
 scenarios draw fresh layouts per trial. Per scenario the results give both success rates with
 95 % Wilson intervals, collision and timeout rates, the paired trials whose outcome differs,
-and whether the two rates agree (each lies inside the other's 95 % interval). It also measures
+how far apart the vehicle ends in the two engines (median and maximum over the trials), and
+whether the two rates agree (each lies inside the other's 95 % interval). It also measures
 the policy's inference latency per action (batch 1) on one CPU core, onnxruntime and NumPy, in
 a child process pinned to that core with one thread.
 
@@ -403,6 +404,10 @@ def compare(policy: Policy, act, scenarios=DEFAULT_SCENARIOS, trials: int = 100,
              ("success", "collision", "timeout")}
         mjx_s = time.perf_counter() - t0
         flights = fly(act, layouts, env_config, seed)
+        # Where each trial ended in the two engines (at each one's own last step).
+        length = np.asarray(rollout.outcome["length"]).astype(int)
+        mjx_end = np.asarray(rollout.position)[np.maximum(length - 1, 0), np.arange(trials)]
+        gap = np.linalg.norm(flights.final_position - mjx_end, axis=-1)
         mjx = _rates(o["success"], o["collision"], o["timeout"])
         mujoco = _rates(flights.success, flights.collision, flights.timeout)
         out[name] = {
@@ -412,6 +417,8 @@ def compare(policy: Policy, act, scenarios=DEFAULT_SCENARIOS, trials: int = 100,
             "paired_outcome_differences": int(np.sum(
                 (o["success"] != flights.success) | (o["collision"] != flights.collision))),
             "agree": agree(mjx, mujoco),
+            "end_position_gap_m": {"median": float(np.median(gap)),
+                                   "p95": float(np.percentile(gap, 95)), "max": float(gap.max())},
         }
         log(f"{name}: MJX {100 * mjx['success_rate']:.0f} %, C MuJoCo "
             f"{100 * mujoco['success_rate']:.0f} % ({trials} trials, {flights.wall_s:.0f} s in "
@@ -426,15 +433,17 @@ def markdown_table(summaries: dict, mjx_backend: str = "mjx") -> str:
 
     engine = "MJX" if mjx_backend == "mjx" else f"JAX ({mjx_backend})"
     rows = [f"| scenario | trials | success, {engine} [95 % CI] | success, C MuJoCo [95 % CI] | "
-            f"collision, {engine} / C MuJoCo | trials with another outcome | agree |",
-            "| --- | --- | --- | --- | --- | --- | --- |"]
+            f"collision, {engine} / C MuJoCo | trials with another outcome | end-position gap "
+            "m, median / max | agree |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, s in summaries.items():
         trials = str(s["trials"]) + (f" (start +-{s['start_jitter_m']:g} m)"
                                      if s["start_jitter_m"] else "")
         rows.append(f"| {name} | {trials} | {pct(s['mjx'], 'success')} | "
                     f"{pct(s['mujoco'], 'success')} | {100 * s['mjx']['collision_rate']:.0f} % / "
                     f"{100 * s['mujoco']['collision_rate']:.0f} % | "
-                    f"{s['paired_outcome_differences']} | {'yes' if s['agree'] else '**no**'} |")
+                    f"{s['paired_outcome_differences']} | {s['end_position_gap_m']['median']:.3f} / "
+                    f"{s['end_position_gap_m']['max']:.3f} | {'yes' if s['agree'] else '**no**'} |")
     return "\n".join(rows)
 
 

@@ -43,7 +43,7 @@ def test_multiray_lidar_and_scene_clearance_match_the_analytic_ones():
             xy = rng.uniform(lo + 0.3, hi - 0.3)
             yaw = rng.uniform(-np.pi, np.pi)
             want = np.asarray(lidar.scan(layout, jax.numpy.asarray(xy, jax.numpy.float32), yaw))
-            got = sim2sim.Lidar.scan(sensor, model, data, np.array([*xy, 1.0]), yaw)
+            got = sensor.scan(model, data, np.array([*xy, 1.0]), yaw)
             assert np.max(np.abs(got - want)) < 1e-4
             assert np.min(got) < 5.0  # an enclosure is always in range somewhere
             clearance = float(arena.distance_to_obstacles(layout, jax.numpy.asarray(xy)))
@@ -83,6 +83,7 @@ def test_cli_writes_the_comparison(tmp_path):
     s = doc["scenarios"]["env2"]
     assert s["trials"] == 2 and s["start_jitter_m"] == 0.2 and isinstance(s["agree"], bool)
     assert {"success_rate", "success_ci95", "collision_rate"} <= set(s["mujoco"])
+    assert 0 <= s["end_position_gap_m"]["median"] <= s["end_position_gap_m"]["max"] < 0.05
     for runtime in ("onnxruntime", "numpy"):
         assert 0 < doc["latency_per_action"][runtime]["median_s"] < 1e-3
     assert (out / "policy.onnx").is_file() and "| env2 |" in (out / "results.md").read_text()
