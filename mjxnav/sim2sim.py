@@ -434,7 +434,7 @@ def markdown_table(summaries: dict, mjx_backend: str = "mjx") -> str:
     engine = "MJX" if mjx_backend == "mjx" else f"JAX ({mjx_backend})"
     rows = [f"| scenario | trials | success, {engine} [95 % CI] | success, C MuJoCo [95 % CI] | "
             f"collision, {engine} / C MuJoCo | trials with another outcome | end-position gap "
-            "m, median / max | agree |",
+            "mm, median / 95th pct. / max | agree |",
             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, s in summaries.items():
         trials = str(s["trials"]) + (f" (start +-{s['start_jitter_m']:g} m)"
@@ -442,9 +442,21 @@ def markdown_table(summaries: dict, mjx_backend: str = "mjx") -> str:
         rows.append(f"| {name} | {trials} | {pct(s['mjx'], 'success')} | "
                     f"{pct(s['mujoco'], 'success')} | {100 * s['mjx']['collision_rate']:.0f} % / "
                     f"{100 * s['mujoco']['collision_rate']:.0f} % | "
-                    f"{s['paired_outcome_differences']} | {s['end_position_gap_m']['median']:.3f} / "
-                    f"{s['end_position_gap_m']['max']:.3f} | {'yes' if s['agree'] else '**no**'} |")
+                    f"{s['paired_outcome_differences']} | "
+                    + " / ".join(f"{1e3 * s['end_position_gap_m'][k]:.3g}" for k in ("median", "p95", "max"))
+                    + f" | {'yes' if s['agree'] else '**no**'} |")
     return "\n".join(rows)
+
+
+def results_markdown(doc: dict) -> str:
+    """results.md from the results.json document: the comparison and the latency tables."""
+    ordered = sorted(doc["scenarios"].items(), key=lambda kv: SCENARIOS.index(kv[0]))
+    md = markdown_table(dict(ordered), doc["mjx_backend"])
+    latency = doc["latency_per_action"]
+    if latency:
+        md += (f"\n\nInference per action, batch 1, one CPU core ({latency['cpu']}):\n\n"
+               + latency_table(latency))
+    return md
 
 
 def latency_table(latency: dict) -> str:
@@ -531,9 +543,7 @@ def main(argv=None) -> int:
            "table3_jitter_m": args.table3_jitter_m, "latency_per_action": latency,
            "wall_s": time.perf_counter() - start, "versions": versions(), "device": device_info(),
            "command": "python -m mjxnav.sim2sim " + " ".join(argv if argv is not None else sys.argv[1:])}
-    table = markdown_table(summaries, args.mjx_backend)
-    md = table + ("\n\nInference per action, batch 1, one CPU core (" + latency["cpu"] + "):\n\n"
-                  + latency_table(latency) if latency else "")
+    md = results_markdown(doc)
     try:
         atomic_write_json(out / "results.json", doc)
         atomic_write(out / "results.md", (md + "\n").encode())
