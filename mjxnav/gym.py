@@ -64,8 +64,9 @@ def _key(np_random: np.random.Generator) -> jax.Array:
     return jax.random.PRNGKey(int(np_random.integers(0, 2**31 - 1)))
 
 
-def _episode_info(metrics: dict, index=()) -> dict:
-    figures = {name: float(np.asarray(metrics[f"episode/{name}"])[index]) for name in EPISODE_METRICS}
+def _episode_info(metrics: dict) -> dict:
+    """What `NavGymEnv.step` reports when an episode ends, from NavEnv's episode/* metrics."""
+    figures = {name: float(metrics[f"episode/{name}"]) for name in EPISODE_METRICS}
     return {"is_success": figures["success"] > 0, "episode_metrics": figures}
 
 
@@ -105,8 +106,7 @@ class NavGymEnv(gymnasium.Env):
     def step(self, action):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        previous = self._state
-        self._state = state = self._step(previous, jnp.asarray(action, jnp.float32))
+        self._state = state = self._step(self._state, jnp.asarray(action, jnp.float32))
         done = bool(state.done > 0)
         truncated = bool(state.info["truncation"] > 0)
         obs = np.asarray(state.info["final_obs"] if done else state.obs, np.float32)
