@@ -8,6 +8,7 @@ gymnasium = pytest.importorskip("gymnasium")
 
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
+from mjxnav import arena  # noqa: E402
 from mjxnav.config import EnvConfig  # noqa: E402
 from mjxnav.gym import NavGymEnv, NavVectorEnv  # noqa: E402
 
@@ -30,6 +31,8 @@ def test_seeding_and_episode_end():
     assert not np.array_equal(first, other)
     continued, _ = env.reset()  # no seed: the stream goes on, a new episode
     assert not np.array_equal(continued, other)
+    table3, _ = env.reset(seed=0, options={"layout": arena.scenario("env1")})
+    np.testing.assert_allclose(table3[:2], (np.array([2.0, 0.0]) - [-2.0, 0.0]) / 15.0, atol=1e-6)
 
     env.reset(seed=5)
     for step in range(1, CONFIG.episode_steps + 1):
