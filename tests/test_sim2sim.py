@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
@@ -30,8 +31,10 @@ def scene(layout):
 
 
 def test_multiray_lidar_and_scene_clearance_match_the_analytic_ones():
+    """mj_multiRay on the exported scene against mjxnav.lidar, and the clearance read from the
+    scene's geoms against arena.distance_to_obstacles, at free points of fresh random layouts."""
     rng = np.random.default_rng(3)
-    body = None
+    compared = 0
     for k in range(4):
         layout = arena.scenario("random", jax.random.PRNGKey(100 + k))
         model, data = scene(layout)
@@ -39,15 +42,19 @@ def test_multiray_lidar_and_scene_clearance_match_the_analytic_ones():
         sensor = sim2sim.Lidar(LidarConfig(), body)
         obstacles = sim2sim.SceneObstacles.of(model, data)
         lo, hi = np.asarray(layout.bounds)
-        for _ in range(5):
+        for _ in range(8):
             xy = rng.uniform(lo + 0.3, hi - 0.3)
+            clearance = float(arena.distance_to_obstacles(layout, jnp.asarray(xy)))
+            assert abs(obstacles.clearance(np.array([*xy, 1.0])) - clearance) < 1e-5
+            if clearance < 0.25:  # where the vehicle's footprint cannot be
+                continue
             yaw = rng.uniform(-np.pi, np.pi)
-            want = np.asarray(lidar.scan(layout, jax.numpy.asarray(xy, jax.numpy.float32), yaw))
+            want = np.asarray(lidar.scan(layout, jnp.asarray(xy, jnp.float32), yaw))
             got = sensor.scan(model, data, np.array([*xy, 1.0]), yaw)
             assert np.max(np.abs(got - want)) < 1e-4
             assert np.min(got) < 5.0  # an enclosure is always in range somewhere
-            clearance = float(arena.distance_to_obstacles(layout, jax.numpy.asarray(xy)))
-            assert abs(obstacles.clearance(np.array([*xy, 1.0])) - clearance) < 1e-5
+            compared += 1
+    assert compared >= 20
 
 
 def test_c_mujoco_flights_match_the_jax_ones():
@@ -56,7 +63,7 @@ def test_c_mujoco_flights_match_the_jax_ones():
     policy = load_policy(POLICY)
     config = dataclasses.replace(policy.env_config, arena_config=ArenaConfig(), episode_steps=60)
     layouts = jax.tree_util.tree_map(
-        lambda a, b: jax.numpy.concatenate([a, b]),
+        lambda a, b: jnp.concatenate([a, b]),
         scenario_layouts("6x6", 2, 0, config.arena_config),
         scenario_layouts("random", 2, 0, config.arena_config))
     flights = sim2sim.fly(NumpyPolicy.from_policy(policy), layouts, config, record_obs=True)
