@@ -10,9 +10,9 @@ the settings MuJoCo Playground tunes for its locomotion tasks
 lr 3e-4, entropy 1e-2, gradient clip 1, normalized observations, a 128x4 policy and a 256x5
 value network (brax's default swish activation, tanh-normal actions).
 
-`NavEnv` resets itself (fresh layout per episode), so brax runs with the benchmark's wrap
-(`mjxnav.bench.brax_wrap_env_fn`: vmap, plus the episode figures brax's rollout reads) and
-without brax's EpisodeWrapper / AutoResetWrapper, which would replay one layout. brax's own
+`NavEnv` resets itself (fresh layout per episode), so brax runs with the documented wrap
+(`mjxnav.brax_training_wrap`: vmap, plus the episode figures brax's rollout reads) and without
+brax's EpisodeWrapper / AutoResetWrapper, which would replay one layout. brax's own
 evaluator is off; instead, at each of brax's `--evals` points its deterministic policy (tanh
 of the mean) flies the same held-out layouts as every mjxnav variant, through
 `mjxnav.evaluate.run_trials` (the `eval_seed` stream of the `gpu` preset). Writes
@@ -87,7 +87,7 @@ def main(argv=None) -> int:
     from brax.training.agents.ppo import networks as brax_networks
     from brax.training.agents.ppo import train as brax_ppo
 
-    from mjxnav import bench, evaluate
+    from mjxnav import bench, brax_training, evaluate
     from mjxnav.checkpoint import atomic_write, atomic_write_json, device_info, jsonable, versions
     from mjxnav.config import ConfigError, preset, validate
     from mjxnav.env import NavEnv
@@ -145,7 +145,7 @@ def main(argv=None) -> int:
         "num_eval_envs": 1,
         "max_devices_per_host": 1,
         "wrap_env": True,
-        "wrap_env_fn": bench.brax_wrap_env_fn,
+        "wrap_env_fn": brax_training.wrap,
         "episode_length": cfg.env.episode_steps,
         "action_repeat": 1,
         "num_envs": settings["num_envs"],
