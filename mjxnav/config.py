@@ -178,6 +178,98 @@ class RewardConfig:
 
 
 @dataclass(frozen=True)
+class RandomizationConfig:
+    """Per-episode perturbations for sim-to-real robustness (`mjxnav.randomize`); all off by default.
+
+    Each range is a pair (low, high) from which every episode draws one value uniformly (the
+    latencies: a whole number of control steps). Ranges marked "magnitude" draw the size and
+    then a random sign (angles) or a random horizontal direction (wind, start velocity); the
+    others are signed relative changes of the modelled value (`mass=(-0.2, 0.2)`: 0.8 to 1.2
+    times the MJCF's mass). A pair (v, v) fixes the value (evaluation under a fixed
+    perturbation). With every range (0, 0) and `lidar_ground_hits` off the environment runs
+    exactly its nominal program. `RANDOMIZATION_LIMITS` gives each range's allowed interval.
+    """
+
+    lidar_noise: tuple[float, float] = (0.0, 0.0)
+    """Standard deviation of Gaussian range noise, m (returns at maximum range stay there)."""
+    lidar_noise_frac: tuple[float, float] = (0.0, 0.0)
+    """Standard deviation of range noise proportional to the range, as a fraction of it."""
+    lidar_dropout: tuple[float, float] = (0.0, 0.0)
+    """Probability that a beam drops out of a scan and reads the maximum range."""
+    lidar_offset_deg: tuple[float, float] = (0.0, 0.0)
+    """Magnitude of a constant angular offset of the whole scan (a mis-mounted sensor), deg."""
+    lidar_ground_hits: bool = False
+    """Beams of a tilted vehicle that point down hit the floor (range h / sin(depression));
+    ranges to the vertical walls grow as the beam leaves the horizontal plane."""
+    obs_latency: tuple[int, int] = (0, 0)
+    """Control steps by which the sensed observation (goal offset, velocity, ranges) lags."""
+    action_latency: tuple[int, int] = (0, 0)
+    """Control steps between the policy's action and the controller receiving it (zero
+    commands, i.e. hover, fill the pipeline at the start of an episode)."""
+    mass: tuple[float, float] = (0.0, 0.0)
+    """Relative change of the vehicle's mass; the controller keeps the modelled mass."""
+    thrust: tuple[float, float] = (0.0, 0.0)
+    """Relative change of the rotors' thrust coefficient (thrust and drag moment per unit of
+    motor command; the controller keeps the modelled one)."""
+    motor_tau: tuple[float, float] = (0.0, 0.0)
+    """Relative change of the motors' time constant."""
+    wind: tuple[float, float] = (0.0, 0.0)
+    """Magnitude of a constant horizontal wind, m/s, in a random direction."""
+    gust: tuple[float, float] = (0.0, 0.0)
+    """Standard deviation of the random gust component, m/s per horizontal axis: a first-order
+    Gauss-Markov process with `gust_time_constant_s` added to the constant wind."""
+    gust_time_constant_s: float = 1.0
+    """Correlation time of the gust process."""
+    wind_drag_per_s: float = 0.3
+    """Mass-normalized linear rotor drag, (m/s^2) per m/s of air speed: the wind pushes the
+    vehicle with mass * this * wind (docs/sources.md: linear rotor drag)."""
+    yaw_offset_deg: tuple[float, float] = (0.0, 0.0)
+    """Magnitude of the offset of the start heading from the layout's, deg (the heading then
+    held; the LiDAR turns with it, the goal offset stays in the world frame)."""
+    start_speed: tuple[float, float] = (0.0, 0.0)
+    """Magnitude of a horizontal start velocity, m/s, in a random direction."""
+    pos_noise: tuple[float, float] = (0.0, 0.0)
+    """Standard deviation of white noise on the horizontal position estimate, m."""
+    vel_noise: tuple[float, float] = (0.0, 0.0)
+    """Standard deviation of white noise on the horizontal velocity estimate, m/s."""
+    pos_bias: tuple[float, float] = (0.0, 0.0)
+    """Standard deviation of a slow bias on the horizontal position estimate, m (first-order
+    Gauss-Markov with `bias_time_constant_s`, started from its stationary spread)."""
+    vel_bias: tuple[float, float] = (0.0, 0.0)
+    """Standard deviation of a slow bias on the horizontal velocity estimate, m/s."""
+    bias_time_constant_s: float = 10.0
+    """Correlation time of the estimate biases."""
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any perturbation is on (else the environment runs its nominal program)."""
+        return self.lidar_ground_hits or any(
+            getattr(self, name) != (0, 0) for name in RANDOMIZATION_LIMITS)
+
+
+RANDOMIZATION_LIMITS = {
+    "lidar_noise": (0.0, 1.0),
+    "lidar_noise_frac": (0.0, 0.5),
+    "lidar_dropout": (0.0, 0.99),
+    "lidar_offset_deg": (0.0, 45.0),
+    "obs_latency": (0, 3),
+    "action_latency": (0, 3),
+    "mass": (-0.5, 0.5),
+    "thrust": (-0.5, 0.5),
+    "motor_tau": (-0.9, 2.0),
+    "wind": (0.0, 5.0),
+    "gust": (0.0, 5.0),
+    "yaw_offset_deg": (0.0, 180.0),
+    "start_speed": (0.0, 3.0),
+    "pos_noise": (0.0, 1.0),
+    "vel_noise": (0.0, 1.0),
+    "pos_bias": (0.0, 2.0),
+    "vel_bias": (0.0, 1.0),
+}
+"""Each range field of `RandomizationConfig` -> the interval its pair must lie in."""
+
+
+@dataclass(frozen=True)
 class EnvConfig:
     """The navigation task: arena, sensor, controller, reward and episode."""
 
@@ -211,6 +303,8 @@ class EnvConfig:
     lidar: LidarConfig = field(default_factory=LidarConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    """Per-episode perturbations (sensor, timing, vehicle, wind, state estimate); off by default."""
 
     @property
     def substeps(self) -> int:
@@ -410,12 +504,44 @@ def _tiny() -> TrainConfig:
     )
 
 
-PRESETS = {"paper": _paper, "gpu": _gpu, "cpu": _cpu, "tiny": _tiny}
+TRAINING_RANDOMIZATION = RandomizationConfig(
+    lidar_noise=(0.0, 0.05), lidar_noise_frac=(0.0, 0.02), lidar_dropout=(0.0, 0.05),
+    lidar_offset_deg=(0.0, 3.0), obs_latency=(0, 3), action_latency=(0, 3), mass=(-0.2, 0.2),
+    thrust=(-0.1, 0.1), motor_tau=(-0.3, 0.3), wind=(0.0, 1.5), gust=(0.0, 0.5),
+    yaw_offset_deg=(0.0, 20.0), start_speed=(0.0, 1.0), pos_noise=(0.0, 0.05),
+    vel_noise=(0.0, 0.1), pos_bias=(0.0, 0.1), vel_bias=(0.0, 0.05),
+)
+"""The ranges the `*-dr` presets train with (issue 15): LiDAR noise up to 5 cm plus 2 %, 5 %
+dropout, a 3 degree mounting offset; 0-3 steps of observation and action latency; mass +-20 %,
+thrust coefficient +-10 %, motor time constant +-30 %; wind up to 1.5 m/s plus gusts of 0.5 m/s
+(about 2 m/s at most); start heading up to 20 degrees off (the heading drift of aggressive
+flight, README) and up to 1 m/s of start velocity; position and velocity estimates with 5 cm and
+0.1 m/s of noise and 10 cm and 5 cm/s of slow bias."""
+
+
+def randomized(cfg: TrainConfig, ranges: RandomizationConfig = TRAINING_RANDOMIZATION) -> TrainConfig:
+    """`cfg` with `ranges` drawn per episode in training (and in its periodic evaluations)."""
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, randomization=ranges))
+
+
+def _gpu_dr() -> TrainConfig:
+    """The `gpu` preset trained under `TRAINING_RANDOMIZATION`: its nominal counterpart for a
+    nominal vs randomized comparison."""
+    return randomized(_gpu())
+
+
+def _cpu_dr() -> TrainConfig:
+    """The `cpu` preset trained under `TRAINING_RANDOMIZATION`."""
+    return randomized(_cpu())
+
+
+PRESETS = {"paper": _paper, "gpu": _gpu, "cpu": _cpu, "tiny": _tiny, "gpu-dr": _gpu_dr,
+           "cpu-dr": _cpu_dr}
 """Preset name -> function building a fresh TrainConfig."""
 
 
 def preset(name: str) -> TrainConfig:
-    """A fresh TrainConfig for a preset name (paper, gpu, cpu, tiny)."""
+    """A fresh TrainConfig for a preset name (paper, gpu, cpu, tiny, gpu-dr, cpu-dr)."""
     if name not in PRESETS:
         raise ConfigError(f"preset must be one of {', '.join(PRESETS)} (got {name!r})")
     return PRESETS[name]()
@@ -517,6 +643,24 @@ def validate_lidar(cfg: LidarConfig, prefix: str = "lidar.") -> None:
     _check(0 <= cfg.dropout_prob < 1, f"{prefix}dropout_prob", "in [0, 1)", cfg.dropout_prob)
 
 
+def validate_randomization(cfg: RandomizationConfig, prefix: str = "randomization.") -> None:
+    """Raise ValueError naming the first out-of-range field of a RandomizationConfig."""
+    for name, (low, high) in RANDOMIZATION_LIMITS.items():
+        v = getattr(cfg, name)
+        integral = isinstance(low, int)
+        ok = (isinstance(v, tuple) and len(v) == 2
+              and all(isinstance(x, int) if integral else isinstance(x, (int, float)) for x in v)
+              and not any(isinstance(x, bool) for x in v)
+              and all(map(math.isfinite, v)) and low <= v[0] <= v[1] <= high)
+        kind = "whole numbers" if integral else "numbers"
+        _check(ok, f"{prefix}{name}", f"a pair of {kind} low <= high within [{low:g}, {high:g}]", v)
+    _check(isinstance(cfg.lidar_ground_hits, bool), f"{prefix}lidar_ground_hits", "true or false",
+           cfg.lidar_ground_hits)
+    _positive(cfg, prefix, "gust_time_constant_s", "bias_time_constant_s")
+    _check(cfg.wind_drag_per_s >= 0 and math.isfinite(cfg.wind_drag_per_s),
+           f"{prefix}wind_drag_per_s", ">= 0", cfg.wind_drag_per_s)
+
+
 def validate_control(cfg: ControlConfig, physics_dt_s: float = 0.001, prefix: str = "control.") -> None:
     """Raise ValueError naming the first out-of-range field of a ControlConfig."""
     _positive(cfg, prefix, "flight_height_m", "velocity_rate_hz", "attitude_rate_hz", "rate_rate_hz",
@@ -554,6 +698,7 @@ def validate_env(cfg: EnvConfig, prefix: str = "env.") -> None:
            cfg.control.flight_height_m)
     validate_arena(cfg.arena_config, prefix + "arena_config.")
     validate_lidar(cfg.lidar, prefix + "lidar.")
+    validate_randomization(cfg.randomization, prefix + "randomization.")
     validate_control(cfg.control, cfg.physics_dt_s, prefix + "control.")
     for name in ("velocity_rate_hz", "attitude_rate_hz"):
         period = (1.0 / getattr(cfg.control, name)) / cfg.physics_dt_s
@@ -639,4 +784,5 @@ _DATACLASS_FIELDS = {
     (EnvConfig, "lidar"): LidarConfig,
     (EnvConfig, "control"): ControlConfig,
     (EnvConfig, "reward"): RewardConfig,
+    (EnvConfig, "randomization"): RandomizationConfig,
 }

@@ -36,6 +36,11 @@ was reached and the vehicle is inside its radius at the end), collision, timeout
 time_to_goal_s (of the first reach; 0 if never), path_length_m, mean_speed_mps,
 lidar_utilization (share of beams under 5 m, averaged over the episode) and
 min_clearance_m (least distance between the footprint and any obstacle).
+
+Domain randomization (`EnvConfig.randomization`, off by default; `mjxnav.randomize` says what
+each perturbation does): each episode draws a `randomize.Perturbation`, kept in
+`info["perturbation"]`, and its random processes (gust, estimate biases, latency pipelines) run
+in `info["processes"]`. With it off, neither key exists and the step is the nominal program.
 """
 
 from __future__ import annotations
@@ -45,7 +50,7 @@ import jax.numpy as jnp
 import mujoco
 from brax.envs.base import Env, State
 
-from mjxnav import arena, lidar, rewards
+from mjxnav import arena, lidar, randomize, rewards
 from mjxnav.config import EnvConfig, validate_env
 from mjxnav.control import quat_yaw
 from mjxnav.quadrotor import Quadrotor
@@ -80,6 +85,8 @@ class NavEnv(Env):
                           cfg.control.flight_height_m, cfg.goal_radius_m))
         self.vehicle = Quadrotor(mj_model, cfg)
         self.geom_ids = arena.obstacle_geom_ids(self.vehicle.mj_model, cfg.arena_config)
+        # Chosen at build time: None runs the nominal program, untouched.
+        self._randomization = cfg.randomization if cfg.randomization.enabled else None
 
     # --------------------------------------------------------------------- brax interface
 
@@ -110,11 +117,16 @@ class NavEnv(Env):
         k_layout, k_episode = jax.random.split(rng)
         return self.reset_to(self._sample_layout(k_layout), k_episode)
 
-    def reset_to(self, layout: arena.Layout, rng: jax.Array) -> State:
-        """A new episode in the given layout (evaluation uses this for held-out layouts)."""
+    def reset_to(self, layout: arena.Layout, rng: jax.Array,
+                 perturbation: randomize.Perturbation | None = None) -> State:
+        """A new episode in the given layout (evaluation uses this for held-out layouts).
+        `perturbation` fixes this episode's perturbation instead of drawing it from
+        `EnvConfig.randomization`, which must be on (later episodes draw)."""
         k_scan, k_next = jax.random.split(rng)
-        phys, kin, info = self._begin(layout, k_next)
-        obs = self._observe(layout, kin, info["prev_action"], self._scan(layout, kin, k_scan))
+        phys, kin, info = self._begin(layout, k_next, perturbation)
+        ranges = self._scan(layout, kin, k_scan, info)
+        obs = self._observe(layout, kin, info["prev_action"], ranges, info)
+        info, obs = self._delay_observation(info, obs, jnp.bool_(True))
         info["final_obs"] = obs
         info["privileged"] = self._privileged(layout, kin, info["step"])
         info["final_privileged"] = info["privileged"]
@@ -134,10 +146,12 @@ class NavEnv(Env):
         k_layout, k_begin, k_scan, k_final, k_next = jax.random.split(info["rng"], 5)
 
         action = jnp.clip(jnp.nan_to_num(jnp.asarray(action, jnp.float32), nan=0.0), -1.0, 1.0)
-        command = action * cfg.max_speed_cmd_mps
+        info, flown = self._delay_action(info, action)
+        command = flown * cfg.max_speed_cmd_mps
         model = (arena.write_geoms(self.vehicle.mjx_model, layout, self.geom_ids, cfg.arena_config)
                  if cfg.backend == "mjx" else None)
-        phys, ctrl = self.vehicle.control_period(state.pipeline_state, info["ctrl"], command, model)
+        phys, ctrl = self.vehicle.control_period(state.pipeline_state, info["ctrl"], command, model,
+                                                 self._disturbance(info))
         kin = self.vehicle.kinematics(phys)
 
         xy, velocity = kin.position[:2], kin.velocity[:2]
@@ -182,6 +196,7 @@ class NavEnv(Env):
             "speed_sum": info["speed_sum"] + jnp.nan_to_num(jnp.linalg.norm(velocity)),
             "min_clearance": jnp.minimum(info["min_clearance"], clearance),
         }
+        stepped_info.update(self._advance_processes(info, k_next))
 
         # Auto-reset with a fresh layout, start and goal, computed for every environment and
         # selected where done, so the traced step stays branch-free under vmap. One LiDAR scan
@@ -192,17 +207,20 @@ class NavEnv(Env):
         # Keys a wrapper added to info (brax's EpisodeWrapper, say) pass through unchanged.
         next_info = {**stepped_info, **pick(fresh_info, {k: stepped_info[k] for k in fresh_info})}
         next_kin = pick(fresh_kin, kin)
-        ranges = self._scan(next_info["layout"], next_kin, k_scan)
-        obs = self._observe(next_info["layout"], next_kin, next_info["prev_action"], ranges)
+        ranges = self._scan(next_info["layout"], next_kin, k_scan, next_info)
+        obs = self._observe(next_info["layout"], next_kin, next_info["prev_action"], ranges, next_info)
+        next_info, obs = self._delay_observation(next_info, obs, next_info["step"] == 0)
 
         # The ended episode's last observation, for bootstrapping truncations. By default its
         # LiDAR part is the previous step's scan (the vehicle moved at most 8.5 cm since),
         # which saves a second scan per step; EnvConfig.exact_final_obs rescans instead.
         if cfg.exact_final_obs:
-            final_ranges = self._scan(layout, kin, k_final)
+            final_ranges = self._scan(layout, kin, k_final, stepped_info)
         else:
-            final_ranges = jnp.where(done, self._ranges_of(state.obs), ranges)
-        final_obs = jnp.where(done, self._observe(layout, kin, action, final_ranges), obs)
+            final_ranges = jnp.where(done, self._ranges_of(self._last_sensed(state)), ranges)
+        _, ended_obs = self._delay_observation(
+            stepped_info, self._observe(layout, kin, action, final_ranges, stepped_info), False)
+        final_obs = jnp.where(done, ended_obs, obs)
 
         utilization = info["utilization_sum"] + lidar.utilization(final_ranges, cfg.lidar)
         next_info["utilization_sum"] = jnp.where(done, 0.0, utilization)
@@ -241,11 +259,22 @@ class NavEnv(Env):
             info=next_info,
         )
 
-    def _begin(self, layout: arena.Layout, rng: jax.Array):
-        """Physics state, kinematics and info of a new episode in `layout`, before any scan."""
+    def _begin(self, layout: arena.Layout, rng: jax.Array,
+               perturbation: randomize.Perturbation | None = None):
+        """Physics state, kinematics and info of a new episode in `layout`, before any scan;
+        with randomization on, the episode's perturbation is `perturbation` or a fresh draw."""
         cfg = self.config
+        rz = self._randomization
         start = jnp.concatenate([layout.start, jnp.array([cfg.control.flight_height_m])])
-        phys, ctrl = self.vehicle.init(start, layout.start_yaw)
+        if rz is None:
+            if perturbation is not None:
+                raise ValueError("a perturbation needs env.randomization on (some range nonzero)")
+            phys, ctrl = self.vehicle.init(start, layout.start_yaw)
+        else:
+            k_draw, k_start = jax.random.split(jax.random.fold_in(rng, 1))
+            p = randomize.draw(k_draw, rz) if perturbation is None else perturbation
+            velocity = jnp.concatenate([p.start_velocity_mps, jnp.zeros(1, jnp.float32)])
+            phys, ctrl = self.vehicle.init(start, layout.start_yaw + p.yaw_offset_rad, velocity)
         kin = self.vehicle.kinematics(phys)
         dist = jnp.linalg.norm(layout.goal - kin.position[:2])
         inside = dist < cfg.goal_radius_m
@@ -272,15 +301,72 @@ class NavEnv(Env):
             "final_position": kin.position,
             "final_velocity": kin.velocity,
         }
+        if rz is not None:
+            info["perturbation"] = p
+            info["processes"] = randomize.start(k_start, p, rz, self._sensed_size)
         return phys, kin, info
+
+    # ------------------------------------------------------------- domain randomization
+    # Each of these is the identity (or None) when randomization is off, decided at build time.
+
+    @property
+    def _sensed_size(self) -> int:
+        """The observation's sensed part: goal offset, velocity and ranges (not prev. action)."""
+        return 4 + self.config.lidar.num_beams
+
+    def _delay_action(self, info: dict, action: jax.Array) -> tuple[dict, jax.Array]:
+        """(info, the action the controller flies this step) under action latency."""
+        if self._randomization is None:
+            return info, action
+        proc, flown = randomize.delay_action(info["processes"], info["perturbation"], action)
+        return {**info, "processes": proc}, flown
+
+    def _disturbance(self, info: dict):
+        """The vehicle's `quadrotor.Disturbance` for this step, None when off."""
+        if self._randomization is None:
+            return None
+        return randomize.disturbance(info["perturbation"], info["processes"], self._randomization,
+                                     self.vehicle.params.mass_kg)
+
+    def _advance_processes(self, info: dict, key: jax.Array) -> dict:
+        """{"processes": advanced one step} (empty when off)."""
+        if self._randomization is None:
+            return {}
+        return {"processes": randomize.advance(jax.random.fold_in(key, 1), info["processes"],
+                                               info["perturbation"], self._randomization,
+                                               self.config.control_period_s)}
+
+    def _delay_observation(self, info: dict, obs: jax.Array, fresh) -> tuple[dict, jax.Array]:
+        """(info, the observation the policy gets) under observation latency: the sensed part
+        lags, the previous action is current. `fresh` marks an episode's first observation."""
+        if self._randomization is None:
+            return info, obs
+        n = self._sensed_size
+        proc, sensed = randomize.delay_observation(info["processes"], info["perturbation"],
+                                                   obs[:n], fresh)
+        return {**info, "processes": proc}, jnp.concatenate([sensed, obs[n:]])
+
+    def _last_sensed(self, state: State) -> jax.Array:
+        """The newest sensed observation before this step (undelayed)."""
+        if self._randomization is None:
+            return state.obs
+        return state.info["processes"].obs_history[0]
 
     # ------------------------------------------------------------------------- internals
 
-    def _scan(self, layout, kin, key):
+    def _scan(self, layout, kin, key, info):
         # The barrier keeps XLA from constant-folding scans of fixed layouts (the walls of the
         # 6x6 arena, say) at compile time: slow to fold, and nothing to gain at run time.
         layout = jax.lax.optimization_barrier(layout)
-        return lidar.scan(layout, kin.position[:2], quat_yaw(kin.quat), self.config.lidar, key)
+        yaw, lidar_cfg = quat_yaw(kin.quat), self.config.lidar
+        rz = self._randomization
+        if rz is None:
+            return lidar.scan(layout, kin.position[:2], yaw, lidar_cfg, key)
+        p = info["perturbation"]
+        ranges = lidar.scan(layout, kin.position[:2], randomize.scan_yaw(yaw, p), lidar_cfg, key)
+        if rz.lidar_ground_hits:
+            ranges = randomize.ground_hits(ranges, kin.quat, kin.position[2], p, lidar_cfg)
+        return randomize.corrupt_scan(ranges, jax.random.fold_in(key, 1), p, lidar_cfg)
 
     def _clearance(self, layout, kin):
         """Distance between the footprint and the nearest obstacle (negative: overlapping)."""
@@ -317,10 +403,14 @@ class NavEnv(Env):
         """The LiDAR ranges (m) held in an observation."""
         return (obs[4:4 + self.config.lidar.num_beams] + 1.0) * (self.config.lidar.range_m / 2)
 
-    def _observe(self, layout, kin, prev_action, ranges):
+    def _observe(self, layout, kin, prev_action, ranges, info):
+        """The undelayed observation; with randomization on, of the state estimate."""
         cfg = self.config
-        goal = (layout.goal - kin.position[:2]) / cfg.goal_scale_m
-        velocity = kin.velocity[:2] / cfg.velocity_scale_mps
+        position, velocity = kin.position, kin.velocity
+        if self._randomization is not None:
+            position, velocity = randomize.estimate(position, velocity, info["processes"])
+        goal = (layout.goal - position[:2]) / cfg.goal_scale_m
+        velocity = velocity[:2] / cfg.velocity_scale_mps
         scan = 2.0 * ranges / cfg.lidar.range_m - 1.0
         obs = jnp.concatenate([goal, velocity, scan, prev_action])
         return jnp.clip(jnp.nan_to_num(obs), -1.0, 1.0)

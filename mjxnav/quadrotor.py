@@ -148,6 +148,21 @@ class VehicleParams:
         return jnp.linalg.pinv(allocation) @ jnp.stack([weight, 0.0, 0.0, 0.0])
 
 
+@struct.dataclass
+class Disturbance:
+    """How one vehicle departs from its model during a control period (domain randomization,
+    `mjxnav.randomize`). The controller keeps the modelled values; only the physics and the
+    velocity the controller measures change. Both backends honour every field: "rigid" in
+    `rigid_step`, "mjx" through the per-environment model (`body_mass`, `actuator_gainprm`,
+    `actuator_dynprm`) and `xfrc_applied`."""
+
+    mass_scale: jax.Array  # () actual mass / modelled mass
+    thrust_scale: jax.Array  # () actual thrust (and drag moment) per unit of motor command
+    motor_tau_scale: jax.Array  # () actual motor time constant / modelled
+    force_n: jax.Array  # (3,) N world, external force at the centre of mass (wind)
+    velocity_error_mps: jax.Array  # (3,) m/s world, error of the velocity the controller reads
+
+
 # ------------------------------------------------------------------------------ rigid body
 
 
@@ -187,7 +202,8 @@ def quat_integrate(quat: jax.Array, body_rates: jax.Array, dt: float) -> jax.Arr
     return q / (norm_q + 1e-6 * (norm_q == 0.0))
 
 
-def rigid_step(params: VehicleParams, state: RigidState, rotor_cmd: jax.Array) -> RigidState:
+def rigid_step(params: VehicleParams, state: RigidState, rotor_cmd: jax.Array,
+               disturbance: Disturbance | None = None) -> RigidState:
     """One physics step of dt = params.timestep_s with rotor thrust commands (4,) N.
 
     Mirrors mjx.step (forward.py) for this model: forces come from the current rotor thrust
@@ -195,11 +211,20 @@ def rigid_step(params: VehicleParams, state: RigidState, rotor_cmd: jax.Array) -
     advance first and positions use the new ones (semi-implicit Euler), the attitude turns by
     the new body rates (quat_integrate), and the motors follow the clamped command exactly:
     act += (ctrl - act)(1 - exp(-dt / tau)), clipped to [0, f_max].
+
+    A `disturbance` scales the mass and the motor time constant, scales the force and moments
+    of the motors' state (MJX's actuator gain) and adds an external force; None is the model.
     """
     dt = params.timestep_s
     thrust = state.rotor_thrust
     r = params.rotor_pos_m
+    if disturbance is not None:
+        params = params.replace(mass_kg=params.mass_kg * disturbance.mass_scale,
+                                motor_tau_s=params.motor_tau_s * disturbance.motor_tau_scale)
+        thrust = thrust * disturbance.thrust_scale
     force_world = control.quat_rotate(state.quat, jnp.stack([0.0, 0.0, jnp.sum(thrust)]))
+    if disturbance is not None:
+        force_world = force_world + disturbance.force_n
     torque = jnp.stack([r[:, 1] @ thrust, -(r[:, 0] @ thrust), params.yaw_coef_m @ thrust])
     w = state.body_rates
     inertia = params.inertia_kgm2
@@ -210,8 +235,9 @@ def rigid_step(params: VehicleParams, state: RigidState, rotor_cmd: jax.Array) -
     body_rates = w + dt * ang_accel
     ctrl = jnp.clip(rotor_cmd, 0.0, params.f_max_n)
     tau = params.motor_tau_s
-    act_dot = (ctrl - thrust) / tau
-    rotor_thrust = thrust + act_dot * tau * (1.0 - jnp.exp(-dt / tau))
+    act = state.rotor_thrust
+    act_dot = (ctrl - act) / tau
+    rotor_thrust = act + act_dot * tau * (1.0 - jnp.exp(-dt / tau))
     rotor_thrust = jnp.clip(rotor_thrust, 0.0, params.f_max_n)
     return RigidState(
         position=state.position + dt * velocity,
@@ -281,7 +307,7 @@ class Quadrotor:
                              "attitude | velocity | control period); got "
                              f"{g.rate_period}, {g.attitude_period}, {g.velocity_period}, "
                              f"{self.substeps} physics steps")
-        _, joint, actuators = _vehicle_ids(self.mj_model, VEHICLE_BODY)
+        self._body, joint, actuators = _vehicle_ids(self.mj_model, VEHICLE_BODY)
         self._qpos = int(self.mj_model.jnt_qposadr[joint])
         self._dof = int(self.mj_model.jnt_dofadr[joint])
         self._ctrl = actuators
@@ -300,17 +326,17 @@ class Quadrotor:
 
     # Backends: state construction, read-out and one physics step of each.
 
-    def _rigid_state(self, position, quat, rotor_thrust) -> RigidState:
+    def _rigid_state(self, position, quat, rotor_thrust, velocity) -> RigidState:
         zeros3 = jnp.zeros(3, jnp.float32)
-        return RigidState(position=position, quat=quat, velocity=zeros3, body_rates=zeros3,
+        return RigidState(position=position, quat=quat, velocity=velocity, body_rates=zeros3,
                           rotor_thrust=rotor_thrust)
 
-    def _mjx_state(self, position, quat, rotor_thrust) -> mjx.Data:
+    def _mjx_state(self, position, quat, rotor_thrust, velocity) -> mjx.Data:
         d, q, v = self._data0, self._qpos, self._dof
         # Every leaf keeps its strong float32 type: a weak-typed time would recompile jit.
         return d.replace(
             qpos=d.qpos.at[q:q + 3].set(position).at[q + 3:q + 7].set(quat),
-            qvel=d.qvel.at[v:v + 6].set(0.0),
+            qvel=d.qvel.at[v:v + 6].set(0.0).at[v:v + 3].set(velocity),
             act=d.act.at[self._act].set(rotor_thrust),
             ctrl=d.ctrl.at[self._ctrl].set(rotor_thrust),
             time=jnp.zeros((), jnp.float32),
@@ -326,37 +352,58 @@ class Quadrotor:
                           velocity=state.qvel[v:v + 3], body_rates=state.qvel[v + 3:v + 6],
                           rotor_thrust=state.act[self._act])
 
-    def _rigid_step(self, state: RigidState, rotor_cmd, model) -> RigidState:
-        return rigid_step(self.params, state, rotor_cmd)
+    def _rigid_step(self, state: RigidState, rotor_cmd, model, disturbance) -> RigidState:
+        return rigid_step(self.params, state, rotor_cmd, disturbance)
 
-    def _mjx_step(self, state: mjx.Data, rotor_cmd, model) -> mjx.Data:
+    def _mjx_step(self, state: mjx.Data, rotor_cmd, model, disturbance) -> mjx.Data:
+        # A disturbance is already in `model` and the Data's xfrc_applied (`_disturb_mjx`).
         state = state.replace(ctrl=state.ctrl.at[self._ctrl].set(rotor_cmd))
         return mjx.step(self.mjx_model if model is None else model, state)
 
+    def _disturb_mjx(self, state: mjx.Data, model: mjx.Model | None, d: Disturbance):
+        """The per-environment model and Data that carry a Disturbance in MJX."""
+        model = self.mjx_model if model is None else model
+        b, act = self._body, self._ctrl
+        model = model.tree_replace({
+            "body_mass": model.body_mass.at[b].multiply(d.mass_scale),
+            "actuator_gainprm": model.actuator_gainprm.at[act, 0].multiply(d.thrust_scale),
+            "actuator_dynprm": model.actuator_dynprm.at[act, 0].multiply(d.motor_tau_scale),
+        })
+        return state.replace(xfrc_applied=state.xfrc_applied.at[b, :3].set(d.force_n)), model
+
     # Public API.
 
-    def init(self, position: jax.Array, yaw_rad: jax.Array):
+    def init(self, position: jax.Array, yaw_rad: jax.Array, velocity: jax.Array | None = None):
         """A vehicle hovering at rest at position (3,) m with heading yaw_rad, rotors already at
         hover thrust, and the matching controller state: (physics state, ControllerState).
+        `velocity` (3,) m/s world starts it moving instead (level, rotors at hover thrust; the
+        controller's D term starts from that velocity).
 
         For "mjx" the Data's derived fields (xpos, ...) are those of the model's initial pose
         until the first step; read the vehicle through `kinematics`.
         """
         position = jnp.asarray(position, jnp.float32)
         quat = control.quat_from_yaw(yaw_rad)
-        state = self._make_state(position, quat, jnp.asarray(self.hover_thrust_n))
-        return state, control.ControllerState.create(self.gains, yaw_rad)
+        moving = velocity is not None
+        velocity = jnp.asarray(velocity if moving else jnp.zeros(3), jnp.float32)
+        state = self._make_state(position, quat, jnp.asarray(self.hover_thrust_n), velocity)
+        ctrl = control.ControllerState.create(self.gains, yaw_rad)
+        return state, (ctrl.replace(prev_velocity=velocity) if moving else ctrl)
 
     def kinematics(self, state) -> Kinematics:
         """The vehicle's Kinematics from either backend's state."""
         return self._read(state)
 
-    def physics_step(self, state, rotor_cmd: jax.Array, model: mjx.Model | None = None):
-        """One physics step with rotor thrust commands (4,) N; `model` overrides mjx_model."""
-        return self._step(state, rotor_cmd, model)
+    def physics_step(self, state, rotor_cmd: jax.Array, model: mjx.Model | None = None,
+                     disturbance: Disturbance | None = None):
+        """One physics step with rotor thrust commands (4,) N; `model` overrides mjx_model;
+        `disturbance` perturbs the vehicle (None: the model as it is)."""
+        if disturbance is not None and self.backend == "mjx":
+            state, model = self._disturb_mjx(state, model, disturbance)
+        return self._step(state, rotor_cmd, model, disturbance)
 
     def control_period(self, state, ctrl_state: control.ControllerState, velocity_cmd: jax.Array,
-                       model: mjx.Model | None = None):
+                       model: mjx.Model | None = None, disturbance: Disturbance | None = None):
         """Advance one control period (env_config.substeps physics steps of 1 ms) under a
         horizontal velocity command (2,) m/s world. Returns (physics state, ControllerState).
 
@@ -372,13 +419,17 @@ class Quadrotor:
 
         `model` is a per-environment mjx.Model (obstacle geometry written into it); the vehicle
         ignores obstacles since contacts are off, and the rigid backend ignores `model`.
+        `disturbance` (held over the period) perturbs the vehicle and the velocity the
+        velocity loop reads; None runs the model as it is.
         """
         g = self.gains
         velocity_cmd = jnp.asarray(velocity_cmd, jnp.float32)
+        if disturbance is not None and self.backend == "mjx":
+            state, model = self._disturb_mjx(state, model, disturbance)
 
         def physics(carry):
             phys, ctrl = carry
-            return self.physics_step(phys, ctrl.rotor_cmd, model), ctrl
+            return self._step(phys, ctrl.rotor_cmd, model, disturbance), ctrl
 
         def rate_period(carry):
             phys, ctrl = carry
@@ -396,7 +447,8 @@ class Quadrotor:
         def velocity_period(carry):
             phys, ctrl = carry
             kin = self.kinematics(phys)
-            ctrl = control.velocity_stage(g, ctrl, kin.position, kin.velocity, velocity_cmd)
+            velocity = kin.velocity if disturbance is None else kin.velocity + disturbance.velocity_error_mps
+            ctrl = control.velocity_stage(g, ctrl, kin.position, velocity, velocity_cmd)
             return _repeat(attitude_period, g.velocity_period // g.attitude_period, (phys, ctrl))
 
         return _repeat(velocity_period, self.substeps // g.velocity_period, (state, ctrl_state))
