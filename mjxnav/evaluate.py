@@ -24,6 +24,11 @@ DIR/results.json, DIR/results.md, the figures of `mjxnav.plots` and, per scenari
 failures, `<scenario>_failures.png` (a few example flights of each failure class). The default
 DIR is RUN_DIR/eval, or, when that already holds an evaluation (the training run's own, say),
 the first free RUN_DIR/eval-2, eval-3, ...: nothing is replaced unless `--out` names it.
+
+`--perturb NAME=VALUE` (repeatable) flies under fixed perturbations of
+`EnvConfig.randomization` (`mjxnav.randomize`): `--perturb lidar_noise=0.05 --perturb
+obs_latency=2 --perturb mass=0.15 --perturb gust=1.0`; `NAME=LOW:HIGH` draws each trial's value
+from the range instead. `python -m experiments.robustness` sweeps the magnitudes.
 """
 
 from __future__ import annotations
@@ -46,7 +51,8 @@ from typing import Any, Protocol
 
 from mjxnav import arena, lidar
 from mjxnav.checkpoint import CheckpointError, Policy, atomic_write, atomic_write_json, device_info, load_policy, versions
-from mjxnav.config import SCENARIOS, ArenaConfig, EnvConfig
+from mjxnav.config import (RANDOMIZATION_LIMITS, SCENARIOS, ArenaConfig, EnvConfig,
+                           RandomizationConfig, to_dict, validate_randomization)
 
 DEFAULT_SCENARIOS = ("random", "6x6", "9x9", "12x12", "open", "env1", "env2", "env3", "env4")
 
@@ -118,10 +124,12 @@ def _rollout_fn(env, actor):
     steps = env.config.episode_steps
     beams = env.config.lidar.num_beams
 
-    def run(params, layouts, key):
+    def run(params, layouts, key, perturbations):
         n = layouts.start.shape[0]
         k_reset, k_act = jax.random.split(key)
-        state = jax.vmap(env.reset_to)(layouts, jax.random.split(k_reset, n))
+        reset_keys = jax.random.split(k_reset, n)
+        state = (jax.vmap(env.reset_to)(layouts, reset_keys) if perturbations is None
+                 else jax.vmap(env.reset_to)(layouts, reset_keys, perturbations))
         names = [k for k in state.metrics if k.startswith("episode/")]
         actor_carry = actor.init(params, layouts, state.obs)
 
@@ -158,11 +166,14 @@ def as_actor(policy, deterministic: bool = True) -> tuple[Any, Any]:
     return policy, None
 
 
-def run_trials(policy, env, layouts, seed: int = 0, deterministic: bool = True) -> Rollout:
+def run_trials(policy, env, layouts, seed: int = 0, deterministic: bool = True,
+               perturbations=None) -> Rollout:
     """Fly one episode per layout (leading axis N) with a `Policy` or an `Actor`; see the
-    module docstring. Rollout.outcome also gets `failure_class` (see `failure_classes`)."""
+    module docstring. `perturbations` (a `randomize.Perturbation`, leaves (N, ...)) fixes each
+    trial's perturbation (the env's randomization must be on; without them it draws its own).
+    Rollout.outcome also gets `failure_class` (see `failure_classes`)."""
     actor, params = as_actor(policy, deterministic)
-    rollout = _rollout_fn(env, actor)(params, layouts, jax.random.PRNGKey(seed))
+    rollout = _rollout_fn(env, actor)(params, layouts, jax.random.PRNGKey(seed), perturbations)
     classes = failure_classes(rollout, env.config)
     return rollout.replace(outcome={**rollout.outcome, "failure_class": classes})
 
@@ -374,7 +385,8 @@ def evaluate(policy, scenarios=DEFAULT_SCENARIOS, trials: int = 100, seed: int =
         rollout = run_trials(policy, env, layouts, seed, deterministic)
         lidar_cfg = env.config.lidar
         identical = (name in arena.TABLE3 and deterministic and jitter_m == 0
-                     and lidar_cfg.noise_std_m == 0 and lidar_cfg.dropout_prob == 0)
+                     and lidar_cfg.noise_std_m == 0 and lidar_cfg.dropout_prob == 0
+                     and not env.config.randomization.enabled)
         summary = summarize(rollout.outcome, identical)
         summary["episode_length_s"] *= env.config.control_period_s
         summaries[name], rollouts[name] = summary, rollout
@@ -471,6 +483,11 @@ def _parse(argv):
     p.add_argument("--jitter-m", type=float, default=0.0, help="jitter start positions by +- this")
     p.add_argument("--backend", choices=("mjx", "rigid"), default=None,
                    help="physics backend (default: the policy's own; mjx for a planner)")
+    p.add_argument("--perturb", action="append", default=[], metavar="NAME=VALUE",
+                   help="fly under a perturbation (repeatable): NAME a field of "
+                   "EnvConfig.randomization (" + ", ".join([*RANDOMIZATION_LIMITS, "lidar_ground_hits"])
+                   + "), VALUE a fixed value or LOW:HIGH, a range drawn per trial; e.g. "
+                   "lidar_noise=0.05 obs_latency=2 mass=0.15 gust=1.0 (see mjxnav.randomize)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     args = p.parse_args(argv)
     scenarios = tuple(s.strip() for s in args.scenarios.split(",") if s.strip())
@@ -481,7 +498,37 @@ def _parse(argv):
         raise ValueError(f"--trials must be >= 1 (got {args.trials})")
     if not (args.jitter_m >= 0 and math.isfinite(args.jitter_m)):
         raise ValueError(f"--jitter-m must be a finite number >= 0 (got {args.jitter_m})")
+    args.randomization = parse_perturbations(args.perturb)
     return args, scenarios
+
+
+def parse_perturbations(specs, base: RandomizationConfig | None = None) -> RandomizationConfig:
+    """`base` (default: all off) with each "NAME=VALUE" or "NAME=LOW:HIGH" applied (VALUE
+    fixes it: the range (VALUE, VALUE)); lidar_ground_hits takes 0/1 or true/false. Raises a
+    ValueError naming the option, the field and the allowed range."""
+    cfg = base or RandomizationConfig()
+    for spec in specs:
+        name, sep, text = spec.partition("=")
+        name = name.strip()
+        if name == "lidar_ground_hits":
+            value = {"1": True, "true": True, "0": False, "false": False}.get(text.strip().lower())
+            if value is None:
+                raise ValueError(f"--perturb lidar_ground_hits must be 0, 1, true or false (got {text!r})")
+            cfg = dataclasses.replace(cfg, lidar_ground_hits=value)
+            continue
+        if not sep or name not in RANDOMIZATION_LIMITS:
+            raise ValueError(f"--perturb must be NAME=VALUE with NAME one of "
+                             f"{', '.join([*RANDOMIZATION_LIMITS, 'lidar_ground_hits'])} (got {spec!r})")
+        integral = isinstance(RANDOMIZATION_LIMITS[name][0], int)
+        low, _, high = text.partition(":")
+        try:
+            pair = tuple((int if integral else float)(x) for x in (low, high or low))
+        except ValueError:
+            kind = "a whole number" if integral else "a number"
+            raise ValueError(f"--perturb {name} must be {kind} or LOW:HIGH (got {text!r})") from None
+        cfg = dataclasses.replace(cfg, **{name: pair})
+    validate_randomization(cfg, "--perturb ")
+    return cfg
 
 
 def _default_out(run_dir: Path) -> Path:
@@ -513,7 +560,8 @@ def main(argv=None) -> int:
         if args.planner:
             from mjxnav import planners
 
-            policy = planners.make(args.planner, EnvConfig(backend=args.backend or "mjx"))
+            policy = planners.make(args.planner, EnvConfig(backend=args.backend or "mjx",
+                                                           randomization=args.randomization))
             out = Path(args.out or f"eval-{args.planner}")
         else:
             policy = load_policy(args.policy)
@@ -522,6 +570,9 @@ def main(argv=None) -> int:
             if args.backend:
                 policy = dataclasses.replace(
                     policy, env_config=dataclasses.replace(policy.env_config, backend=args.backend))
+            if args.perturb:
+                policy = dataclasses.replace(policy, env_config=dataclasses.replace(
+                    policy.env_config, randomization=args.randomization))
             source = Path(args.policy)
             out = Path(args.out) if args.out else _default_out(source if source.is_dir() else source.parent)
         _check_writable(out)
@@ -532,7 +583,8 @@ def main(argv=None) -> int:
         return int(e.code or 0)
     deterministic = not args.stochastic
     summaries, rollouts = evaluate(policy, scenarios, args.trials, args.seed, deterministic, args.jitter_m)
-    extra = {"jitter_m": args.jitter_m, "backend": policy.env_config.backend}
+    extra = {"jitter_m": args.jitter_m, "backend": policy.env_config.backend,
+             "perturbation": to_dict(args.randomization)}
     if args.planner:
         extra["planner"] = policy.describe()
     try:
