@@ -41,6 +41,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from mjxnav import control
@@ -86,102 +87,113 @@ class Processes:
     action_history: jax.Array  # (L + 1, 2) actions, newest first
 
 
-def _uniform(key, pair):
-    low, high = (float(x) for x in pair)
-    return jax.random.uniform(key, (), jnp.float32, low, high) if high > low else jnp.float32(low)
+class _Uniforms:
+    """Values from one batch of uniform draws, handed out in order: one PRNG call per draw
+    instead of one per field (each call is a threefry hash that XLA compiles anew)."""
 
+    def __init__(self, key, count: int):
+        self._u = jax.random.uniform(key, (count,), jnp.float32)
+        self._next = 0
 
-def _signed(key, pair):
-    """A magnitude from `pair` with a random sign."""
-    k_mag, k_sign = jax.random.split(key)
-    return _uniform(k_mag, pair) * jnp.where(jax.random.bernoulli(k_sign), 1.0, -1.0)
+    def unit(self) -> jax.Array:
+        if self._next == self._u.shape[0]:
+            raise ValueError("_Uniforms: more values taken than drawn")
+        self._next += 1
+        return self._u[self._next - 1]
 
+    def range(self, pair) -> jax.Array:
+        # Always takes a value, so each field's draw is the same whatever the other ranges.
+        low, high = (float(x) for x in pair)
+        u = self.unit()
+        return low + (high - low) * u if high > low else jnp.float32(low)
 
-def _planar(key, pair):
-    """A horizontal vector (2,) of magnitude from `pair` in a random direction."""
-    k_mag, k_dir = jax.random.split(key)
-    angle = jax.random.uniform(k_dir, (), jnp.float32, 0.0, 2 * math.pi)
-    return _uniform(k_mag, pair) * jnp.stack([jnp.cos(angle), jnp.sin(angle)])
+    def signed(self, pair) -> jax.Array:
+        """A magnitude from `pair` with a random sign."""
+        return self.range(pair) * jnp.where(self.unit() < 0.5, -1.0, 1.0)
 
+    def planar(self, pair) -> jax.Array:
+        """A horizontal vector (2,) of magnitude from `pair` in a random direction."""
+        magnitude, angle = self.range(pair), 2 * math.pi * self.unit()
+        return magnitude * jnp.stack([jnp.cos(angle), jnp.sin(angle)])
 
-def _integer(key, pair):
-    low, high = (int(x) for x in pair)
-    return jax.random.randint(key, (), low, high + 1, jnp.int32)
+    def integer(self, pair) -> jax.Array:
+        low, high = (int(x) for x in pair)
+        return jnp.minimum(low + jnp.floor(self.unit() * (high - low + 1)), high).astype(jnp.int32)
 
 
 def draw(key: jax.Array, config: RandomizationConfig) -> Perturbation:
     """One episode's perturbation, each value uniform in its configured range."""
     c = config
-    k = iter(jax.random.split(key, 17))
+    u = _Uniforms(key, 22)
     rad = math.pi / 180.0
     return Perturbation(
-        lidar_noise_m=_uniform(next(k), c.lidar_noise),
-        lidar_noise_frac=_uniform(next(k), c.lidar_noise_frac),
-        lidar_dropout=_uniform(next(k), c.lidar_dropout),
-        lidar_offset_rad=_signed(next(k), c.lidar_offset_deg) * rad,
-        obs_latency=_integer(next(k), c.obs_latency),
-        action_latency=_integer(next(k), c.action_latency),
-        mass_scale=1.0 + _uniform(next(k), c.mass),
-        thrust_scale=1.0 + _uniform(next(k), c.thrust),
-        motor_tau_scale=1.0 + _uniform(next(k), c.motor_tau),
-        wind_mps=_planar(next(k), c.wind),
-        gust_std_mps=_uniform(next(k), c.gust),
-        yaw_offset_rad=_signed(next(k), c.yaw_offset_deg) * rad,
-        start_velocity_mps=_planar(next(k), c.start_speed),
-        pos_noise_m=_uniform(next(k), c.pos_noise),
-        vel_noise_mps=_uniform(next(k), c.vel_noise),
-        pos_bias_m=_uniform(next(k), c.pos_bias),
-        vel_bias_mps=_uniform(next(k), c.vel_bias),
+        lidar_noise_m=u.range(c.lidar_noise),
+        lidar_noise_frac=u.range(c.lidar_noise_frac),
+        lidar_dropout=u.range(c.lidar_dropout),
+        lidar_offset_rad=u.signed(c.lidar_offset_deg) * rad,
+        obs_latency=u.integer(c.obs_latency),
+        action_latency=u.integer(c.action_latency),
+        mass_scale=1.0 + u.range(c.mass),
+        thrust_scale=1.0 + u.range(c.thrust),
+        motor_tau_scale=1.0 + u.range(c.motor_tau),
+        wind_mps=u.planar(c.wind),
+        gust_std_mps=u.range(c.gust),
+        yaw_offset_rad=u.signed(c.yaw_offset_deg) * rad,
+        start_velocity_mps=u.planar(c.start_speed),
+        pos_noise_m=u.range(c.pos_noise),
+        vel_noise_mps=u.range(c.vel_noise),
+        pos_bias_m=u.range(c.pos_bias),
+        vel_bias_mps=u.range(c.vel_bias),
     )
 
 
 def nominal() -> Perturbation:
     """The perturbation that changes nothing (what `draw` gives for an all-off config)."""
-    return draw(jax.random.PRNGKey(0), RandomizationConfig())
-
-
-def _normal2(key):
-    return jax.random.normal(key, (2,), jnp.float32)
+    zero, one, zeros2 = np.float32(0.0), np.float32(1.0), np.zeros(2, np.float32)
+    return Perturbation(
+        lidar_noise_m=zero, lidar_noise_frac=zero, lidar_dropout=zero, lidar_offset_rad=zero,
+        obs_latency=np.int32(0), action_latency=np.int32(0), mass_scale=one, thrust_scale=one,
+        motor_tau_scale=one, wind_mps=zeros2, gust_std_mps=zero, yaw_offset_rad=zero,
+        start_velocity_mps=zeros2, pos_noise_m=zero, vel_noise_mps=zero, pos_bias_m=zero,
+        vel_bias_mps=zero)
 
 
 def start(key: jax.Array, p: Perturbation, config: RandomizationConfig, sensed_size: int) -> Processes:
     """The processes at an episode's start: gust and biases drawn from their stationary
     distributions, fresh estimate noise, empty latency pipelines (zero observations, which
     `delay_observation` replaces by the first one, and zero actions: hover)."""
-    k_gust, k_pos, k_vel, k_noise = jax.random.split(key, 4)
-    pos_bias = p.pos_bias_m * _normal2(k_pos)
-    vel_bias = p.vel_bias_mps * _normal2(k_vel)
-    k_pn, k_vn = jax.random.split(k_noise)
+    n = jax.random.normal(key, (5, 2), jnp.float32)  # gust, 2 biases, 2 noises
+    pos_bias, vel_bias = p.pos_bias_m * n[1], p.vel_bias_mps * n[2]
     return Processes(
-        gust_mps=p.gust_std_mps * _normal2(k_gust),
+        gust_mps=p.gust_std_mps * n[0],
         pos_bias_m=pos_bias,
         vel_bias_mps=vel_bias,
-        pos_error_m=pos_bias + p.pos_noise_m * _normal2(k_pn),
-        vel_error_mps=vel_bias + p.vel_noise_mps * _normal2(k_vn),
+        pos_error_m=pos_bias + p.pos_noise_m * n[3],
+        vel_error_mps=vel_bias + p.vel_noise_mps * n[4],
         obs_history=jnp.zeros((config.obs_latency[1] + 1, sensed_size), jnp.float32),
         action_history=jnp.zeros((config.action_latency[1] + 1, 2), jnp.float32),
     )
 
 
-def _gauss_markov(key, x, std, decay):
+def _gauss_markov(x, std, decay, noise):
     """One step of x' = a x + sqrt(1 - a^2) std n: stationary std `std`, correlation a per step."""
-    return decay * x + jnp.sqrt(1.0 - decay * decay) * std * _normal2(key)
+    return decay * x + math.sqrt(1.0 - decay * decay) * std * noise
 
 
 def advance(key: jax.Array, proc: Processes, p: Perturbation, config: RandomizationConfig,
             dt_s: float) -> Processes:
     """The processes one control step of dt_s later (latency pipelines untouched)."""
-    k_gust, k_pos, k_vel, k_pn, k_vn = jax.random.split(key, 5)
+    n = jax.random.normal(key, (5, 2), jnp.float32)
     gust_decay = math.exp(-dt_s / config.gust_time_constant_s)
     bias_decay = math.exp(-dt_s / config.bias_time_constant_s)
-    pos_bias = _gauss_markov(k_pos, proc.pos_bias_m, p.pos_bias_m, bias_decay)
-    vel_bias = _gauss_markov(k_vel, proc.vel_bias_mps, p.vel_bias_mps, bias_decay)
+    pos_bias = _gauss_markov(proc.pos_bias_m, p.pos_bias_m, bias_decay, n[1])
+    vel_bias = _gauss_markov(proc.vel_bias_mps, p.vel_bias_mps, bias_decay, n[2])
     return proc.replace(
-        gust_mps=_gauss_markov(k_gust, proc.gust_mps, p.gust_std_mps, gust_decay),
+        gust_mps=_gauss_markov(proc.gust_mps, p.gust_std_mps, gust_decay, n[0]),
         pos_bias_m=pos_bias,
         vel_bias_mps=vel_bias,
-        pos_error_m=pos_bias + p.pos_noise_m * _normal2(k_pn),
-        vel_error_mps=vel_bias + p.vel_noise_mps * _normal2(k_vn),
+        pos_error_m=pos_bias + p.pos_noise_m * n[3],
+        vel_error_mps=vel_bias + p.vel_noise_mps * n[4],
     )
 
 
@@ -237,11 +249,12 @@ def corrupt_scan(ranges: jax.Array, key: jax.Array, p: Perturbation,
                  lidar_config: LidarConfig) -> jax.Array:
     """Range noise and dropout on a scan (num_beams,) m: see the module docstring."""
     range_m = lidar_config.range_m
-    k_noise, k_drop = jax.random.split(key)
+    # One PRNG call for both: the second row's normal turned uniform by its CDF.
+    n = jax.random.normal(key, (2,) + ranges.shape, jnp.float32)
     std = p.lidar_noise_m + p.lidar_noise_frac * ranges
-    noisy = jnp.clip(ranges + std * jax.random.normal(k_noise, ranges.shape), 0.0, range_m)
+    noisy = jnp.clip(ranges + std * n[0], 0.0, range_m)
     ranges = jnp.where(ranges < range_m, noisy, ranges)
-    dropped = jax.random.uniform(k_drop, ranges.shape) < p.lidar_dropout
+    dropped = jax.scipy.special.ndtr(n[1]) < p.lidar_dropout
     return jnp.where(dropped, range_m, ranges)
 
 
