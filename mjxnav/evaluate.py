@@ -28,7 +28,9 @@ the first free RUN_DIR/eval-2, eval-3, ...: nothing is replaced unless `--out` n
 `--perturb NAME=VALUE` (repeatable) flies under fixed perturbations of
 `EnvConfig.randomization` (`mjxnav.randomize`): `--perturb lidar_noise=0.05 --perturb
 obs_latency=2 --perturb mass=0.15 --perturb gust=1.0`; `NAME=LOW:HIGH` draws each trial's value
-from the range instead. `python -m experiments.robustness` sweeps the magnitudes.
+from the range instead. They replace the ranges a policy was trained with (`--preset gpu-dr`),
+under which it flies otherwise; `--perturb off` flies it nominally. `python -m
+experiments.robustness` sweeps the magnitudes.
 """
 
 from __future__ import annotations
@@ -487,7 +489,9 @@ def _parse(argv):
                    help="fly under a perturbation (repeatable): NAME a field of "
                    "EnvConfig.randomization (" + ", ".join([*RANDOMIZATION_LIMITS, "lidar_ground_hits"])
                    + "), VALUE a fixed value or LOW:HIGH, a range drawn per trial; e.g. "
-                   "lidar_noise=0.05 obs_latency=2 mass=0.15 gust=1.0 (see mjxnav.randomize)")
+                   "lidar_noise=0.05 obs_latency=2 mass=0.15 gust=1.0 (see mjxnav.randomize); "
+                   "they replace the ranges a policy was trained with, which apply otherwise "
+                   "(--perturb off: none)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     args = p.parse_args(argv)
     scenarios = tuple(s.strip() for s in args.scenarios.split(",") if s.strip())
@@ -504,12 +508,16 @@ def _parse(argv):
 
 def parse_perturbations(specs, base: RandomizationConfig | None = None) -> RandomizationConfig:
     """`base` (default: all off) with each "NAME=VALUE" or "NAME=LOW:HIGH" applied (VALUE
-    fixes it: the range (VALUE, VALUE)); lidar_ground_hits takes 0/1 or true/false. Raises a
-    ValueError naming the option, the field and the allowed range."""
+    fixes it: the range (VALUE, VALUE)); lidar_ground_hits takes 0/1 or true/false; "off"
+    turns everything off. Raises a ValueError naming the option, the field and the allowed
+    range."""
     cfg = base or RandomizationConfig()
     for spec in specs:
         name, sep, text = spec.partition("=")
         name = name.strip()
+        if name == "off" and not sep:
+            cfg = RandomizationConfig()
+            continue
         if name == "lidar_ground_hits":
             value = {"1": True, "true": True, "0": False, "false": False}.get(text.strip().lower())
             if value is None:

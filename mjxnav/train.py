@@ -3,10 +3,12 @@
     python -m mjxnav.train                         # preset picked for the machine (gpu or cpu)
     python -m mjxnav.train --preset paper --arena 9x9 --seed 3 --run-dir runs/paper9
     python -m mjxnav.train --ppo.num-envs 1024 --env.lidar.noise-std-m 0.02
+    python -m mjxnav.train --preset gpu-dr        # gpu, with per-episode domain randomization
+    python -m mjxnav.train --env.randomization.mass -0.2 0.2 --env.randomization.obs-latency 0 3
     python -m mjxnav.train --resume runs/paper9    # continue a stopped run exactly
 
 Every field of `mjxnav.config.TrainConfig` can be set as `--section.field value` (see
-`--help`); `--preset` (paper, gpu, cpu, tiny) picks the starting values, `--arena` is short for
+`--help`); `--preset` (paper, gpu, cpu, tiny, gpu-dr, cpu-dr) picks the starting values, `--arena` is short for
 `--env.arena`. A run directory holds config.json (the full config), meta.json (versions,
 device, command line), metrics.jsonl and TensorBoard events (tb/), checkpoints/ (written
 atomically), and at the end policy.npz + policy.json (the final policy, see

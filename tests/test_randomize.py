@@ -356,6 +356,7 @@ def test_evaluate_perturb_parses_fixed_values_and_ranges():
                                "lidar_ground_hits=true"])
     assert cfg.lidar_noise == (0.05, 0.05) and cfg.obs_latency == (2, 2) and cfg.gust == (1.0, 1.0)
     assert cfg.mass == (-0.15, 0.15) and cfg.lidar_ground_hits and cfg.enabled
+    assert not parse_perturbations(["off"], TRAINING_RANDOMIZATION).enabled
 
 
 def test_robustness_sweep_points_tables_and_figure(tmp_path):
