@@ -34,9 +34,10 @@ import jax.numpy as jnp
 from flax import struct
 
 from mjxnav.config import ControlConfig, validate_control
+from mjxnav.rotations import quat_mul, quat_conj, quat_normalize, quat_rotate, quat_from_yaw, quat_yaw  # noqa: F401 (re-exported)
 
 if TYPE_CHECKING:
-    from mjxnav.quadrotor import VehicleParams
+    from mjxnav.vehicle import VehicleParams
 
 MAX_VELOCITY_CMD_MPS = 10.0
 """Velocity commands are clipped to +-this per axis (the paper commands at most 3 m/s); a bound
@@ -56,53 +57,6 @@ transient errors barely wind it up."""
 
 SATURATION_TOL_NM = 1e-4
 """A torque axis counts as saturated when the clipped rotors miss its request by more than this."""
-
-
-# ------------------------------------------------------------------------------ quaternions
-
-
-def quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
-    """Hamilton product a * b of (4,) quaternions (w, x, y, z)."""
-    aw, ax, ay, az = a[0], a[1], a[2], a[3]
-    bw, bx, by, bz = b[0], b[1], b[2], b[3]
-    return jnp.stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ])
-
-
-def quat_conj(q: jax.Array) -> jax.Array:
-    """Conjugate of a (4,) quaternion: the inverse rotation of a unit quaternion."""
-    return q * jnp.array([1.0, -1.0, -1.0, -1.0], q.dtype)
-
-
-def quat_normalize(q: jax.Array) -> jax.Array:
-    """Unit (4,) quaternion; a zero or non-finite input gives the identity instead of NaN."""
-    n = jnp.sqrt(jnp.sum(q * q))
-    ok = jnp.isfinite(n) & (n > 1e-9)
-    return jnp.where(ok, q / jnp.where(ok, n, 1.0), jnp.array([1.0, 0.0, 0.0, 0.0], q.dtype))
-
-
-def quat_rotate(q: jax.Array, v: jax.Array) -> jax.Array:
-    """Rotate a (3,) vector by a unit (4,) quaternion: body -> world for the attitude q."""
-    w, u = q[0], q[1:]
-    t = 2.0 * jnp.cross(u, v)
-    return v + w * t + jnp.cross(u, t)
-
-
-def quat_from_yaw(yaw_rad: jax.Array) -> jax.Array:
-    """(4,) quaternion of a rotation by yaw_rad about the world z axis."""
-    half = 0.5 * jnp.asarray(yaw_rad, jnp.float32)
-    zero = jnp.zeros_like(half)
-    return jnp.stack([jnp.cos(half), zero, zero, jnp.sin(half)])
-
-
-def quat_yaw(q: jax.Array) -> jax.Array:
-    """Heading (rad) of the body x axis of a (4,) quaternion, projected on the horizontal plane."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 # ----------------------------------------------------------------------------- gains, state
@@ -159,14 +113,8 @@ class Gains:
         """
         validate_control(config, params.timestep_s)
         f32 = lambda x: jnp.asarray(x, jnp.float32)
-        rotor = f32(params.rotor_pos_m)
         f_max = f32(params.f_max_n)
-        allocation = jnp.stack([
-            jnp.ones(4, jnp.float32),
-            rotor[:, 1],  # roll: r x (0, 0, T) has x component y T
-            -rotor[:, 0],  # pitch: y component -x T
-            f32(params.yaw_coef_m),  # yaw: rotor drag moment, signed by the spin direction
-        ])
+        allocation = params.allocation()
         mixer_matrix = jnp.linalg.pinv(allocation)
         # PX4 normalizes the pseudo-inverse in units of full rotor thrust.
         mix_frac = mixer_matrix / f_max[:, None]

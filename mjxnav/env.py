@@ -54,7 +54,7 @@ from brax.envs.base import Env, State
 
 from mjxnav import arena, lidar, randomize, rewards
 from mjxnav.config import EnvConfig, validate_env
-from mjxnav.control import quat_yaw
+from mjxnav.rotations import quat_yaw
 from mjxnav.quadrotor import Quadrotor
 
 PRIVILEGED_FEATURES = ("path_distance", "wall_dx", "window_lo_dy", "window_hi_dy", "must_cross",

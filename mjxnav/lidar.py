@@ -17,7 +17,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mjxnav.arena import Layout
+from mjxnav.layout import Layout
 from mjxnav.config import LidarConfig, validate_lidar
 
 _TINY = 1e-12

@@ -16,8 +16,6 @@ one physics step. All of it is single-vehicle code; batch it with `jax.vmap`.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -25,128 +23,11 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from mjxnav import control
-from mjxnav.arena import asset_path
+from mjxnav import control, rotations
 from mjxnav.config import EnvConfig, validate_env
-
-VEHICLE_BODY = "quadrotor"
-"""Name of the vehicle's free body in the MJCF."""
-
-MJX_DISABLED = (
-    mujoco.mjtDisableBit.mjDSBL_CONSTRAINT,
-    mujoco.mjtDisableBit.mjDSBL_EQUALITY,
-    mujoco.mjtDisableBit.mjDSBL_FRICTIONLOSS,
-    mujoco.mjtDisableBit.mjDSBL_LIMIT,
-    mujoco.mjtDisableBit.mjDSBL_EULERDAMP,
-    mujoco.mjtDisableBit.mjDSBL_WARMSTART,
-    mujoco.mjtDisableBit.mjDSBL_SENSOR,
-)
-"""Stages a free body without contacts, joints limits, damping or sensors does not use. Turning
-them off leaves the result unchanged (EULERDAMP with zero damping refactors the same mass
-matrix) and lets MJX skip building an empty constraint problem and a second factorization."""
-
-
-def quadrotor_xml_path() -> Path:
-    """Path of the vehicle MJCF, assets/quadrotor.xml (honours MJXNAV_ASSETS)."""
-    return asset_path("quadrotor.xml")
-
-
-def load_model(path: str | Path | None = None) -> mujoco.MjModel:
-    """Compile an MJCF file (default: the bare vehicle, `quadrotor_xml_path()`)."""
-    return mujoco.MjModel.from_xml_path(str(path or quadrotor_xml_path()))
-
-
-def prepare_model(mj_model: mujoco.MjModel) -> mujoco.MjModel:
-    """A copy of mj_model with the unused stages of MJX_DISABLED turned off."""
-    model = mj_model.__copy__()
-    for flag in MJX_DISABLED:
-        model.opt.disableflags |= int(flag)
-    return model
-
-
-# ------------------------------------------------------------------------------- parameters
-
-
-def _vehicle_ids(mj_model: mujoco.MjModel, body_name: str) -> tuple[int, int, np.ndarray]:
-    """Body id, free joint id and the ids (4,) of the actuators on the body's sites."""
-    body = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_BODY, body_name)
-    if body < 0:
-        raise ValueError(f"the model has no body named {body_name!r}")
-    joint = int(mj_model.body_jntadr[body])
-    if mj_model.body_jntnum[body] != 1 or mj_model.jnt_type[joint] != mujoco.mjtJoint.mjJNT_FREE:
-        raise ValueError(f"body {body_name!r} must have exactly one free joint")
-    on_site = mj_model.actuator_trntype == mujoco.mjtTrn.mjTRN_SITE
-    site_body = mj_model.site_bodyid[np.clip(mj_model.actuator_trnid[:, 0], 0, None)]
-    actuators = np.flatnonzero(on_site & (site_body == body))
-    if actuators.size != 4:
-        raise ValueError(f"body {body_name!r} must carry 4 site actuators (found {actuators.size})")
-    return body, joint, actuators
-
-
-@struct.dataclass
-class VehicleParams:
-    """Physical parameters of the vehicle, in the body frame (x forward, y left, z up)."""
-
-    mass_kg: jax.Array  # ()
-    inertia_kgm2: jax.Array  # (3,) principal moments about the body axes
-    rotor_pos_m: jax.Array  # (4, 3) rotor hub positions relative to the centre of mass
-    yaw_coef_m: jax.Array  # (4,) yaw moment per newton of thrust, signed by spin direction
-    f_max_n: jax.Array  # (4,) most thrust per rotor
-    motor_tau_s: jax.Array  # (4,) first-order motor time constants
-    gravity_mps2: jax.Array  # (3,) world gravity vector
-    timestep_s: float = struct.field(pytree_node=False)  # physics step
-
-    @classmethod
-    def from_model(cls, mj_model: mujoco.MjModel, body_name: str = VEHICLE_BODY) -> VehicleParams:
-        """Read the parameters of the body `body_name` and its 4 site actuators (in actuator
-        order) from a compiled model, checking the assumptions the controller and the rigid
-        backend make: centre of mass at the body origin on principal axes, thrust along each
-        site's z axis with unit gain, a `filterexact` lag and matching ctrl and act ranges
-        starting at 0. Raises ValueError naming the first assumption that fails."""
-        m = mj_model
-        body, _, act = _vehicle_ids(m, body_name)
-        if not np.allclose(m.body_ipos[body], 0.0, atol=1e-9):
-            raise ValueError(f"body {body_name!r}: the inertial pos must be 0 0 0")
-        if not np.allclose(m.body_iquat[body], [1, 0, 0, 0], atol=1e-9):
-            raise ValueError(f"body {body_name!r}: the inertia must be diagonal in the body frame")
-        sites = m.actuator_trnid[act, 0]
-        if not np.allclose(m.site_quat[sites], [1, 0, 0, 0], atol=1e-9):
-            raise ValueError("rotor sites must not be rotated (thrust along body z)")
-        gear = m.actuator_gear[act]
-        if not np.allclose(gear[:, :3], [0, 0, 1]) or not np.allclose(gear[:, 3:5], 0):
-            raise ValueError("rotor gear must be 0 0 1 0 0 c (thrust and yaw moment on site z)")
-        if (np.any(m.actuator_dyntype[act] != mujoco.mjtDyn.mjDYN_FILTEREXACT)
-                or np.any(m.actuator_gaintype[act] != mujoco.mjtGain.mjGAIN_FIXED)
-                or not np.allclose(m.actuator_gainprm[act, 0], 1.0)
-                or np.any(m.actuator_biastype[act] != mujoco.mjtBias.mjBIAS_NONE)
-                or np.any(m.actuator_actearly[act])):
-            raise ValueError("rotors must be filterexact actuators with gain 1, no bias and "
-                             "actearly off")
-        ctrl, act_range = m.actuator_ctrlrange[act], m.actuator_actrange[act]
-        if (not np.all(m.actuator_ctrllimited[act]) or not np.all(m.actuator_actlimited[act])
-                or not np.allclose(ctrl, act_range) or not np.allclose(ctrl[:, 0], 0.0)):
-            raise ValueError("rotor ctrlrange and actrange must both be [0, f_max]")
-        if not np.allclose(m.opt.gravity[:2], 0.0) or m.opt.gravity[2] >= 0:
-            raise ValueError("gravity must point down the world z axis")
-        f32 = lambda x: jnp.asarray(np.asarray(x), jnp.float32)
-        return cls(
-            mass_kg=f32(m.body_mass[body]),
-            inertia_kgm2=f32(m.body_inertia[body]),
-            rotor_pos_m=f32(m.site_pos[sites]),
-            yaw_coef_m=f32(gear[:, 5]),
-            f_max_n=f32(ctrl[:, 1]),
-            motor_tau_s=f32(m.actuator_dynprm[act, 0]),
-            gravity_mps2=f32(m.opt.gravity),
-            timestep_s=float(m.opt.timestep),
-        )
-
-    def hover_thrust_n(self) -> jax.Array:
-        """Thrust per rotor (4,) N that holds the vehicle still: m g shared with zero torque."""
-        allocation = jnp.stack([jnp.ones(4), self.rotor_pos_m[:, 1], -self.rotor_pos_m[:, 0],
-                                self.yaw_coef_m])
-        weight = self.mass_kg * jnp.linalg.norm(self.gravity_mps2)
-        return jnp.linalg.pinv(allocation) @ jnp.stack([weight, 0.0, 0.0, 0.0])
-
+from mjxnav.vehicle import (  # noqa: F401 (re-exported: the vehicle's model and parameters)
+    MJX_DISABLED, VEHICLE_BODY, VehicleParams, _vehicle_ids, load_model, prepare_model,
+    quadrotor_xml_path)
 
 @struct.dataclass
 class Disturbance:
@@ -188,20 +69,6 @@ class Kinematics:
     rotor_thrust: jax.Array  # (4,) N actual rotor thrust
 
 
-def quat_integrate(quat: jax.Array, body_rates: jax.Array, dt: float) -> jax.Array:
-    """Attitude (4,) after turning at body_rates (3,) rad/s for dt s: mjx math.quat_integrate,
-    written out so the rigid backend rounds like MJX (same formula, same guard at zero)."""
-    norm = jnp.sqrt(jnp.sum(body_rates * body_rates))
-    is_zero = jnp.all(jnp.abs(body_rates) <= 1e-8)
-    norm = jnp.where(is_zero, 0.0, norm)
-    axis = body_rates / (norm + 1e-6 * (norm == 0.0))
-    half = 0.5 * dt * norm
-    turn = jnp.concatenate([jnp.cos(half)[None], axis * jnp.sin(half)])
-    q = control.quat_mul(quat, turn)
-    norm_q = jnp.sqrt(jnp.sum(q * q))
-    return q / (norm_q + 1e-6 * (norm_q == 0.0))
-
-
 def rigid_step(params: VehicleParams, state: RigidState, rotor_cmd: jax.Array,
                disturbance: Disturbance | None = None) -> RigidState:
     """One physics step of dt = params.timestep_s with rotor thrust commands (4,) N.
@@ -209,7 +76,7 @@ def rigid_step(params: VehicleParams, state: RigidState, rotor_cmd: jax.Array,
     Mirrors mjx.step (forward.py) for this model: forces come from the current rotor thrust
     (act), the body torque is sum r x T z + c T z, the bias is gravity plus w x I w, velocities
     advance first and positions use the new ones (semi-implicit Euler), the attitude turns by
-    the new body rates (quat_integrate), and the motors follow the clamped command exactly:
+    the new body rates (rotations.quat_integrate), and the motors follow the clamped command exactly:
     act += (ctrl - act)(1 - exp(-dt / tau)), clipped to [0, f_max].
 
     A `disturbance` scales the mass and the motor time constant, scales the force and moments
@@ -222,7 +89,7 @@ def rigid_step(params: VehicleParams, state: RigidState, rotor_cmd: jax.Array,
         params = params.replace(mass_kg=params.mass_kg * disturbance.mass_scale,
                                 motor_tau_s=params.motor_tau_s * disturbance.motor_tau_scale)
         thrust = thrust * disturbance.thrust_scale
-    force_world = control.quat_rotate(state.quat, jnp.stack([0.0, 0.0, jnp.sum(thrust)]))
+    force_world = rotations.quat_rotate(state.quat, jnp.stack([0.0, 0.0, jnp.sum(thrust)]))
     if disturbance is not None:
         force_world = force_world + disturbance.force_n
     torque = jnp.stack([r[:, 1] @ thrust, -(r[:, 0] @ thrust), params.yaw_coef_m @ thrust])
@@ -241,7 +108,7 @@ def rigid_step(params: VehicleParams, state: RigidState, rotor_cmd: jax.Array,
     rotor_thrust = jnp.clip(rotor_thrust, 0.0, params.f_max_n)
     return RigidState(
         position=state.position + dt * velocity,
-        quat=quat_integrate(state.quat, body_rates, dt),
+        quat=rotations.quat_integrate(state.quat, body_rates, dt),
         velocity=velocity,
         body_rates=body_rates,
         rotor_thrust=rotor_thrust,
@@ -383,7 +250,7 @@ class Quadrotor:
         until the first step; read the vehicle through `kinematics`.
         """
         position = jnp.asarray(position, jnp.float32)
-        quat = control.quat_from_yaw(yaw_rad)
+        quat = rotations.quat_from_yaw(yaw_rad)
         moving = velocity is not None
         velocity = jnp.asarray(velocity if moving else jnp.zeros(3), jnp.float32)
         state = self._make_state(position, quat, jnp.asarray(self.hover_thrust_n), velocity)

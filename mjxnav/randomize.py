@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mjxnav import control
+from mjxnav import rotations
 from mjxnav.lidar import beam_angles
 from mjxnav.config import LidarConfig, RandomizationConfig
 from mjxnav.quadrotor import Disturbance
@@ -236,7 +236,7 @@ def ground_hits(ranges: jax.Array, quat: jax.Array, altitude_m: jax.Array, p: Pe
     r / cos(elevation). Both clipped to range_m; a level vehicle sees the ranges unchanged."""
     fan = beam_angles(lidar_config) + p.lidar_offset_rad
     body = jnp.stack([jnp.cos(fan), jnp.sin(fan), jnp.zeros_like(fan)], axis=-1)  # (N, 3)
-    world = jax.vmap(lambda v: control.quat_rotate(control.quat_normalize(quat), v))(body)
+    world = jax.vmap(lambda v: rotations.quat_rotate(rotations.quat_normalize(quat), v))(body)
     down = jnp.maximum(-world[:, 2], 0.0)
     horizontal = jnp.sqrt(jnp.maximum(1.0 - world[:, 2] ** 2, 1e-12))
     range_m = lidar_config.range_m

@@ -154,8 +154,10 @@ def frame_instants(flight: Flight, fps: float, hover_s: float | None = 1.0) -> n
 
 
 def _yaw(quat) -> float:
-    w, x, y, z = quat
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    """Heading (rad) of a (4,) attitude quaternion, as a Python float."""
+    from mjxnav import rotations
+
+    return float(rotations.quat_yaw(np.asarray(quat, np.float32)))
 
 
 # ----------------------------------------------------------------------- matplotlib frames

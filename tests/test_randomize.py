@@ -19,7 +19,7 @@ from mjxnav import arena, control, lidar, ppo, randomize
 from mjxnav.config import (TRAINING_RANDOMIZATION, ConfigError, EnvConfig, LidarConfig,
                            RandomizationConfig, preset, randomized, validate, validate_env)
 from mjxnav.env import NavEnv
-from mjxnav.quadrotor import Disturbance, Quadrotor
+from mjxnav.quadrotor import Disturbance
 
 STRUCTURE = RandomizationConfig(obs_latency=(0, 3), action_latency=(0, 3))
 """Randomization on, with room for 3 steps of either latency; the tests set every value."""
