@@ -471,6 +471,15 @@ def write_results(out_dir: str | Path, summaries: dict, policy, trials: int, see
 # ------------------------------------------------------------------------------------ CLI
 
 
+def parse_scenarios(text: str) -> tuple[str, ...]:
+    """The scenario names of a comma-separated `--scenarios` value; ValueError (one line) if one
+    is unknown or none is given."""
+    scenarios = tuple(s.strip() for s in text.split(",") if s.strip())
+    if not scenarios or any(s not in SCENARIOS for s in scenarios):
+        raise ValueError(f"--scenarios must list names from {', '.join(SCENARIOS)} (got {text!r})")
+    return scenarios
+
+
 def _parse(argv):
     p = argparse.ArgumentParser(prog="python -m mjxnav.evaluate", description=__doc__.split("\n\n")[0])
     who = p.add_mutually_exclusive_group(required=True)
@@ -497,10 +506,7 @@ def _parse(argv):
                    "(--perturb off: none)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     args = p.parse_args(argv)
-    scenarios = tuple(s.strip() for s in args.scenarios.split(",") if s.strip())
-    bad = [s for s in scenarios if s not in SCENARIOS]
-    if bad or not scenarios:
-        raise ValueError(f"--scenarios must list names from {', '.join(SCENARIOS)} (got {args.scenarios!r})")
+    scenarios = parse_scenarios(args.scenarios)
     if args.trials < 1:
         raise ValueError(f"--trials must be >= 1 (got {args.trials})")
     if not (args.jitter_m >= 0 and math.isfinite(args.jitter_m)):

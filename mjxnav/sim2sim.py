@@ -49,7 +49,7 @@ from mjxnav import arena, control_numpy
 from mjxnav.checkpoint import (CheckpointError, Policy, atomic_write, atomic_write_json,
                                device_info, load_policy, versions)
 from mjxnav.config import SCENARIOS, ArenaConfig, EnvConfig
-from mjxnav.evaluate import run_trials, scenario_layouts, wilson_interval
+from mjxnav.evaluate import parse_scenarios, run_trials, scenario_layouts, wilson_interval
 from mjxnav.export import ExportError, NumpyPolicy, export, onnx_session
 
 DEFAULT_SCENARIOS = ("6x6", "9x9", "12x12", "random", "env1", "env2", "env3", "env4")
@@ -490,10 +490,7 @@ def _parse(argv):
     p.add_argument("--latency-repeats", type=int, default=5000,
                    help="timed inferences per runtime (0: skip the latency measurement)")
     args = p.parse_args(argv)
-    scenarios = tuple(s.strip() for s in args.scenarios.split(",") if s.strip())
-    bad = [s for s in scenarios if s not in SCENARIOS]
-    if bad or not scenarios:
-        raise ValueError(f"--scenarios must list names from {', '.join(SCENARIOS)} (got {args.scenarios!r})")
+    scenarios = parse_scenarios(args.scenarios)
     if args.trials < 1:
         raise ValueError(f"--trials must be >= 1 (got {args.trials})")
     if not (0 <= args.table3_jitter_m < 1):
