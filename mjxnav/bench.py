@@ -1424,10 +1424,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
     try:  # an unwritable --out shows now, not after the first measurement
-        Path(args.out).mkdir(parents=True, exist_ok=True)
-        probe = Path(args.out) / f".write_test.{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
+        checkpoint.probe_writable(args.out)
     except OSError as e:
         _fail(f"--out {args.out} is not writable: {e.strerror or e}")
     settings = settings_from_args(args)

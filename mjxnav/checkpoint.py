@@ -81,6 +81,16 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
+def probe_writable(folder: str | Path) -> None:
+    """Create `folder` and write and remove a probe file in it, so that an unwritable output
+    fails before any work is done; raises the OSError of the first step that fails."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    probe = folder / f".write_test.{os.getpid()}"
+    probe.write_bytes(b"")
+    probe.unlink()
+
+
 def atomic_write(path: str | Path, data: bytes) -> None:
     """Write bytes to path through a temporary file and a rename."""
     path = Path(path)

@@ -39,7 +39,6 @@ import argparse
 import dataclasses
 import functools
 import math
-import os
 import sys
 import zlib
 from pathlib import Path
@@ -52,7 +51,8 @@ from flax import struct
 from typing import Any, Protocol
 
 from mjxnav import arena, lidar
-from mjxnav.checkpoint import CheckpointError, Policy, atomic_write, atomic_write_json, device_info, load_policy, versions
+from mjxnav.checkpoint import (CheckpointError, Policy, atomic_write, atomic_write_json, device_info,
+                               load_policy, probe_writable, versions)
 from mjxnav.config import (RANDOMIZATION_LIMITS, SCENARIOS, ArenaConfig, EnvConfig,
                            RandomizationConfig, to_dict, validate_randomization)
 
@@ -563,10 +563,7 @@ def _default_out(run_dir: Path) -> Path:
 def _check_writable(out: Path) -> None:
     """Create out and write a probe file in it: an unwritable output shows before the evaluation."""
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / f".write_test.{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
+        probe_writable(out)
     except OSError as e:
         raise OSError(f"output folder {out} is not writable: {e.strerror or e}") from None
 

@@ -19,14 +19,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from mjxnav import __version__
-from mjxnav.checkpoint import CheckpointError, Policy, atomic_write, load_policy
+from mjxnav.checkpoint import CheckpointError, Policy, atomic_write, load_policy, probe_writable
 
 OPSET = 17
 """ONNX opset of the exported graph (onnxruntime has run it since 1.11)."""
@@ -180,10 +179,7 @@ def _check_writable(out: Path) -> None:
     if out.is_dir():
         raise ExportError(f"--out {out} is a folder: name the .onnx file to write")
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        probe = out.parent / f".{out.name}.write_test.{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
+        probe_writable(out.parent)
     except OSError as e:
         raise OSError(f"cannot write {out}: {e.strerror or e}") from None
 

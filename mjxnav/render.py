@@ -453,11 +453,10 @@ def _parse(argv):
 
 def _check_writable(out: Path) -> None:
     """Create the output's folder and write a probe file in it, before the flight is flown."""
+    from mjxnav.checkpoint import probe_writable
+
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        probe = out.parent / f".write_test.{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
+        probe_writable(out.parent)
     except OSError as e:
         raise ValueError(f"--out {out}: its folder is not writable ({e.strerror or e})") from None
 
