@@ -35,7 +35,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from mjxnav.config import ArenaConfig, TrainConfig, preset, to_dict, validate
+from mjxnav import scenarios as registry
+from mjxnav.config import ArenaConfig, TrainConfig, parse_arena_mix, preset, to_dict, validate
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 """Default parent of each experiment's output folder (`results/<name>/`)."""
@@ -95,8 +96,9 @@ def train_config(budget: Budget, arena: str, seed: int = 0) -> TrainConfig:
     """The exact TrainConfig of `budget` in `arena` (a scenario name or weighted mix)."""
     cfg = preset(budget.preset)
     env = dataclasses.replace(cfg.env, arena=arena, backend=budget.backend)
-    if "random" in arena or "env1" in arena:
-        # The cpu preset's model holds too few cylinder slots for these layouts.
+    names, _ = parse_arena_mix(arena)
+    if any(registry.get(n).places_cylinders for n in names):
+        # The cpu preset's arena settings are trimmed for cylinder-free arenas.
         env = dataclasses.replace(env, arena_config=ArenaConfig())
     if budget.episode_steps is not None:
         env = dataclasses.replace(env, episode_steps=budget.episode_steps)

@@ -10,7 +10,8 @@ arrays: one source of truth for the geometry.
 Coordinates: x forward (start side at -x, goal side at +x), y left, z up, metres. Walls are
 boxes that stand on the floor and are `wall_height_m` tall; cylinders likewise.
 
-Scenarios (`scenario(name, key)`):
+Scenarios (`scenario(name, key)`; the names live in the registry `mjxnav.scenarios`, where
+`register_scenario` adds new generators):
 - `6x6`, `9x9`, `12x12`: square enclosures of that inner side centered at the origin, with the
   paper's interior wall at x = 1.0 and its opening at y = 0.5..2.0 (Figure 7);
 - `open`: the same interior wall, `open_span_m` long, with no enclosure; the flight region is a
@@ -22,7 +23,8 @@ Scenarios (`scenario(name, key)`):
 
 With a key, the fixed arenas (6x6, 9x9, 12x12, open) draw start and goal at random on the two
 sides of the interior wall; with `key=None` they use canonical positions (the middle of each
-side, y = 0). Table 3 layouts always use the table's positions.
+side, y = 0). `random` has no canonical layout: `key=None` gives the draw of `PRNGKey(0)`.
+Table 3 layouts always use the table's positions.
 """
 
 from __future__ import annotations
@@ -36,7 +38,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxnav.config import SCENARIOS, ArenaConfig, ConfigError, parse_arena_mix, validate_arena
+from mjxnav import scenarios
+from mjxnav.config import ArenaConfig, ConfigError, parse_arena_mix, validate_arena
 from mjxnav.layout import (  # noqa: F401 (re-exported: the layout type and its queries)
     ENCLOSURE_WALL_SLOTS, INTERIOR_WALL_SLOTS, PARK_XY_M, Layout, _box_sdf, crossing_windows,
     distance_to_obstacles, in_bounds, path_distance)
@@ -132,7 +135,7 @@ def _finish(cfg: ArenaConfig, walls, cylinders, start, goal, bounds, gap, has_ga
     )
 
 
-def _square(cfg: ArenaConfig, key, side_m: float | None) -> Layout:
+def square_layout(cfg: ArenaConfig, key, side_m: float | None) -> Layout:
     """An enclosed square arena of inner side `side_m`, or the open arena for None (Figure 7)."""
     enclosed = side_m is not None
     half = (side_m if enclosed else cfg.open_span_m) / 2
@@ -187,7 +190,7 @@ def _place_cylinders(key, cfg: ArenaConfig, half_x, half_y, wall_x, start, goal,
     return centers, radius, valid
 
 
-def _random(cfg: ArenaConfig, key) -> Layout:
+def random_layout(cfg: ArenaConfig, key) -> Layout:
     """Figure 10: random enclosure, interior wall and gap, start, goal and cylinders."""
     if key is None:
         key = jax.random.PRNGKey(0)
@@ -223,7 +226,8 @@ TABLE3_ROOM_M = 6.0
 TABLE3_CYLINDER_RADIUS_M = 0.3
 
 
-def _table3(cfg: ArenaConfig, name: str) -> Layout:
+def table3_layout(cfg: ArenaConfig, key, name: str) -> Layout:
+    """Table 3's layout `name` (env1..env4) as printed; the key is ignored."""
     spec = TABLE3[name]
     half = TABLE3_ROOM_M / 2
     wall_x, gap_lo, gap_hi = spec["gap"] if spec["gap"] else (0.0, 0.0, 0.0)
@@ -240,29 +244,28 @@ def _table3(cfg: ArenaConfig, name: str) -> Layout:
 
 
 def scenario(name: str, key: jax.Array | None = None, config: ArenaConfig | None = None) -> Layout:
-    """The Layout of a named scenario (see the module docstring); jittable in `key`.
+    """The Layout of a registered scenario (see the module docstring); jittable in `key`.
 
     Args:
-      name: one of `mjxnav.config.SCENARIOS`.
-      key: PRNG key for the random draws; None gives the canonical layout.
+      name: a name of `mjxnav.scenarios.names()`.
+      key: PRNG key for the random draws; None gives the fixed arenas' canonical start and
+        goal, and `random`'s draw of `PRNGKey(0)`.
       config: arena settings; defaults to `ArenaConfig()`.
     """
     cfg = config or ArenaConfig()
     validate_arena(cfg)
-    if name not in SCENARIOS:
-        raise ConfigError(f"scenario must be one of {', '.join(SCENARIOS)} (got {name!r})")
-    if name in TABLE3:
-        return _table3(cfg, name)
-    return _generator(name, cfg)(key)
+    if not scenarios.is_registered(name):
+        raise ConfigError(f"scenario must be one of {', '.join(scenarios.names())} (got {name!r})")
+    spec = scenarios.get(name)
+    if spec.fixed:
+        return spec.generate(cfg, None)
+    return _generator(spec.generate, cfg)(key)
 
 
 @functools.lru_cache(maxsize=None)
-def _generator(name: str, cfg: ArenaConfig):
+def _generator(fn, cfg: ArenaConfig):
     """`key -> Layout` for a generated scenario; cached so that eager calls reuse one jit."""
-    if name == "random":
-        return jax.jit(functools.partial(_random, cfg))
-    side = None if name == "open" else float(name.split("x")[0])
-    return jax.jit(lambda key: _square(cfg, key, side))
+    return jax.jit(lambda key: fn(cfg, key))
 
 
 def sampler(spec: str, config: ArenaConfig | None = None):
@@ -447,7 +450,7 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(prog="python -m mjxnav.arena",
                                      description="Write a scenario's MJCF and draw it from above.")
-    parser.add_argument("--scenario", required=True, help=", ".join(SCENARIOS))
+    parser.add_argument("--scenario", required=True, help=", ".join(scenarios.names()))
     parser.add_argument("--seed", type=int, default=None,
                         help="seed of the random draws (default: the canonical layout)")
     parser.add_argument("--out", default=None, help="MJCF file to write")

@@ -16,12 +16,11 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from mjxnav import scenarios
+
 class ConfigError(ValueError):
     """An out-of-range or unknown configuration value; the message names the field."""
 
-
-SCENARIOS = ("6x6", "9x9", "12x12", "open", "random", "env1", "env2", "env3", "env4")
-"""Names accepted by `mjxnav.arena.scenario` and by `EnvConfig.arena`."""
 
 Backend = Literal["mjx", "rigid"]
 """Physics backend: `mjx` steps `mujoco.mjx` (the reference); `rigid` is a hand-written free
@@ -274,8 +273,8 @@ class EnvConfig:
     """The navigation task: arena, sensor, controller, reward and episode."""
 
     arena: str = "random"
-    """A scenario name (6x6, 9x9, 12x12, open, random, env1..env4) or a weighted mix such as
-    "6x6:1,random:3"; every reset draws from it."""
+    """A scenario name of `mjxnav.scenarios` (built in: 6x6, 9x9, 12x12, open, random,
+    env1..env4) or a weighted mix such as "6x6:1,random:3"; every reset draws from it."""
     backend: Backend = "mjx"
     """Physics backend: "mjx" (mujoco.mjx, the reference) or "rigid" (hand-written, faster)."""
     episode_steps: int = 800
@@ -383,7 +382,7 @@ class TrainConfig:
     eval_every_chunks: int = 0
     """Evaluate on held-out layouts every this many chunks; 0 only evaluates at the end."""
     eval_arena: str = "6x6"
-    """Scenario of the periodic and final evaluation."""
+    """Scenario (a name of `mjxnav.scenarios`) of the periodic and final evaluation."""
     eval_trials: int = 100
     """Trials of each evaluation."""
     eval_seed: int = 12345
@@ -592,9 +591,9 @@ def parse_arena_mix(spec: str) -> tuple[tuple[str, ...], tuple[float, ...]]:
     names, weights = [], []
     for part in spec.split(","):
         name, _, w = part.strip().partition(":")
-        if name not in SCENARIOS:
+        if not scenarios.is_registered(name):
             raise ConfigError(
-                f"env.arena must name scenarios from {', '.join(SCENARIOS)}, optionally "
+                f"env.arena must name scenarios from {', '.join(scenarios.names())}, optionally "
                 f"weighted as name:weight (got {spec!r})"
             )
         try:
@@ -750,7 +749,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         _check(getattr(cfg, name) >= 1, name, ">= 1", getattr(cfg, name))
     _check(cfg.eval_every_chunks >= 0, "eval_every_chunks", ">= 0", cfg.eval_every_chunks)
     _check(cfg.num_devices >= 0, "num_devices", ">= 0 (0: every device)", cfg.num_devices)
-    _check(cfg.eval_arena in SCENARIOS, "eval_arena", f"one of {', '.join(SCENARIOS)}", cfg.eval_arena)
+    _check(scenarios.is_registered(cfg.eval_arena), "eval_arena", f"one of {', '.join(scenarios.names())}",
+           cfg.eval_arena)
     _check(0 <= cfg.seed < 2**31, "seed", "in [0, 2**31)", cfg.seed)
     return cfg
 

@@ -51,12 +51,15 @@ from flax import struct
 from typing import Any, Protocol
 
 from mjxnav import arena, lidar
+from mjxnav import scenarios as registry
 from mjxnav.checkpoint import (CheckpointError, Policy, atomic_write, atomic_write_json, device_info,
                                load_policy, probe_writable, versions)
-from mjxnav.config import (RANDOMIZATION_LIMITS, SCENARIOS, ArenaConfig, EnvConfig,
+from mjxnav.config import (RANDOMIZATION_LIMITS, ArenaConfig, EnvConfig,
                            RandomizationConfig, to_dict, validate_randomization)
 
-DEFAULT_SCENARIOS = ("random", "6x6", "9x9", "12x12", "open", "env1", "env2", "env3", "env4")
+DEFAULT_SCENARIOS = registry.names()
+"""Every scenario registered when mjxnav.evaluate is imported (the built-ins: random, 6x6, 9x9,
+12x12, open, env1..env4); the command line's default asks the registry when it runs."""
 
 
 @struct.dataclass
@@ -389,7 +392,7 @@ def evaluate(policy, scenarios=DEFAULT_SCENARIOS, trials: int = 100, seed: int =
         layouts = scenario_layouts(name, trials, seed, env.config.arena_config, jitter_m)
         rollout = run_trials(policy, env, layouts, seed, deterministic)
         lidar_cfg = env.config.lidar
-        identical = (name in arena.TABLE3 and deterministic and jitter_m == 0
+        identical = (registry.get(name).fixed and deterministic and jitter_m == 0
                      and lidar_cfg.noise_std_m == 0 and lidar_cfg.dropout_prob == 0
                      and not env.config.randomization.enabled)
         summary = summarize(rollout.outcome, identical)
@@ -475,8 +478,8 @@ def parse_scenarios(text: str) -> tuple[str, ...]:
     """The scenario names of a comma-separated `--scenarios` value; ValueError (one line) if one
     is unknown or none is given."""
     scenarios = tuple(s.strip() for s in text.split(",") if s.strip())
-    if not scenarios or any(s not in SCENARIOS for s in scenarios):
-        raise ValueError(f"--scenarios must list names from {', '.join(SCENARIOS)} (got {text!r})")
+    if not scenarios or not all(map(registry.is_registered, scenarios)):
+        raise ValueError(f"--scenarios must list names from {', '.join(registry.names())} (got {text!r})")
     return scenarios
 
 
@@ -486,7 +489,7 @@ def _parse(argv):
     who.add_argument("--policy", help="run directory, policy.json/policy.npz or checkpoint")
     who.add_argument("--planner", choices=("privileged", "lidar"),
                      help="fly a reference planner of mjxnav.planners instead of a policy")
-    p.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS),
+    p.add_argument("--scenarios", default=",".join(registry.names()),
                    help="comma-separated scenario names (default: all)")
     p.add_argument("--trials", type=int, default=100, help="trials per scenario (default 100)")
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation layouts and noise")

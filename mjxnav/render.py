@@ -420,13 +420,13 @@ def render(flight: Flight, env_config, out: str | Path, renderer: str = "auto", 
 
 
 def _parse(argv):
-    from mjxnav.config import SCENARIOS
+    from mjxnav import scenarios as registry
 
     p = argparse.ArgumentParser(prog="python -m mjxnav.render", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("--policy", required=True, help="run directory, policy.json/policy.npz or checkpoint")
-    p.add_argument("--scenario", default="env1", help=f"one of {', '.join(SCENARIOS)} (default env1)")
+    p.add_argument("--scenario", default="env1", help=f"one of {', '.join(registry.names())} (default env1)")
     p.add_argument("--out", default="rollout.mp4", help="output file: .mp4, .gif or .png")
     p.add_argument("--trial", type=int, default=0, help="which layout of the evaluation stream")
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation layouts (as evaluate)")
@@ -439,8 +439,8 @@ def _parse(argv):
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--cameras", default="top,chase", help="MuJoCo cameras side by side")
     args = p.parse_args(argv)
-    if args.scenario not in SCENARIOS:
-        raise ValueError(f"--scenario must be one of {', '.join(SCENARIOS)} (got {args.scenario!r})")
+    if not registry.is_registered(args.scenario):
+        raise ValueError(f"--scenario must be one of {', '.join(registry.names())} (got {args.scenario!r})")
     if Path(args.out).suffix not in SUFFIXES:
         raise ValueError(f"--out must end in {', '.join(SUFFIXES)} (got {args.out!r})")
     if args.trial < 0 or args.fps <= 0 or args.width < 16 or args.height < 16:

@@ -48,12 +48,18 @@ import numpy as np
 from mjxnav import arena, control_numpy
 from mjxnav.checkpoint import (CheckpointError, Policy, atomic_write, atomic_write_json,
                                device_info, load_policy, versions)
-from mjxnav.config import SCENARIOS, ArenaConfig, EnvConfig
+from mjxnav import scenarios as registry
+from mjxnav.config import ArenaConfig, EnvConfig
 from mjxnav.evaluate import parse_scenarios, run_trials, scenario_layouts, wilson_interval
 from mjxnav.export import ExportError, NumpyPolicy, export, onnx_session
 
 DEFAULT_SCENARIOS = ("6x6", "9x9", "12x12", "random", "env1", "env2", "env3", "env4")
 TABLE3_JITTER_M = 0.2
+
+
+def _order(name: str) -> int:
+    names = registry.names()
+    return names.index(name) if name in names else len(names)
 """Start jitter (+- m) that makes the fixed Table 3 layouts distinct trials."""
 
 
@@ -396,7 +402,7 @@ def compare(policy: Policy, act, scenarios=DEFAULT_SCENARIOS, trials: int = 100,
     env = NavEnv(env_config)
     out = {}
     for name in scenarios:
-        jitter = table3_jitter_m if name in arena.TABLE3 else 0.0
+        jitter = table3_jitter_m if registry.get(name).fixed else 0.0
         layouts = scenario_layouts(name, trials, seed, env_config.arena_config, jitter)
         t0 = time.perf_counter()
         rollout = run_trials(policy, env, layouts, seed)
@@ -450,7 +456,7 @@ def markdown_table(summaries: dict, mjx_backend: str = "mjx") -> str:
 
 def results_markdown(doc: dict) -> str:
     """results.md from the results.json document: the comparison and the latency tables."""
-    ordered = sorted(doc["scenarios"].items(), key=lambda kv: SCENARIOS.index(kv[0]))
+    ordered = sorted(doc["scenarios"].items(), key=lambda kv: _order(kv[0]))
     md = markdown_table(dict(ordered), doc["mjx_backend"])
     latency = doc["latency_per_action"]
     if latency:

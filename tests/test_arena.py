@@ -8,7 +8,8 @@ import pytest
 from mujoco import mjx
 
 from mjxnav import arena
-from mjxnav.config import SCENARIOS, ArenaConfig
+from mjxnav.config import ArenaConfig
+from mjxnav.scenarios import names as scenario_names
 
 CFG = ArenaConfig()
 RANDOMIZED = ("6x6", "9x9", "12x12", "open", "random")
@@ -19,11 +20,9 @@ def _batch(name, n, seed):
     return jax.jit(jax.vmap(lambda k: arena.scenario(name, k, CFG)))(keys)
 
 
-@pytest.fixture(scope="module")
-def seed():
-    s = int(np.random.default_rng().integers(2**31))
-    print(f"arena test seed {s}")
-    return s
+@pytest.fixture
+def seed(fresh_seed):
+    return fresh_seed
 
 
 @pytest.mark.parametrize("name", RANDOMIZED)
@@ -36,7 +35,7 @@ def test_same_key_same_layout(name):
     assert not np.allclose(a.start, c.start)
 
 
-@pytest.mark.parametrize("name", SCENARIOS)
+@pytest.mark.parametrize("name", scenario_names())
 def test_shapes_and_dtypes(name):
     lay = arena.scenario(name, jax.random.PRNGKey(0))
     assert lay.wall_center.shape == (CFG.max_walls, 2)
@@ -114,7 +113,7 @@ def test_figure7_opening():
     assert float(open_.bounds[1, 0]) == CFG.open_bounds_m / 2
 
 
-@pytest.mark.parametrize("name", SCENARIOS)
+@pytest.mark.parametrize("name", scenario_names())
 def test_mjcf_loads_in_c_mujoco(name):
     lay = arena.scenario(name, jax.random.PRNGKey(1))
     model = mujoco.MjModel.from_xml_string(arena.to_mjcf(lay))

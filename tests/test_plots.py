@@ -6,7 +6,8 @@ import pytest
 from PIL import Image
 
 from mjxnav import arena, evaluate, plots, render
-from mjxnav.config import SCENARIOS, ArenaConfig, EnvConfig
+from mjxnav.config import ArenaConfig, EnvConfig
+from mjxnav.scenarios import names as scenario_names
 
 T, N = 24, 3
 
@@ -37,7 +38,7 @@ def _assert_png(path, min_bytes=5_000):
 
 
 def test_draw_layout_every_scenario():
-    for name in SCENARIOS:
+    for name in scenario_names():
         layout = arena.scenario(name, jax.random.PRNGKey(3))
         fig = plots.new_figure()
         ax = fig.add_subplot()

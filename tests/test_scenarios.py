@@ -1,0 +1,107 @@
+"""The scenario registry: a registered generator is accepted everywhere a name is."""
+
+import ast
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxnav import arena, evaluate, scenarios
+from mjxnav.config import ArenaConfig, ConfigError, EnvConfig, TrainConfig, validate
+from mjxnav.env import NavEnv
+
+BUILT_IN = ("random", "6x6", "9x9", "12x12", "open", "env1", "env2", "env3", "env4")
+
+
+def corridor(cfg: ArenaConfig, key, length_m: float = 5.0):
+    """A 6 m square whose interior wall is replaced by nothing: start and goal on a line."""
+    layout = arena.square_layout(cfg, key, 6.0)
+    walls = layout.wall_valid.at[4:6].set(False)
+    return layout.replace(wall_valid=walls, wall_center=jnp.where(
+        walls[:, None], layout.wall_center, arena.empty_layout(cfg).wall_center))
+
+
+@pytest.fixture
+def registered():
+    scenarios.register_scenario("corridor-test", corridor, kwargs={"length_m": 4.0},
+                                description="test corridor")
+    yield "corridor-test"
+    scenarios.unregister_scenario("corridor-test")
+    arena._generator.cache_clear()
+
+
+def test_built_ins_in_order():
+    assert scenarios.names()[:len(BUILT_IN)] == BUILT_IN
+    assert [n for n in BUILT_IN if scenarios.get(n).fixed] == ["env1", "env2", "env3", "env4"]
+    assert [n for n in BUILT_IN if scenarios.get(n).places_cylinders] == ["random", "env1"]
+
+
+def test_registered_scenario_is_accepted_everywhere(registered, fresh_seed):
+    assert registered in scenarios.names()
+    validate(TrainConfig(env=EnvConfig(arena=f"6x6:1,{registered}:1"), eval_arena=registered))
+    assert evaluate.parse_scenarios(f"6x6,{registered}") == ("6x6", registered)
+    key = jax.random.PRNGKey(fresh_seed)
+    layout = arena.scenario(registered, key)
+    np.testing.assert_array_equal(layout.wall_valid[4:6], [False, False])
+    env = NavEnv(EnvConfig(arena=registered, backend="rigid", episode_steps=5))
+    state = jax.jit(env.reset)(key)
+    assert np.all(np.isfinite(state.obs))
+
+
+def test_unknown_names_name_the_field():
+    with pytest.raises(ConfigError, match="env.arena must name scenarios from random, 6x6"):
+        validate(TrainConfig(env=EnvConfig(arena="maze")))
+    with pytest.raises(ConfigError, match="eval_arena"):
+        validate(TrainConfig(eval_arena="maze"))
+    with pytest.raises(ValueError, match="--scenarios must list names"):
+        evaluate.parse_scenarios("6x6,maze")
+    with pytest.raises(ConfigError, match="scenario must be one of"):
+        arena.scenario("maze")
+    with pytest.raises(KeyError, match="maze"):
+        scenarios.get("maze")
+
+
+@pytest.mark.parametrize("name", ["", "a,b", "a:1", "two words"])
+def test_bad_names_are_refused(name):
+    with pytest.raises(ValueError, match="scenario name"):
+        scenarios.register_scenario(name, corridor)
+
+
+def test_taken_names_need_replace(registered):
+    with pytest.raises(ValueError, match="already registered"):
+        scenarios.register_scenario(registered, corridor)
+    scenarios.register_scenario(registered, corridor, replace=True)
+    with pytest.raises(ValueError, match="callable"):
+        scenarios.register_scenario("x-test", 3)
+
+
+def test_package_import_graph_has_no_cycle():
+    """Every `mjxnav.X` import, at module level or inside functions, points down a DAG."""
+    package = Path(arena.__file__).parent
+    modules = {p.stem for p in package.glob("*.py")} - {"__init__", "__main__"}
+    graph = {}
+    for name in modules:
+        deps = set()
+        for node in ast.walk(ast.parse((package / f"{name}.py").read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("mjxnav"):
+                parts = node.module.split(".")
+                deps |= {parts[1]} if len(parts) > 1 else {a.name for a in node.names}
+            elif isinstance(node, ast.Import):
+                deps |= {a.name.split(".")[1] for a in node.names if a.name.startswith("mjxnav.")}
+        graph[name] = (deps & modules) - {name}
+    state: dict[str, int] = {}
+
+    def visit(u, path):
+        state[u] = 1
+        for v in sorted(graph[u]):
+            assert state.get(v) != 1, "import cycle: " + " -> ".join(path[path.index(v):] + [v])
+            if v not in state:
+                visit(v, path + [v])
+        state[u] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m])
+    assert graph["scenarios"] == set() and "arena" not in graph["config"]
