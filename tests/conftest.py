@@ -1,14 +1,22 @@
-"""Test session setup: one persistent XLA compilation cache for the session and its subprocesses.
+"""Test session setup: one persistent XLA compilation cache, and replayable fresh seeds.
 
 Many tests build the same tiny environments and trainers; with the cache, a program compiled
 once (in this process or a CLI subprocess) is reused instead of compiled again.
+
+Parity tests draw fresh random inputs on every run through the `fresh_seed` fixture. A failing
+test prints the seed it drew and the command that replays it:
+
+    MJXNAV_TEST_SEED=123456 pytest "tests/test_lidar.py::test_parity_with_mj_ray"
 """
 
 import os
 import tempfile
 
 import jax
+import numpy as np
 import pytest
+
+SEED_VARIABLE = "MJXNAV_TEST_SEED"
 
 _CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="mjxnav-xla-cache-"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
@@ -31,3 +39,28 @@ def quads(mj_model):
     from mjxnav.config import EnvConfig
 
     return {b: quadrotor.Quadrotor(mj_model, EnvConfig(backend=b)) for b in ("mjx", "rigid")}
+
+
+@pytest.fixture
+def fresh_seed(request):
+    """A seed in [0, 2**31): drawn afresh for each test, or `MJXNAV_TEST_SEED` when set."""
+    fixed = os.environ.get(SEED_VARIABLE)
+    if fixed is not None:
+        try:
+            seed = int(fixed)
+        except ValueError:
+            raise pytest.UsageError(f"{SEED_VARIABLE} must be a whole number (got {fixed!r})") from None
+    else:
+        seed = int(np.random.default_rng().integers(2**31))
+    request.node.user_properties.append(("fresh_seed", seed))
+    return seed
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    report = outcome.get_result()
+    seeds = [v for k, v in item.user_properties if k == "fresh_seed"]
+    if report.failed and seeds:
+        report.sections.append(("fresh seed", f"this test drew seed {seeds[0]}; replay it with\n"
+                                f"    {SEED_VARIABLE}={seeds[0]} pytest \"{item.nodeid}\""))

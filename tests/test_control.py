@@ -405,14 +405,14 @@ def _stress_commands(rng, flights, periods):
     return np.concatenate([jumps, noisy.astype(np.float32)])
 
 
-def test_random_aggressive_commands_keep_the_vehicle_flying(quads):
+def test_random_aggressive_commands_keep_the_vehicle_flying(quads, fresh_seed):
     """Fresh random command sequences each run (rigid backend, 64 flights of 6 s from hover at
     random headings): everything stays finite, altitude within 20 cm (measured: up to 10 cm),
     tilt within 10 deg of the limit (up to 49 deg). The heading is only bounded loosely: under
     commands that keep the rotors saturated, PX4's tilt-first law gives yaw the leftover
     authority, and it drifts (printed)."""
     quad = quads["rigid"]
-    rng = np.random.default_rng()
+    rng = np.random.default_rng(fresh_seed)
     flights, periods = 64, 300
     commands = _stress_commands(rng, flights, periods)
     yaws = rng.uniform(-np.pi, np.pi, flights).astype(np.float32)

@@ -146,9 +146,8 @@ def _mj_ray_scan(model, data, origin_xy, yaw, height, body_exclude):
     return np.array(out)
 
 
-def test_parity_with_mj_ray():
-    seed = int(np.random.default_rng().integers(2**31))
-    print(f"mj_ray parity seed {seed}")
+def test_parity_with_mj_ray(fresh_seed):
+    seed = fresh_seed
     rng = np.random.default_rng(seed)
     scan = jax.jit(lidar.scan)
     worst = 0.0

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 
 
-def test_two_devices_match_one():
-    seed = int(np.random.default_rng().integers(2**20))
+def test_two_devices_match_one(fresh_seed):
+    seed = fresh_seed % 2**20
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
            "JAX_PLATFORMS": "cpu"}
     out = subprocess.run([sys.executable, str(Path(__file__).with_name("parallel_check.py")), str(seed)],

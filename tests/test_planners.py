@@ -44,8 +44,8 @@ def _dijkstra(blocked, cost, cell, goal):
     return dist
 
 
-def test_distance_field_matches_dijkstra():
-    rng = np.random.default_rng()  # fresh obstacles every run
+def test_distance_field_matches_dijkstra(fresh_seed):
+    rng = np.random.default_rng(fresh_seed)  # fresh obstacles every run
     for _ in range(3):
         g, cell = 14, 0.1
         blocked = rng.random((g, g)) < 0.3

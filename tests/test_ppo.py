@@ -392,13 +392,13 @@ def test_axis_name_members_stay_in_sync(axis_trainer, mapped_chunk):
     np.testing.assert_array_equal(state.env_steps, [expected_steps] * 2)
 
 
-def test_linear_lr_schedule_decays_to_zero_over_the_run():
+def test_linear_lr_schedule_decays_to_zero_over_the_run(fresh_seed):
     """With lr_schedule='linear', Adam's step shrinks linearly: the update of a constant unit
     gradient at step k is lr * (1 - k / n), and 0 from step n on; 'constant' keeps lr."""
     from mjxnav.config import ConfigError
     from mjxnav.ppo import make_optimizer
 
-    lr, n = float(np.random.default_rng().uniform(1e-4, 1e-2)), 10
+    lr, n = float(np.random.default_rng(fresh_seed).uniform(1e-4, 1e-2)), 10
     params = {"w": jnp.zeros(3)}
     grads = {"w": jnp.ones(3)}
     for schedule, expect in (("linear", lambda k: lr * max(0.0, 1 - k / n)), ("constant", lambda k: lr)):

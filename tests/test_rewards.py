@@ -45,9 +45,8 @@ def test_failure_reward(collided, timeout, expected):
     assert float(jax.jit(rewards.failure_reward)(-5.0, -3.0, collided, timeout)) == expected
 
 
-def test_all_terms_on_random_inputs():
-    seed = int(np.random.default_rng().integers(2**31))
-    print(f"reward seed {seed}")
+def test_all_terms_on_random_inputs(fresh_seed):
+    seed = fresh_seed
     rng = np.random.default_rng(seed)
     n = 256
     prev, now = rng.uniform(0, 10, n), rng.uniform(0, 10, n)
