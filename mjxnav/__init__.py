@@ -2,10 +2,23 @@
 
 `mjxnav.NavEnv` is the brax environment (`mjxnav.brax_training_wrap` is the `wrap_env_fn`
 that brax's own `ppo.train` needs for it); `mjxnav.config` holds every setting; the command-line
-faces are `python -m mjxnav.<train|evaluate|bench|render|arena>`.
+faces are `python -m mjxnav.<train|sweep|evaluate|render|export|sim2sim|arena>`.
+
+The package's layers, bottom up (no module imports one above it):
+- `config` (every setting), `scenarios` (the registry of arena generators), `layout` (the
+  obstacle arrays and their distance queries), `rotations`, `vehicle` (parameters, MJCF,
+  rotor allocation, assets);
+- `arena` (the generators and the MJCF/MJX scene), `lidar`, `control`, `quadrotor` (physics),
+  `rewards`, `randomize`, `plots` (figures);
+- `env` (the brax environment), `networks` (actor, critic and the `Policy` handle), `losses`,
+  `ppo` (the jitted learner), `checkpoint`;
+- `train`, `sweep`, `evaluate`, `planners`, `render`, `export`, `sim2sim`, `gym`,
+  `brax_training`: what users run.
 """
 
 __version__ = "0.1.0"
+
+__all__ = ["NavEnv", "brax_training_wrap", "__version__"]
 
 
 def __getattr__(name):
@@ -19,3 +32,7 @@ def __getattr__(name):
 
         return wrap
     raise AttributeError(f"module 'mjxnav' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

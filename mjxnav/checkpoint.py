@@ -29,7 +29,6 @@ import platform
 import re
 import socket
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +37,7 @@ import numpy as np
 from flax import traverse_util
 
 from mjxnav.config import EnvConfig, PPOConfig, TrainConfig, critic_input_size, from_dict, to_dict
+from mjxnav.networks import Policy  # noqa: F401 (re-exported: load_policy returns it)
 
 FORMAT = 1
 """Version of the checkpoint and policy formats."""
@@ -268,19 +268,6 @@ def save_policy(out_dir: str | Path, params, config: TrainConfig, extra: dict | 
     atomic_write(out_dir / POLICY_ARRAYS, _npz_bytes(arrays))
     atomic_write_json(out_dir / POLICY_JSON, doc)
     return out_dir / POLICY_ARRAYS
-
-
-@dataclass(frozen=True)
-class Policy:
-    """A loaded policy: `networks.act(params, obs, key, deterministic)` runs it."""
-
-    networks: Any
-    params: Any
-    env_config: EnvConfig
-    ppo_config: PPOConfig
-    source: str
-    note: str = ""
-    """Why this file was picked, when a run directory was given and it is not policy.json."""
 
 
 def _policy_env_steps(json_path: Path) -> int | None:

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from mjxnav.config import PPOConfig
+from mjxnav.config import EnvConfig, PPOConfig
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -183,3 +183,20 @@ def make_networks(observation_size: int, action_size: int, ppo_config: PPOConfig
         learned_std=ppo_config.action_std == "learned",
         init_log_std=0.5 * math.log(ppo_config.action_variance),
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class Policy:
+    """A trained policy, the runtime handle: `networks.act(params, obs, key, deterministic)` runs it.
+
+    `mjxnav.checkpoint.load_policy` builds it from a run directory, policy.json or checkpoint;
+    evaluate, render, export and sim2sim take it.
+    """
+
+    networks: Networks
+    params: Any
+    env_config: EnvConfig
+    ppo_config: PPOConfig
+    source: str
+    note: str = ""
+    """Why this file was picked, when a run directory was given and it is not policy.json."""
