@@ -77,17 +77,16 @@ STRUCTURE = {"obs_latency": (0, 3), "action_latency": (0, 3)}
 
 
 def point_config(name: str | None, value=None, base: dict | None = None):
-    """The RandomizationConfig of one point: `base` ranges plus `name` fixed at `value`."""
-    from mjxnav.config import RandomizationConfig, validate_randomization
+    """The RandomizationConfig of one point: `base` ranges plus `name` fixed at `value` (the
+    config checks itself: an out-of-range point raises a ConfigError naming the field)."""
+    from mjxnav.config import RandomizationConfig
 
     fields = dict(base or {})
     if name == "lidar_ground_hits":
         fields[name] = bool(value)
     elif name is not None:
         fields[name] = (value, value)
-    cfg = RandomizationConfig(**fields)
-    validate_randomization(cfg)
-    return cfg
+    return RandomizationConfig(**fields)
 
 
 def points(sweep=SWEEP):

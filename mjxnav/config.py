@@ -12,7 +12,9 @@ Where a value comes from the paper (docs/sources.md, Tables 1-2) or from PX4 / t
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import typing
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -66,6 +68,9 @@ class ArenaConfig:
     placement_tries: int = 16
     """Candidate positions drawn per start, goal or cylinder before a slot is left empty."""
 
+    def __post_init__(self):
+        validate_arena(self, "env.arena_config.")
+
 
 @dataclass(frozen=True)
 class LidarConfig:
@@ -81,6 +86,9 @@ class LidarConfig:
     """Standard deviation of Gaussian range noise (off by default)."""
     dropout_prob: float = 0.0
     """Probability that a beam drops out and reads the maximum range (off by default)."""
+
+    def __post_init__(self):
+        validate_lidar(self, "env.lidar.")
 
 
 @dataclass(frozen=True)
@@ -140,6 +148,9 @@ class ControlConfig:
     max_rate_dps: tuple[float, float, float] = (220.0, 220.0, 200.0)
     """Body-rate setpoint limits, deg/s (PX4 MC_ROLLRATE_MAX 220, yaw 200)."""
 
+    def __post_init__(self):
+        validate_control(self, None, "env.control.")
+
 
 @dataclass(frozen=True)
 class RewardConfig:
@@ -174,6 +185,9 @@ class RewardConfig:
     path_margin_m: float = 0.35
     """With distance_mode="path": the gap is shrunk by this on each side (the vehicle's 0.25 m
     radius plus 0.1 m), so the path keeps clear of the gap's ends."""
+
+    def __post_init__(self):
+        validate_reward(self, "env.reward.")
 
 
 @dataclass(frozen=True)
@@ -238,6 +252,9 @@ class RandomizationConfig:
     """Standard deviation of a slow bias on the horizontal velocity estimate, m/s."""
     bias_time_constant_s: float = 10.0
     """Correlation time of the estimate biases."""
+
+    def __post_init__(self):
+        validate_randomization(self, "env.randomization.")
 
     @property
     def enabled(self) -> bool:
@@ -305,6 +322,9 @@ class EnvConfig:
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     """Per-episode perturbations (sensor, timing, vehicle, wind, state estimate); off by default."""
 
+    def __post_init__(self):
+        validate_env(self)
+
     @property
     def substeps(self) -> int:
         """Physics substeps per control period."""
@@ -364,6 +384,9 @@ class PPOConfig:
     total_timesteps: int = 2_000_000
     """Environment steps to train for (Table 1: 2e8)."""
 
+    def __post_init__(self):
+        validate_ppo(self)
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -398,10 +421,236 @@ class TrainConfig:
     """Stop the run (status 3, keeping the last good checkpoint) when an iteration's |loss|,
     |value loss| or gradient norm exceeds this: divergence with finite numbers, as a NaN."""
 
+    def __post_init__(self):
+        validate(self)
+
 
 def critic_input_size(env: EnvConfig, ppo: PPOConfig) -> int:
     """What the critic reads: the observation, plus the privileged features if enabled."""
     return env.observation_size + (env.privileged_size if ppo.privileged_critic else 0)
+
+
+# -------------------------------------------------------------------------------- validation
+
+
+def _check(ok: bool, name: str, allowed: str, value) -> None:
+    if not ok:
+        raise ConfigError(f"{name} must be {allowed} (got {value!r})")
+
+
+MAX_INT = 2**31 - 1
+"""Largest integer a config field may hold: JAX runs in int32."""
+
+
+def _finite_fields(obj, prefix: str) -> None:
+    """Every float field (or tuple of floats) finite, every int field within int32, recursing into
+    nested configs: NaN or inf is never a meaningful setting."""
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            _finite_fields(v, f"{prefix}{f.name}.")
+            continue
+        for x in (v if isinstance(v, tuple) else (v,)):
+            if isinstance(x, bool):
+                continue
+            if isinstance(x, float):
+                _check(math.isfinite(x), f"{prefix}{f.name}", "a finite number", v)
+            elif isinstance(x, int):
+                _check(-MAX_INT <= x <= MAX_INT, f"{prefix}{f.name}", f"at most {MAX_INT} in size", v)
+
+
+def _positive(obj, prefix: str, *names: str) -> None:
+    for n in names:
+        v = getattr(obj, n)
+        _check(v > 0 and math.isfinite(v), f"{prefix}{n}", "> 0", v)
+
+
+def _range_pair(value, name: str, low: float = 0.0) -> None:
+    ok = len(value) == 2 and low < value[0] <= value[1] and all(map(math.isfinite, value))
+    _check(ok, name, f"a pair low <= high with low > {low}", value)
+
+
+def parse_arena_mix(spec: str) -> tuple[tuple[str, ...], tuple[float, ...]]:
+    """Parse "6x6" or "6x6:1,random:3" into scenario names and normalized weights."""
+    names, weights = [], []
+    for part in spec.split(","):
+        name, _, w = part.strip().partition(":")
+        if not scenarios.is_registered(name):
+            raise ConfigError(
+                f"env.arena must name scenarios from {', '.join(scenarios.names())}, optionally "
+                f"weighted as name:weight (got {spec!r})"
+            )
+        try:
+            weight = float(w) if w else 1.0
+        except ValueError:
+            weight = -1.0
+        _check(weight > 0 and math.isfinite(weight), "env.arena weight", "> 0", w)
+        names.append(name)
+        weights.append(weight)
+    total = sum(weights)
+    return tuple(names), tuple(w / total for w in weights)
+
+
+def validate_arena(cfg: ArenaConfig, prefix: str = "arena.") -> None:
+    """Raise ValueError naming the first out-of-range field of an ArenaConfig."""
+    _finite_fields(cfg, prefix)
+    _check(cfg.max_walls >= 6, f"{prefix}max_walls", ">= 6 (enclosure and interior wall)", cfg.max_walls)
+    _check(cfg.max_cylinders >= 2, f"{prefix}max_cylinders", ">= 2 (Table 3 env1)", cfg.max_cylinders)
+    _positive(cfg, prefix, "wall_thickness_m", "wall_height_m", "cylinder_radius_m",
+              "vehicle_radius_m", "open_span_m", "open_bounds_m", "side_margin_m",
+              "min_start_goal_distance_m")
+    _check(cfg.clearance_m >= 0, f"{prefix}clearance_m", ">= 0", cfg.clearance_m)
+    _check(0 <= cfg.random_num_cylinders <= cfg.max_cylinders, f"{prefix}random_num_cylinders",
+           f"in [0, max_cylinders={cfg.max_cylinders}]", cfg.random_num_cylinders)
+    _check(cfg.placement_tries >= 1, f"{prefix}placement_tries", ">= 1", cfg.placement_tries)
+    _range_pair(cfg.random_size_range_m, f"{prefix}random_size_range_m")
+    _range_pair(cfg.random_gap_width_range_m, f"{prefix}random_gap_width_range_m")
+    _range_pair(cfg.gap_y_m, f"{prefix}gap_y_m", low=-math.inf)
+    min_gap = 2 * cfg.vehicle_radius_m
+    _check(cfg.random_gap_width_range_m[0] > min_gap, f"{prefix}random_gap_width_range_m",
+           f"wider than the vehicle (low > {min_gap:g} m)", cfg.random_gap_width_range_m)
+    _check(cfg.gap_y_m[1] - cfg.gap_y_m[0] > min_gap, f"{prefix}gap_y_m",
+           f"an opening wider than the vehicle (> {min_gap:g} m)", cfg.gap_y_m)
+    room = 2 * cfg.side_margin_m + cfg.wall_thickness_m
+    _check(cfg.random_size_range_m[0] > room, f"{prefix}random_size_range_m",
+           f"able to hold the interior wall and two sides (low > {room:g} m)", cfg.random_size_range_m)
+    _check(cfg.open_bounds_m > cfg.open_span_m, f"{prefix}open_bounds_m",
+           f"> open_span_m={cfg.open_span_m}", cfg.open_bounds_m)
+
+
+def validate_lidar(cfg: LidarConfig, prefix: str = "lidar.") -> None:
+    """Raise ValueError naming the first out-of-range field of a LidarConfig."""
+    _finite_fields(cfg, prefix)
+    _check(cfg.num_beams >= 1, f"{prefix}num_beams", ">= 1", cfg.num_beams)
+    _check(0 < cfg.fov_deg <= 360, f"{prefix}fov_deg", "in (0, 360]", cfg.fov_deg)
+    _positive(cfg, prefix, "range_m")
+    _check(cfg.noise_std_m >= 0, f"{prefix}noise_std_m", ">= 0", cfg.noise_std_m)
+    _check(0 <= cfg.dropout_prob < 1, f"{prefix}dropout_prob", "in [0, 1)", cfg.dropout_prob)
+
+
+def check_randomization_range(name: str, value, prefix: str = "randomization.") -> None:
+    """Raise ValueError unless `value` is an allowed (low, high) range of field `name` of
+    RandomizationConfig (`RANDOMIZATION_LIMITS`)."""
+    low, high = RANDOMIZATION_LIMITS[name]
+    integral = isinstance(low, int)
+    ok = (isinstance(value, tuple) and len(value) == 2
+          and all(isinstance(x, int) if integral else isinstance(x, (int, float)) for x in value)
+          and not any(isinstance(x, bool) for x in value)
+          and all(map(math.isfinite, value)) and low <= value[0] <= value[1] <= high)
+    kind = "whole numbers" if integral else "numbers"
+    _check(ok, f"{prefix}{name}", f"a pair of {kind} low <= high within [{low:g}, {high:g}]", value)
+
+
+def validate_randomization(cfg: RandomizationConfig, prefix: str = "randomization.") -> None:
+    """Raise ValueError naming the first out-of-range field of a RandomizationConfig."""
+    for name in RANDOMIZATION_LIMITS:
+        check_randomization_range(name, getattr(cfg, name), prefix)
+    _check(isinstance(cfg.lidar_ground_hits, bool), f"{prefix}lidar_ground_hits", "true or false",
+           cfg.lidar_ground_hits)
+    _positive(cfg, prefix, "gust_time_constant_s", "bias_time_constant_s")
+    _check(cfg.wind_drag_per_s >= 0 and math.isfinite(cfg.wind_drag_per_s),
+           f"{prefix}wind_drag_per_s", ">= 0", cfg.wind_drag_per_s)
+
+
+def validate_control(cfg: ControlConfig, physics_dt_s: float | None = 0.001,
+                     prefix: str = "control.") -> None:
+    """Raise ValueError naming the first out-of-range field of a ControlConfig; the loop rates
+    must divide the physics rate 1 / physics_dt_s (None: not checked, the config alone does not
+    know its physics step)."""
+    _finite_fields(cfg, prefix)
+    _positive(cfg, prefix, "flight_height_m", "velocity_rate_hz", "attitude_rate_hz", "rate_rate_hz",
+              "max_vz_mps")
+    _check(0 < cfg.max_tilt_deg < 90, f"{prefix}max_tilt_deg", "in (0, 90)", cfg.max_tilt_deg)
+    physics_hz = 1.0 / physics_dt_s if physics_dt_s is not None else math.inf
+    for name in () if physics_dt_s is None else ("velocity_rate_hz", "attitude_rate_hz", "rate_rate_hz"):
+        hz = getattr(cfg, name)
+        ratio = physics_hz / hz
+        _check(hz <= physics_hz and abs(ratio - round(ratio)) < 1e-6, f"{prefix}{name}",
+               f"a divisor of the physics rate {physics_hz:g} Hz", hz)
+    for name in ("vel_p_xy", "vel_i_xy", "vel_d_xy", "vel_i_limit_mps2", "pos_p_z", "vel_p_z",
+                 "vel_i_z", "vel_i_limit_z_mps2", "rate_i_limit"):
+        v = getattr(cfg, name)
+        _check(v >= 0 and math.isfinite(v), f"{prefix}{name}", ">= 0", v)
+    for name in ("att_p", "rate_p", "rate_i", "rate_d", "max_rate_dps"):
+        v = getattr(cfg, name)
+        _check(len(v) == 3 and all(x >= 0 and math.isfinite(x) for x in v), f"{prefix}{name}",
+               "three values >= 0 (roll, pitch, yaw)", v)
+
+
+def validate_env(cfg: EnvConfig, prefix: str = "env.") -> None:
+    """Raise ValueError naming the first out-of-range field of an EnvConfig."""
+    _finite_fields(cfg, prefix)
+    parse_arena_mix(cfg.arena)
+    _literal_fields(cfg, prefix)
+    _check(cfg.episode_steps >= 1, f"{prefix}episode_steps", ">= 1", cfg.episode_steps)
+    _positive(cfg, prefix, "control_period_s", "physics_dt_s", "max_speed_cmd_mps", "goal_radius_m",
+              "goal_scale_m", "velocity_scale_mps", "max_altitude_m")
+    ratio = cfg.control_period_s / cfg.physics_dt_s
+    _check(abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1, f"{prefix}control_period_s",
+           f"a whole multiple of physics_dt_s={cfg.physics_dt_s}", cfg.control_period_s)
+    _check(0 <= cfg.min_altitude_m < cfg.control.flight_height_m < cfg.max_altitude_m,
+           f"{prefix}control.flight_height_m", "between min_altitude_m and max_altitude_m",
+           cfg.control.flight_height_m)
+    validate_arena(cfg.arena_config, prefix + "arena_config.")
+    validate_lidar(cfg.lidar, prefix + "lidar.")
+    validate_randomization(cfg.randomization, prefix + "randomization.")
+    validate_control(cfg.control, cfg.physics_dt_s, prefix + "control.")
+    for name in ("velocity_rate_hz", "attitude_rate_hz"):
+        period = (1.0 / getattr(cfg.control, name)) / cfg.physics_dt_s
+        _check(cfg.substeps % round(period) == 0, f"{prefix}control.{name}",
+               f"a rate whose period divides control_period_s={cfg.control_period_s}",
+               getattr(cfg.control, name))
+    validate_reward(cfg.reward, prefix + "reward.")
+
+
+def validate_reward(cfg: RewardConfig, prefix: str = "reward.") -> None:
+    """Raise ValueError naming the first out-of-range field of a RewardConfig."""
+    _finite_fields(cfg, prefix)
+    _literal_fields(cfg, prefix)
+    _positive(cfg, prefix, "speed_max_mps")
+    _check(cfg.path_margin_m >= 0 and math.isfinite(cfg.path_margin_m),
+           f"{prefix}path_margin_m", ">= 0", cfg.path_margin_m)
+
+
+def validate_ppo(cfg: PPOConfig, prefix: str = "ppo.") -> None:
+    """Raise ValueError naming the first out-of-range field of a PPOConfig."""
+    _finite_fields(cfg, prefix)
+    for name in ("num_envs", "unroll_length", "num_minibatches", "num_epochs", "total_timesteps"):
+        _check(getattr(cfg, name) >= 1, f"{prefix}{name}", ">= 1", getattr(cfg, name))
+    batch = cfg.num_envs * cfg.unroll_length
+    _check(batch <= MAX_INT, f"{prefix}num_envs", f"such that num_envs * unroll_length <= {MAX_INT} "
+           f"(unroll_length={cfg.unroll_length})", cfg.num_envs)
+    _check(batch % cfg.num_minibatches == 0, f"{prefix}num_minibatches",
+           f"a divisor of num_envs * unroll_length = {batch}", cfg.num_minibatches)
+    _positive(cfg, prefix, "learning_rate", "clip_epsilon", "action_variance")
+    _check(0 < cfg.gamma <= 1, f"{prefix}gamma", "in (0, 1]", cfg.gamma)
+    _check(0 <= cfg.gae_lambda <= 1, f"{prefix}gae_lambda", "in [0, 1]", cfg.gae_lambda)
+    for name in ("max_grad_norm", "value_coef", "entropy_coef"):
+        v = getattr(cfg, name)
+        _check(v >= 0 and math.isfinite(v), f"{prefix}{name}", ">= 0", v)
+    _check(len(cfg.hidden_sizes) >= 1 and all(h >= 1 for h in cfg.hidden_sizes),
+           f"{prefix}hidden_sizes", "one or more widths >= 1", cfg.hidden_sizes)
+    _literal_fields(cfg, prefix)
+
+
+def validate(cfg: TrainConfig) -> TrainConfig:
+    """Check every field of a TrainConfig; return it unchanged or raise a one-line ValueError."""
+    _finite_fields(cfg, "")
+    validate_env(cfg.env)
+    validate_ppo(cfg.ppo)
+    _check(cfg.divergence_limit > 0, "divergence_limit", "> 0", cfg.divergence_limit)
+    chunk = cfg.ppo.num_envs * cfg.ppo.unroll_length * cfg.iterations_per_chunk
+    _check(chunk <= MAX_INT, "ppo.num_envs", f"such that a chunk of num_envs * unroll_length * "
+           f"iterations_per_chunk steps is at most {MAX_INT} (unroll_length={cfg.ppo.unroll_length}, "
+           f"iterations_per_chunk={cfg.iterations_per_chunk})", cfg.ppo.num_envs)
+    for name in ("iterations_per_chunk", "checkpoint_every_chunks", "eval_trials"):
+        _check(getattr(cfg, name) >= 1, name, ">= 1", getattr(cfg, name))
+    _check(cfg.eval_every_chunks >= 0, "eval_every_chunks", ">= 0", cfg.eval_every_chunks)
+    _check(cfg.num_devices >= 0, "num_devices", ">= 0 (0: every device)", cfg.num_devices)
+    _check(scenarios.is_registered(cfg.eval_arena), "eval_arena", f"one of {', '.join(scenarios.names())}",
+           cfg.eval_arena)
+    _check(0 <= cfg.seed < 2**31, "seed", "in [0, 2**31)", cfg.seed)
+    return cfg
 
 
 # ----------------------------------------------------------------------------------- presets
@@ -546,230 +795,22 @@ def preset(name: str) -> TrainConfig:
     return PRESETS[name]()
 
 
-# -------------------------------------------------------------------------------- validation
-
-
-def _check(ok: bool, name: str, allowed: str, value) -> None:
-    if not ok:
-        raise ConfigError(f"{name} must be {allowed} (got {value!r})")
-
-
-MAX_INT = 2**31 - 1
-"""Largest integer a config field may hold: JAX runs in int32."""
-
-
-def _finite_fields(obj, prefix: str) -> None:
-    """Every float field (or tuple of floats) finite, every int field within int32, recursing into
-    nested configs: NaN or inf is never a meaningful setting."""
-    for f in dataclasses.fields(obj):
-        v = getattr(obj, f.name)
-        if dataclasses.is_dataclass(v):
-            _finite_fields(v, f"{prefix}{f.name}.")
-            continue
-        for x in (v if isinstance(v, tuple) else (v,)):
-            if isinstance(x, bool):
-                continue
-            if isinstance(x, float):
-                _check(math.isfinite(x), f"{prefix}{f.name}", "a finite number", v)
-            elif isinstance(x, int):
-                _check(-MAX_INT <= x <= MAX_INT, f"{prefix}{f.name}", f"at most {MAX_INT} in size", v)
-
-
-def _positive(obj, prefix: str, *names: str) -> None:
-    for n in names:
-        v = getattr(obj, n)
-        _check(v > 0 and math.isfinite(v), f"{prefix}{n}", "> 0", v)
-
-
-def _range_pair(value, name: str, low: float = 0.0) -> None:
-    ok = len(value) == 2 and low < value[0] <= value[1] and all(map(math.isfinite, value))
-    _check(ok, name, f"a pair low <= high with low > {low}", value)
-
-
-def parse_arena_mix(spec: str) -> tuple[tuple[str, ...], tuple[float, ...]]:
-    """Parse "6x6" or "6x6:1,random:3" into scenario names and normalized weights."""
-    names, weights = [], []
-    for part in spec.split(","):
-        name, _, w = part.strip().partition(":")
-        if not scenarios.is_registered(name):
-            raise ConfigError(
-                f"env.arena must name scenarios from {', '.join(scenarios.names())}, optionally "
-                f"weighted as name:weight (got {spec!r})"
-            )
-        try:
-            weight = float(w) if w else 1.0
-        except ValueError:
-            weight = -1.0
-        _check(weight > 0 and math.isfinite(weight), "env.arena weight", "> 0", w)
-        names.append(name)
-        weights.append(weight)
-    total = sum(weights)
-    return tuple(names), tuple(w / total for w in weights)
-
-
-def validate_arena(cfg: ArenaConfig, prefix: str = "arena.") -> None:
-    """Raise ValueError naming the first out-of-range field of an ArenaConfig."""
-    _check(cfg.max_walls >= 6, f"{prefix}max_walls", ">= 6 (enclosure and interior wall)", cfg.max_walls)
-    _check(cfg.max_cylinders >= 2, f"{prefix}max_cylinders", ">= 2 (Table 3 env1)", cfg.max_cylinders)
-    _positive(cfg, prefix, "wall_thickness_m", "wall_height_m", "cylinder_radius_m",
-              "vehicle_radius_m", "open_span_m", "open_bounds_m", "side_margin_m",
-              "min_start_goal_distance_m")
-    _check(cfg.clearance_m >= 0, f"{prefix}clearance_m", ">= 0", cfg.clearance_m)
-    _check(0 <= cfg.random_num_cylinders <= cfg.max_cylinders, f"{prefix}random_num_cylinders",
-           f"in [0, max_cylinders={cfg.max_cylinders}]", cfg.random_num_cylinders)
-    _check(cfg.placement_tries >= 1, f"{prefix}placement_tries", ">= 1", cfg.placement_tries)
-    _range_pair(cfg.random_size_range_m, f"{prefix}random_size_range_m")
-    _range_pair(cfg.random_gap_width_range_m, f"{prefix}random_gap_width_range_m")
-    _range_pair(cfg.gap_y_m, f"{prefix}gap_y_m", low=-math.inf)
-    min_gap = 2 * cfg.vehicle_radius_m
-    _check(cfg.random_gap_width_range_m[0] > min_gap, f"{prefix}random_gap_width_range_m",
-           f"wider than the vehicle (low > {min_gap:g} m)", cfg.random_gap_width_range_m)
-    _check(cfg.gap_y_m[1] - cfg.gap_y_m[0] > min_gap, f"{prefix}gap_y_m",
-           f"an opening wider than the vehicle (> {min_gap:g} m)", cfg.gap_y_m)
-    room = 2 * cfg.side_margin_m + cfg.wall_thickness_m
-    _check(cfg.random_size_range_m[0] > room, f"{prefix}random_size_range_m",
-           f"able to hold the interior wall and two sides (low > {room:g} m)", cfg.random_size_range_m)
-    _check(cfg.open_bounds_m > cfg.open_span_m, f"{prefix}open_bounds_m",
-           f"> open_span_m={cfg.open_span_m}", cfg.open_bounds_m)
-
-
-def validate_lidar(cfg: LidarConfig, prefix: str = "lidar.") -> None:
-    """Raise ValueError naming the first out-of-range field of a LidarConfig."""
-    _check(cfg.num_beams >= 1, f"{prefix}num_beams", ">= 1", cfg.num_beams)
-    _check(0 < cfg.fov_deg <= 360, f"{prefix}fov_deg", "in (0, 360]", cfg.fov_deg)
-    _positive(cfg, prefix, "range_m")
-    _check(cfg.noise_std_m >= 0, f"{prefix}noise_std_m", ">= 0", cfg.noise_std_m)
-    _check(0 <= cfg.dropout_prob < 1, f"{prefix}dropout_prob", "in [0, 1)", cfg.dropout_prob)
-
-
-def validate_randomization(cfg: RandomizationConfig, prefix: str = "randomization.") -> None:
-    """Raise ValueError naming the first out-of-range field of a RandomizationConfig."""
-    for name, (low, high) in RANDOMIZATION_LIMITS.items():
-        v = getattr(cfg, name)
-        integral = isinstance(low, int)
-        ok = (isinstance(v, tuple) and len(v) == 2
-              and all(isinstance(x, int) if integral else isinstance(x, (int, float)) for x in v)
-              and not any(isinstance(x, bool) for x in v)
-              and all(map(math.isfinite, v)) and low <= v[0] <= v[1] <= high)
-        kind = "whole numbers" if integral else "numbers"
-        _check(ok, f"{prefix}{name}", f"a pair of {kind} low <= high within [{low:g}, {high:g}]", v)
-    _check(isinstance(cfg.lidar_ground_hits, bool), f"{prefix}lidar_ground_hits", "true or false",
-           cfg.lidar_ground_hits)
-    _positive(cfg, prefix, "gust_time_constant_s", "bias_time_constant_s")
-    _check(cfg.wind_drag_per_s >= 0 and math.isfinite(cfg.wind_drag_per_s),
-           f"{prefix}wind_drag_per_s", ">= 0", cfg.wind_drag_per_s)
-
-
-def validate_control(cfg: ControlConfig, physics_dt_s: float = 0.001, prefix: str = "control.") -> None:
-    """Raise ValueError naming the first out-of-range field of a ControlConfig."""
-    _positive(cfg, prefix, "flight_height_m", "velocity_rate_hz", "attitude_rate_hz", "rate_rate_hz",
-              "max_vz_mps")
-    _check(0 < cfg.max_tilt_deg < 90, f"{prefix}max_tilt_deg", "in (0, 90)", cfg.max_tilt_deg)
-    physics_hz = 1.0 / physics_dt_s
-    for name in ("velocity_rate_hz", "attitude_rate_hz", "rate_rate_hz"):
-        hz = getattr(cfg, name)
-        ratio = physics_hz / hz
-        _check(hz <= physics_hz and abs(ratio - round(ratio)) < 1e-6, f"{prefix}{name}",
-               f"a divisor of the physics rate {physics_hz:g} Hz", hz)
-    for name in ("vel_p_xy", "vel_i_xy", "vel_d_xy", "vel_i_limit_mps2", "pos_p_z", "vel_p_z",
-                 "vel_i_z", "vel_i_limit_z_mps2", "rate_i_limit"):
-        v = getattr(cfg, name)
-        _check(v >= 0 and math.isfinite(v), f"{prefix}{name}", ">= 0", v)
-    for name in ("att_p", "rate_p", "rate_i", "rate_d", "max_rate_dps"):
-        v = getattr(cfg, name)
-        _check(len(v) == 3 and all(x >= 0 and math.isfinite(x) for x in v), f"{prefix}{name}",
-               "three values >= 0 (roll, pitch, yaw)", v)
-
-
-def validate_env(cfg: EnvConfig, prefix: str = "env.") -> None:
-    """Raise ValueError naming the first out-of-range field of an EnvConfig."""
-    _finite_fields(cfg, prefix)
-    parse_arena_mix(cfg.arena)
-    _check(cfg.backend in ("mjx", "rigid"), f"{prefix}backend", "one of mjx, rigid", cfg.backend)
-    _check(cfg.episode_steps >= 1, f"{prefix}episode_steps", ">= 1", cfg.episode_steps)
-    _positive(cfg, prefix, "control_period_s", "physics_dt_s", "max_speed_cmd_mps", "goal_radius_m",
-              "goal_scale_m", "velocity_scale_mps", "max_altitude_m")
-    ratio = cfg.control_period_s / cfg.physics_dt_s
-    _check(abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1, f"{prefix}control_period_s",
-           f"a whole multiple of physics_dt_s={cfg.physics_dt_s}", cfg.control_period_s)
-    _check(0 <= cfg.min_altitude_m < cfg.control.flight_height_m < cfg.max_altitude_m,
-           f"{prefix}control.flight_height_m", "between min_altitude_m and max_altitude_m",
-           cfg.control.flight_height_m)
-    validate_arena(cfg.arena_config, prefix + "arena_config.")
-    validate_lidar(cfg.lidar, prefix + "lidar.")
-    validate_randomization(cfg.randomization, prefix + "randomization.")
-    validate_control(cfg.control, cfg.physics_dt_s, prefix + "control.")
-    for name in ("velocity_rate_hz", "attitude_rate_hz"):
-        period = (1.0 / getattr(cfg.control, name)) / cfg.physics_dt_s
-        _check(cfg.substeps % round(period) == 0, f"{prefix}control.{name}",
-               f"a rate whose period divides control_period_s={cfg.control_period_s}",
-               getattr(cfg.control, name))
-    _positive(cfg.reward, prefix + "reward.", "speed_max_mps")
-    _check(cfg.reward.distance_mode in ("approach", "signed", "path"), f"{prefix}reward.distance_mode",
-           "approach, signed or path", cfg.reward.distance_mode)
-    _check(cfg.reward.path_margin_m >= 0 and math.isfinite(cfg.reward.path_margin_m),
-           f"{prefix}reward.path_margin_m", ">= 0", cfg.reward.path_margin_m)
-
-
-def validate_ppo(cfg: PPOConfig, prefix: str = "ppo.") -> None:
-    """Raise ValueError naming the first out-of-range field of a PPOConfig."""
-    _finite_fields(cfg, prefix)
-    for name in ("num_envs", "unroll_length", "num_minibatches", "num_epochs", "total_timesteps"):
-        _check(getattr(cfg, name) >= 1, f"{prefix}{name}", ">= 1", getattr(cfg, name))
-    batch = cfg.num_envs * cfg.unroll_length
-    _check(batch <= MAX_INT, f"{prefix}num_envs", f"such that num_envs * unroll_length <= {MAX_INT} "
-           f"(unroll_length={cfg.unroll_length})", cfg.num_envs)
-    _check(batch % cfg.num_minibatches == 0, f"{prefix}num_minibatches",
-           f"a divisor of num_envs * unroll_length = {batch}", cfg.num_minibatches)
-    _positive(cfg, prefix, "learning_rate", "clip_epsilon", "action_variance")
-    _check(0 < cfg.gamma <= 1, f"{prefix}gamma", "in (0, 1]", cfg.gamma)
-    _check(0 <= cfg.gae_lambda <= 1, f"{prefix}gae_lambda", "in [0, 1]", cfg.gae_lambda)
-    for name in ("max_grad_norm", "value_coef", "entropy_coef"):
-        v = getattr(cfg, name)
-        _check(v >= 0 and math.isfinite(v), f"{prefix}{name}", ">= 0", v)
-    _check(len(cfg.hidden_sizes) >= 1 and all(h >= 1 for h in cfg.hidden_sizes),
-           f"{prefix}hidden_sizes", "one or more widths >= 1", cfg.hidden_sizes)
-    _check(cfg.action_std in ("fixed", "learned"), f"{prefix}action_std", "fixed or learned",
-           cfg.action_std)
-    _check(cfg.lr_schedule in ("constant", "linear"), f"{prefix}lr_schedule", "constant or linear",
-           cfg.lr_schedule)
-
-
-def validate(cfg: TrainConfig) -> TrainConfig:
-    """Check every field of a TrainConfig; return it unchanged or raise a one-line ValueError."""
-    _finite_fields(cfg, "")
-    validate_env(cfg.env)
-    validate_ppo(cfg.ppo)
-    _check(cfg.divergence_limit > 0, "divergence_limit", "> 0", cfg.divergence_limit)
-    chunk = cfg.ppo.num_envs * cfg.ppo.unroll_length * cfg.iterations_per_chunk
-    _check(chunk <= MAX_INT, "ppo.num_envs", f"such that a chunk of num_envs * unroll_length * "
-           f"iterations_per_chunk steps is at most {MAX_INT} (unroll_length={cfg.ppo.unroll_length}, "
-           f"iterations_per_chunk={cfg.iterations_per_chunk})", cfg.ppo.num_envs)
-    for name in ("iterations_per_chunk", "checkpoint_every_chunks", "eval_trials"):
-        _check(getattr(cfg, name) >= 1, name, ">= 1", getattr(cfg, name))
-    _check(cfg.eval_every_chunks >= 0, "eval_every_chunks", ">= 0", cfg.eval_every_chunks)
-    _check(cfg.num_devices >= 0, "num_devices", ">= 0 (0: every device)", cfg.num_devices)
-    _check(scenarios.is_registered(cfg.eval_arena), "eval_arena", f"one of {', '.join(scenarios.names())}",
-           cfg.eval_arena)
-    _check(0 <= cfg.seed < 2**31, "seed", "in [0, 2**31)", cfg.seed)
-    return cfg
-
-
 def to_dict(cfg) -> dict:
     """A JSON-ready dict of any config dataclass."""
     return dataclasses.asdict(cfg)
 
 
 def from_dict(cls, data: dict):
-    """Rebuild a config dataclass from `to_dict` output, tuples restored; unknown keys rejected."""
+    """Rebuild a config dataclass from `to_dict` output: nested configs by their type hints,
+    tuples restored; unknown keys rejected."""
     kwargs = {}
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints = _hints(cls)
     for key, value in data.items():
-        if key not in fields:
+        if key not in hints:
             raise ConfigError(f"{cls.__name__} has no field {key!r}")
-        sub = _DATACLASS_FIELDS.get((cls, key))
-        if sub is not None:
-            kwargs[key] = from_dict(sub, value)
+        kind = hints[key]
+        if dataclasses.is_dataclass(kind) and isinstance(value, dict):
+            kwargs[key] = from_dict(kind, value)
         elif isinstance(value, list):
             kwargs[key] = tuple(value)
         else:
@@ -777,12 +818,20 @@ def from_dict(cls, data: dict):
     return cls(**kwargs)
 
 
-_DATACLASS_FIELDS = {
-    (TrainConfig, "env"): EnvConfig,
-    (TrainConfig, "ppo"): PPOConfig,
-    (EnvConfig, "arena_config"): ArenaConfig,
-    (EnvConfig, "lidar"): LidarConfig,
-    (EnvConfig, "control"): ControlConfig,
-    (EnvConfig, "reward"): RewardConfig,
-    (EnvConfig, "randomization"): RandomizationConfig,
-}
+@functools.lru_cache(maxsize=None)
+def _hints(cls) -> dict:
+    """Field name -> resolved type of a config dataclass."""
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def _literal_fields(obj, prefix: str) -> None:
+    """Every field typed `Literal[...]` holds one of its values (the type is the only list),
+    recursing into nested configs."""
+    for name, kind in _hints(type(obj)).items():
+        if dataclasses.is_dataclass(kind):
+            _literal_fields(getattr(obj, name), f"{prefix}{name}.")
+        elif typing.get_origin(kind) is Literal:
+            allowed = typing.get_args(kind)
+            value = getattr(obj, name)
+            _check(value in allowed, f"{prefix}{name}", "one of " + ", ".join(map(str, allowed)), value)

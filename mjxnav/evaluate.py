@@ -55,7 +55,7 @@ from mjxnav import scenarios as registry
 from mjxnav.checkpoint import (CheckpointError, Policy, atomic_write, atomic_write_json, device_info,
                                load_policy, probe_writable, versions)
 from mjxnav.config import (RANDOMIZATION_LIMITS, ArenaConfig, EnvConfig,
-                           RandomizationConfig, to_dict, validate_randomization)
+                           RandomizationConfig, check_randomization_range, to_dict)
 
 DEFAULT_SCENARIOS = registry.names()
 """Every scenario registered when mjxnav.evaluate is imported (the built-ins: random, 6x6, 9x9,
@@ -546,8 +546,8 @@ def parse_perturbations(specs, base: RandomizationConfig | None = None) -> Rando
         except ValueError:
             kind = "a whole number" if integral else "a number"
             raise ValueError(f"--perturb {name} must be {kind} or LOW:HIGH (got {text!r})") from None
+        check_randomization_range(name, pair, "--perturb ")
         cfg = dataclasses.replace(cfg, **{name: pair})
-    validate_randomization(cfg, "--perturb ")
     return cfg
 
 

@@ -113,11 +113,27 @@ def explained_variance(values: jax.Array, returns: jax.Array,
     return jnp.where(var_r > 0, 1.0 - var_e / jnp.where(var_r > 0, var_r, 1.0), 0.0)
 
 
+@struct.dataclass
+class LossSettings:
+    """The loss's settings as a pytree: the weights may be traced (one per member of a sweep)."""
+
+    clip_epsilon: jax.Array  # () or float
+    value_coef: jax.Array  # ()
+    entropy_coef: jax.Array  # ()
+    normalize_advantages: bool = struct.field(pytree_node=False, default=True)
+
+    @classmethod
+    def of(cls, config: PPOConfig, **weights) -> LossSettings:
+        """`config`'s settings, with any of the three weights replaced (e.g. by traced values)."""
+        values = {k: getattr(config, k) for k in ("clip_epsilon", "value_coef", "entropy_coef")}
+        return cls(**{**values, **weights}, normalize_advantages=config.normalize_advantages)
+
+
 def ppo_loss(
     params: Params,
     networks: Networks,
     batch: Batch,
-    config: PPOConfig,
+    config: PPOConfig | LossSettings,
     axis_name: str | None = None,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """The PPO objective on one minibatch, to minimize.
@@ -136,7 +152,8 @@ def ppo_loss(
       params: current parameters.
       networks: the actor-critic that reads them.
       batch: leaves with leading shape [M].
-      config: clip_epsilon, value_coef, entropy_coef, normalize_advantages.
+      config: clip_epsilon, value_coef, entropy_coef, normalize_advantages (a PPOConfig, or
+        LossSettings when the weights are traced).
       axis_name: when given, advantages are normalized over the minibatches of all devices.
 
     Returns:

@@ -60,7 +60,7 @@ from brax.envs.base import Env, State
 from flax import struct
 
 from mjxnav.config import ConfigError, PPOConfig, TrainConfig, validate_ppo
-from mjxnav.losses import Batch, compute_gae, explained_variance, ppo_loss
+from mjxnav.losses import Batch, LossSettings, compute_gae, explained_variance, ppo_loss
 from mjxnav.networks import Networks, Params, gaussian_log_prob, gaussian_sample, make_networks
 
 Metrics = dict[str, jax.Array]
@@ -331,9 +331,8 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
     def update_minibatch(carry, minibatch: Batch, hyper: Hyperparams):
         params, opt_state = carry
         # The loss reads the run's own clip, value and entropy weights (traced in a sweep).
-        loss_config = dataclasses.replace(ppo, clip_epsilon=hyper.clip_epsilon,
-                                          value_coef=hyper.value_coef,
-                                          entropy_coef=hyper.entropy_coef)
+        loss_config = LossSettings.of(ppo, clip_epsilon=hyper.clip_epsilon,
+                                      value_coef=hyper.value_coef, entropy_coef=hyper.entropy_coef)
         grads, metrics = jax.grad(ppo_loss, has_aux=True)(
             params, networks, minibatch, loss_config, axis_name)
         grads = pmean(grads)

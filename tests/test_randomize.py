@@ -311,9 +311,19 @@ def test_vehicle_perturbations_agree_between_backends(quads):
     ("gust_time_constant_s", 0.0, "env.randomization.gust_time_constant_s must be > 0"),
 ])
 def test_bad_ranges_are_refused_naming_the_field(field, value, message):
-    cfg = EnvConfig(randomization=dataclasses.replace(RandomizationConfig(), **{field: value}))
-    with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
-        validate_env(cfg)
+    """A config checks itself: the bad range cannot even be built, and validate_env refuses it."""
+    pattern = message.replace("[", r"\[").replace("]", r"\]")
+    with pytest.raises(ConfigError, match=pattern):
+        dataclasses.replace(RandomizationConfig(), **{field: value})
+    bad = object.__new__(RandomizationConfig)  # bypass __post_init__, as a hand-edited file might
+    for f in dataclasses.fields(RandomizationConfig):
+        object.__setattr__(bad, f.name, value if f.name == field else f.default)
+    env = object.__new__(EnvConfig)
+    for f in dataclasses.fields(EnvConfig):
+        object.__setattr__(env, f.name, getattr(EnvConfig(), f.name))
+    object.__setattr__(env, "randomization", bad)
+    with pytest.raises(ConfigError, match=pattern):
+        validate_env(env)
 
 
 def test_tiny_preset_trains_under_randomization_drawn_per_episode_and_env():
