@@ -47,6 +47,8 @@ in `info["processes"]`. With it off, neither key exists and the step is the nomi
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -69,6 +71,121 @@ EPISODE_METRICS = ("return", "length", "success", "collision", "timeout", "reach
                    "time_to_goal_s", "path_length_m", "mean_speed_mps", "lidar_utilization",
                    "min_clearance_m")
 """Per-episode figures, logged as episode/<name> on the step the episode ends."""
+
+
+# ------------------------------------------------------------------------- stages of step
+# Pure, jittable pieces of `NavEnv.step` (single environment; vmap for batches), public so that
+# a benchmark or a test can run one stage alone on exactly the code the step runs.
+
+
+def footprint_clearance(config: EnvConfig, layout: arena.Layout, xy: jax.Array) -> jax.Array:
+    """Distance (m) between the vehicle's footprint (radius `ArenaConfig.vehicle_radius_m`) at
+    `xy` (2,) and the nearest wall or cylinder of `layout`; negative where they overlap."""
+    return arena.distance_to_obstacles(layout, xy) - config.arena_config.vehicle_radius_m
+
+
+def shaping_distance(config: EnvConfig, layout: arena.Layout, xy: jax.Array) -> jax.Array:
+    """The distance to the goal that R_dis is paid on: straight-line, or along the shortest
+    path through the gap (`RewardConfig.distance_mode == "path"`)."""
+    if config.reward.distance_mode == "path":
+        return arena.path_distance(layout, xy, config.reward.path_margin_m)
+    return jnp.linalg.norm(layout.goal - xy)
+
+
+def collision(config: EnvConfig, layout: arena.Layout, position: jax.Array, velocity: jax.Array,
+              clearance_m: jax.Array) -> jax.Array:
+    """Whether the episode ends in a collision: the footprint touches an obstacle
+    (`clearance_m < 0`, from `footprint_clearance`), the vehicle at `position` (3,) leaves the
+    arena's flight region or its altitude band, or its position or `velocity` (3,) is not
+    finite."""
+    xy, altitude = position[:2], position[2]
+    finite = jnp.all(jnp.isfinite(position)) & jnp.all(jnp.isfinite(velocity))
+    return ((clearance_m < 0) | ~arena.in_bounds(layout, xy) | (altitude < config.min_altitude_m)
+            | (altitude > config.max_altitude_m) | ~finite)
+
+
+class StepOutcome(NamedTuple):
+    """What the vehicle's state at the end of a control period means (`step_outcome`)."""
+
+    shaping_dist: jax.Array
+    """`shaping_distance` at the new position, m."""
+    inside: jax.Array
+    """The vehicle is inside the goal radius."""
+    entered_first: jax.Array
+    """It entered the goal radius for the first time this episode on this step."""
+    left: jax.Array
+    """It left the goal radius after having reached it."""
+    reached: jax.Array
+    """It has reached the goal this episode (on this step or before)."""
+    step: jax.Array
+    """Steps of the episode so far, this one included."""
+    clearance: jax.Array
+    """`footprint_clearance`, m."""
+    collided: jax.Array
+    """`collision`: the episode terminates."""
+    truncated: jax.Array
+    """The episode hit its time limit without a collision."""
+    done: jax.Array
+    """collided | truncated."""
+    terms: dict
+    """The five reward terms (`rewards.TERMS`), NaN read as 0."""
+    reward: jax.Array
+    """Their sum."""
+
+
+def step_outcome(config: EnvConfig, layout: arena.Layout, position: jax.Array,
+                 velocity: jax.Array, info: dict) -> StepOutcome:
+    """Goal events, collision and time-limit tests and the reward of the step that left the
+    vehicle at `position`, `velocity` (3,) world frame, in the episode `info` describes before
+    the step (it reads "prev_dist", "prev_velocity", "inside", "reached", "step" and
+    "reward_weights"). `NavEnv.step` runs exactly this."""
+    xy, velocity_xy = position[:2], velocity[:2]
+    dist = jnp.linalg.norm(layout.goal - xy)
+    shaping_dist = shaping_distance(config, layout, xy)
+    inside = dist < config.goal_radius_m
+    entered_first = inside & ~info["reached"]
+    left = ~inside & info["inside"] & info["reached"]
+    reached = info["reached"] | inside
+    step = info["step"] + 1
+    clearance = footprint_clearance(config, layout, xy)
+    collided = collision(config, layout, position, velocity, clearance)
+    truncated = (step >= config.episode_steps) & ~collided
+    done = collided | truncated
+
+    terms = rewards.reward_terms(
+        config.reward, prev_dist_m=info["prev_dist"], dist_m=shaping_dist,
+        velocity_xy=velocity_xy, prev_velocity_xy=info["prev_velocity"],
+        entered_first=entered_first, left=left, collided=collided,
+        timed_out_unreached=truncated & ~reached, weights=info["reward_weights"])
+    terms = {k: jnp.nan_to_num(v) for k, v in terms.items()}
+    reward = sum(terms.values())
+    return StepOutcome(shaping_dist=shaping_dist, inside=inside, entered_first=entered_first,
+                       left=left, reached=reached, step=step, clearance=clearance,
+                       collided=collided, truncated=truncated, done=done, terms=terms,
+                       reward=reward)
+
+
+def lidar_ranges(config: EnvConfig, layout: arena.Layout, position: jax.Array, quat: jax.Array,
+                 key: jax.Array | None, perturbation: randomize.Perturbation | None = None
+                 ) -> jax.Array:
+    """The LiDAR scan (num_beams,) m that the observation holds, of the vehicle at `position`
+    (3,) with attitude `quat` in `layout`: `lidar.scan` at its heading, and with
+    `EnvConfig.randomization` on, the episode's `perturbation` (required then) applied to the
+    heading and the ranges."""
+    # The barrier keeps XLA from constant-folding scans of fixed layouts (the walls of the
+    # 6x6 arena, say) at compile time: slow to fold, and nothing to gain at run time.
+    layout = jax.lax.optimization_barrier(layout)
+    yaw, lidar_cfg = quat_yaw(quat), config.lidar
+    rz = config.randomization
+    if not rz.enabled:
+        return lidar.scan(layout, position[:2], yaw, lidar_cfg, key)
+    if perturbation is None:
+        raise ValueError("with env.randomization on, the scan needs the episode's perturbation")
+    p = perturbation
+    ranges = lidar.scan(layout, position[:2], randomize.scan_yaw(yaw, p), lidar_cfg, key)
+    if rz.lidar_ground_hits:
+        ranges = randomize.ground_hits(ranges, quat, position[2], p, lidar_cfg)
+    return randomize.corrupt_scan(ranges, jax.random.fold_in(key, 1), p, lidar_cfg)
 
 
 class NavEnv(Env):
@@ -154,35 +271,16 @@ class NavEnv(Env):
         action = jnp.clip(jnp.nan_to_num(jnp.asarray(action, jnp.float32), nan=0.0), -1.0, 1.0)
         info, flown = self._delay_action(info, action)
         command = flown * cfg.max_speed_cmd_mps
-        model = (arena.write_geoms(self.vehicle.mjx_model, layout, self.geom_ids, cfg.arena_config)
-                 if cfg.backend == "mjx" else None)
-        phys, ctrl = self.vehicle.control_period(state.pipeline_state, info["ctrl"], command, model,
-                                                 self._disturbance(info))
+        phys, ctrl = self.vehicle.control_period(state.pipeline_state, info["ctrl"], command,
+                                                 self.physics_model(layout), self._disturbance(info))
         kin = self.vehicle.kinematics(phys)
 
         xy, velocity = kin.position[:2], kin.velocity[:2]
-        dist = jnp.linalg.norm(layout.goal - xy)
-        shaping_dist = self._shaping_distance(layout, xy)
-        inside = dist < cfg.goal_radius_m
-        entered_first = inside & ~info["reached"]
-        left = ~inside & info["inside"] & info["reached"]
-        reached = info["reached"] | inside
-        step = info["step"] + 1
-        clearance = self._clearance(layout, kin)
-        altitude = kin.position[2]
-        finite = jnp.all(jnp.isfinite(kin.position)) & jnp.all(jnp.isfinite(kin.velocity))
-        collided = ((clearance < 0) | ~arena.in_bounds(layout, xy) | (altitude < cfg.min_altitude_m)
-                    | (altitude > cfg.max_altitude_m) | ~finite)
-        truncated = (step >= cfg.episode_steps) & ~collided
-        done = collided | truncated
-
-        terms = rewards.reward_terms(
-            cfg.reward, prev_dist_m=info["prev_dist"], dist_m=shaping_dist, velocity_xy=velocity,
-            prev_velocity_xy=info["prev_velocity"], entered_first=entered_first, left=left,
-            collided=collided, timed_out_unreached=truncated & ~reached,
-            weights=info["reward_weights"])
-        terms = {k: jnp.nan_to_num(v) for k, v in terms.items()}
-        reward = sum(terms.values())
+        out = step_outcome(cfg, layout, kin.position, kin.velocity, info)
+        shaping_dist, inside, entered_first = out.shaping_dist, out.inside, out.entered_first
+        reached, step, clearance = out.reached, out.step, out.clearance
+        collided, truncated, done = out.collided, out.truncated, out.done
+        terms, reward = out.terms, out.reward
 
         first_reach = jnp.where(entered_first & (info["first_reach_step"] < 0), step,
                                 info["first_reach_step"])
@@ -266,6 +364,14 @@ class NavEnv(Env):
             metrics=metrics,
             info=next_info,
         )
+
+    def physics_model(self, layout: arena.Layout):
+        """The mjx.Model an environment in `layout` steps its vehicle on: the shared model with
+        the layout's obstacles written into its geoms (backend "mjx"), or None (rigid)."""
+        if self.config.backend != "mjx":
+            return None
+        return arena.write_geoms(self.vehicle.mjx_model, layout, self.geom_ids,
+                                 self.config.arena_config)
 
     def _begin(self, layout: arena.Layout, rng: jax.Array,
                perturbation: randomize.Perturbation | None = None):
@@ -363,29 +469,16 @@ class NavEnv(Env):
     # ------------------------------------------------------------------------- internals
 
     def _scan(self, layout, kin, key, info):
-        # The barrier keeps XLA from constant-folding scans of fixed layouts (the walls of the
-        # 6x6 arena, say) at compile time: slow to fold, and nothing to gain at run time.
-        layout = jax.lax.optimization_barrier(layout)
-        yaw, lidar_cfg = quat_yaw(kin.quat), self.config.lidar
-        rz = self._randomization
-        if rz is None:
-            return lidar.scan(layout, kin.position[:2], yaw, lidar_cfg, key)
-        p = info["perturbation"]
-        ranges = lidar.scan(layout, kin.position[:2], randomize.scan_yaw(yaw, p), lidar_cfg, key)
-        if rz.lidar_ground_hits:
-            ranges = randomize.ground_hits(ranges, kin.quat, kin.position[2], p, lidar_cfg)
-        return randomize.corrupt_scan(ranges, jax.random.fold_in(key, 1), p, lidar_cfg)
+        return lidar_ranges(self.config, layout, kin.position, kin.quat, key,
+                            info.get("perturbation"))
 
     def _clearance(self, layout, kin):
         """Distance between the footprint and the nearest obstacle (negative: overlapping)."""
-        return (arena.distance_to_obstacles(layout, kin.position[:2])
-                - self.config.arena_config.vehicle_radius_m)
+        return footprint_clearance(self.config, layout, kin.position[:2])
 
     def _shaping_distance(self, layout, xy):
         """The distance R_dis is paid on: straight-line, or along the path (distance_mode)."""
-        if self.config.reward.distance_mode == "path":
-            return arena.path_distance(layout, xy, self.config.reward.path_margin_m)
-        return jnp.linalg.norm(layout.goal - xy)
+        return shaping_distance(self.config, layout, xy)
 
     def _privileged(self, layout, kin, step):
         """`PRIVILEGED_FEATURES` (7,) of the vehicle in `layout` after `step` steps."""
