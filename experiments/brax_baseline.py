@@ -87,7 +87,8 @@ def main(argv=None) -> int:
     from brax.training.agents.ppo import networks as brax_networks
     from brax.training.agents.ppo import train as brax_ppo
 
-    from mjxnav import bench, brax_training, evaluate
+    from benchmarks.brax_compat import device_put_replicated_shim
+    from mjxnav import brax_training, evaluate
     from mjxnav.checkpoint import atomic_write, atomic_write_json, device_info, jsonable, versions
     from mjxnav.config import ConfigError, preset, validate
     from mjxnav.env import NavEnv
@@ -166,7 +167,7 @@ def main(argv=None) -> int:
         "seed": args.seed,
         "policy_params_fn": on_params,
     }
-    with bench.device_put_replicated_shim():
+    with device_put_replicated_shim():
         brax_ppo.train(env, **kwargs)
     total_s = time.time() - t0
     doc = {

@@ -1,4 +1,4 @@
-"""`python -m mjxnav.bench`: a --quick run's JSON shape and values, the brax shim, the harness.
+"""`python -m benchmarks.bench`: a --quick run's JSON shape and values, the brax shim, the harness.
 
 No timing assertions: only that the numbers exist, are finite and positive, and that the
 harness threads its carry through every call it times.
@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxnav import bench
+from benchmarks import bench, brax_compat, harness, report, training
 
 
 def _positive(x) -> bool:
@@ -39,7 +39,7 @@ def test_run_writes_complete_results(quick_run):
     assert code == 0
     assert re.fullmatch(r"\d{4}-\d{2}-\d{2}_cpu_test\.json", path.name)
     assert path.with_suffix(".md").is_file()
-    assert data["status"] == "complete" and data["schema"] == bench.SCHEMA
+    assert data["status"] == "complete" and data["schema"] == report.SCHEMA
     assert data["errors"] == {}
     assert set(data["sections"]) == {"env", "ppo"}
     packages = {"jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax"}
@@ -78,7 +78,7 @@ def test_ppo_section_records(quick_run):
 def test_markdown_matches_json(quick_run):
     _, path, data = quick_run
     text = path.with_suffix(".md").read_text()
-    assert text == bench.render_markdown(data)
+    assert text == report.render_markdown(data)
     assert "## Env steps/s" in text and "## PPO training steps/s" in text
     assert "| rigid | 16 |" in text and "| paper | 16 | 8 | rigid |" in text
 
@@ -109,7 +109,7 @@ def test_budget_skips_points_and_keeps_the_shape(tmp_path, capsys):
     statuses |= {r["status"] for r in data["sections"]["scaling"]["lidar"]}
     statuses |= {r["status"] for r in data["sections"]["scaling"]["env_step"]}
     assert statuses <= {"skipped", "not applicable"}
-    assert bench.points_with_status(data, "skipped")
+    assert report.points_with_status(data, "skipped")
     assert "points skipped" in capsys.readouterr().out
 
 
@@ -117,7 +117,7 @@ def test_budget_skips_points_and_keeps_the_shape(tmp_path, capsys):
 
 
 def test_time_scan_threads_the_carry():
-    timing, carry = bench.time_scan(lambda c, x: c + x, jnp.zeros(3), jnp.ones((4, 3)), steps=4,
+    timing, carry = harness.time_scan(lambda c, x: c + x, jnp.zeros(3), jnp.ones((4, 3)), steps=4,
                                     repeats=3)
     # Two warm-up calls and 3 repeats of one call each, 4 steps per call.
     np.testing.assert_array_equal(carry, np.full(3, 4 * (2 + 3)))
@@ -131,9 +131,9 @@ def test_device_put_replicated_shim():
     original = jax.__dict__.get("device_put_replicated")
     tree = {"a": jnp.arange(3.0), "b": (jnp.ones((2, 2), jnp.int32), 5)}
     devices = jax.local_devices()
-    with bench.device_put_replicated_shim(force=True) as installed:
+    with brax_compat.device_put_replicated_shim(force=True) as installed:
         assert installed
-        assert jax.device_put_replicated is bench.replicate_to_devices
+        assert jax.device_put_replicated is brax_compat.replicate_to_devices
         out = jax.device_put_replicated(tree, devices)
         doubled = jax.pmap(lambda t: jax.tree.map(lambda x: 2 * x, t))(out)
     assert jax.__dict__.get("device_put_replicated") is original
@@ -145,31 +145,31 @@ def test_device_put_replicated_shim():
 
 
 def test_training_configs_and_brax_kwargs_match():
-    settings = bench.default_settings("cpu", quick=True)
-    configs = {name: (cfg, over) for name, cfg, over in bench.training_configs(settings)}
+    settings = harness.default_settings("cpu", quick=True)
+    configs = {name: (cfg, over) for name, cfg, over in training.training_configs(settings)}
     assert set(configs) == {"gpu", "paper"}
     cfg, over = configs["gpu"]
     assert cfg.ppo.num_envs == 16 and over["ppo.num_envs"] == 16 and "env.backend" not in over
-    kwargs = bench.brax_train_kwargs(cfg, epochs=3)
+    kwargs = training.brax_train_kwargs(cfg, epochs=3)
     assert kwargs["batch_size"] * kwargs["num_minibatches"] == cfg.ppo.num_envs
     assert kwargs["num_updates_per_batch"] == cfg.ppo.num_epochs
     assert kwargs["num_timesteps"] == 3 * cfg.ppo.num_envs * cfg.ppo.unroll_length
     assert kwargs["num_evals"] == 4 and kwargs["run_evals"] is False
-    full = {name: cfg for name, cfg, _ in bench.training_configs(
-        bench.default_settings("gpu"))}
+    full = {name: cfg for name, cfg, _ in training.training_configs(
+        harness.default_settings("gpu"))}
     assert full["gpu"].ppo.num_envs == 16384  # no override on an accelerator
 
 
 def test_helpers():
-    assert bench.device_slug("NVIDIA H100 80GB HBM3", "gpu") == "h100"
-    assert bench.device_slug("NVIDIA H200", "gpu") == "h200"
-    assert bench.device_slug("NVIDIA A100-SXM4-80GB", "gpu") == "a100"
-    assert bench.device_slug("cpu", "cpu") == "cpu"
-    assert bench.is_out_of_memory(RuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating"))
-    assert not bench.is_out_of_memory(ValueError("shapes do not match"))
-    assert bench._finite({"a": float("nan"), "b": [np.float32(2.0), np.int64(3)]}) == {
+    assert report.device_slug("NVIDIA H100 80GB HBM3", "gpu") == "h100"
+    assert report.device_slug("NVIDIA H200", "gpu") == "h200"
+    assert report.device_slug("NVIDIA A100-SXM4-80GB", "gpu") == "a100"
+    assert report.device_slug("cpu", "cpu") == "cpu"
+    assert harness.is_out_of_memory(RuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating"))
+    assert not harness.is_out_of_memory(ValueError("shapes do not match"))
+    assert report._finite({"a": float("nan"), "b": [np.float32(2.0), np.int64(3)]}) == {
         "a": None, "b": [2.0, 3]}
-    clock = bench.Clock(100.0, ("env", "ppo"))
+    clock = harness.Clock(100.0, ("env", "ppo"))
     assert clock.start("env") == pytest.approx(100.0 * 3 / 5, rel=0.01)
     assert not clock.late()
 

@@ -8,7 +8,7 @@ from brax.envs.wrappers import training as brax_wrappers
 from brax.training.agents.ppo import train as ppo
 
 import mjxnav
-from mjxnav.bench import device_put_replicated_shim
+from benchmarks.brax_compat import device_put_replicated_shim
 from mjxnav.config import EnvConfig
 
 CONFIG = EnvConfig(arena="6x6", backend="rigid", episode_steps=40)

@@ -433,7 +433,7 @@ def test_arena_bad_values(tmp_path, argv, needle, capsys):
     (["--out", "/proc/mjxnav-bench"], "is not writable"),
 ])
 def test_bench_bad_values(argv, needle, capsys):
-    from mjxnav import bench
+    from benchmarks import bench
 
     with pytest.raises(SystemExit) as e:
         bench.main(["--quick", "--sections", "env", *argv])

@@ -1,0 +1,250 @@
+"""The ppo and brax sections: mjxnav's PPO end to end per preset, and brax's PPO on the same
+NavEnv at matched settings beside it."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import itertools
+import math
+import statistics
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from benchmarks.brax_compat import brax_wrap_env_fn, device_put_replicated_shim
+from benchmarks.harness import Clock, Settings, fmt_rate, guarded, log, skipped
+from benchmarks.report import Report
+from mjxnav.config import TrainConfig, preset, to_dict
+from mjxnav.config import validate as validate_config
+from mjxnav.env import NavEnv
+
+
+def training_configs(settings: Settings) -> list[tuple[str, TrainConfig, dict]]:
+    """(preset, TrainConfig, overrides) of the ppo and brax sections.
+
+    Overrides: --quick shrinks every preset (16 envs, unroll 8, 2 epochs, up to 2 minibatches,
+    1 iteration per chunk); without an accelerator num_envs is capped at 256 and
+    iterations_per_chunk at 2; a backend not in settings.backends becomes the first listed.
+    Each override is recorded by its dotted field name.
+    """
+    configs = []
+    for name in settings.presets:
+        cfg = preset(name)
+        ppo_over: dict[str, Any] = {}
+        top_over: dict[str, Any] = {}
+        if settings.quick:
+            ppo_over = {"num_envs": 16, "unroll_length": 8, "num_epochs": 2,
+                            "num_minibatches": min(cfg.ppo.num_minibatches, 2)}
+            top_over = {"iterations_per_chunk": 1}
+        elif settings.cpu_scaled:
+            if cfg.ppo.num_envs > 256:
+                ppo_over["num_envs"] = 256
+            if cfg.iterations_per_chunk > 2:
+                top_over["iterations_per_chunk"] = 2
+        env = cfg.env
+        env_over = {}
+        if env.backend not in settings.backends:
+            env_over["backend"] = settings.backends[0]
+            env = dataclasses.replace(env, backend=settings.backends[0])
+        cfg = dataclasses.replace(cfg, env=env, ppo=dataclasses.replace(cfg.ppo, **ppo_over),
+                                  **top_over)
+        validate_config(cfg)
+        overrides = {**{f"ppo.{k}": v for k, v in ppo_over.items()},
+                     **{f"env.{k}": v for k, v in env_over.items()}, **top_over}
+        configs.append((name, cfg, overrides))
+    return configs
+
+
+def measure_mjxnav_training(cfg: TrainConfig, settings: Settings, clock: Clock) -> dict:
+    """ppo.make_train on NavEnv: init, the first train_chunk (compile + run), steady chunks."""
+    from mjxnav import ppo
+
+    t = time.perf_counter()
+    trainer = ppo.make_train(cfg, NavEnv(cfg.env))
+    state = jax.block_until_ready(trainer.init(jax.random.PRNGKey(cfg.seed)))
+    init_s = time.perf_counter() - t
+    t = time.perf_counter()
+    state, metrics = jax.block_until_ready(trainer.train_chunk(state))
+    first_s = time.perf_counter() - t
+    nan = float(jnp.sum(metrics["nan"]))
+    chunk_s = []
+    for i in range(settings.train_chunks):
+        if i > 0 and clock.late():
+            break
+        t = time.perf_counter()
+        state, metrics = jax.block_until_ready(trainer.train_chunk(state))
+        chunk_s.append(time.perf_counter() - t)
+        nan += float(jnp.sum(metrics["nan"]))
+    steps_per_chunk = trainer.steps_per_iteration * cfg.iterations_per_chunk
+    median = statistics.median(chunk_s)
+    return {
+        "status": "ok",
+        "steps_per_iteration": trainer.steps_per_iteration,
+        "steps_per_chunk": steps_per_chunk,
+        "init_s": init_s,
+        "first_chunk_s": first_s,
+        "compile_s": first_s - median,
+        "chunk_s_all": chunk_s,
+        "chunk_s_median": median,
+        "steps_per_s": steps_per_chunk / median,
+        "steps_per_s_min": steps_per_chunk / max(chunk_s),
+        "steps_per_s_max": steps_per_chunk / min(chunk_s),
+        "nan_iterations": nan,
+    }
+
+
+def ppo_section(settings: Settings, clock: Clock, report: Report, key: jax.Array) -> dict:
+    """mjxnav's PPO end to end per preset: compile (first chunk) and steady-state steps/s."""
+    out = {"what": "ppo.make_train(config, NavEnv(config.env)); compile_s = first train_chunk "
+                   "call - median steady chunk; steps/s = steps per chunk / median chunk time",
+           "presets": {}}
+    report.data["sections"]["ppo"] = out
+    for name, cfg, overrides in training_configs(settings):
+        label = f"ppo {name}"
+        if clock.late():
+            record = skipped("time budget")
+        else:
+            record = guarded(clock, label, measure_mjxnav_training, cfg, settings, clock)
+        out["presets"][name] = {"overrides": overrides, "config": to_dict(cfg), **record}
+        if record["status"] == "ok":
+            log(clock, f"{label}: {fmt_rate(record['steps_per_s'])} steps/s, first chunk "
+                       f"{record['first_chunk_s']:.1f} s (compile ~{record['compile_s']:.1f} s)"
+                       + (f", overrides {overrides}" if overrides else ""))
+        report.save(clock)
+    return out
+
+
+def brax_train_kwargs(cfg: TrainConfig, epochs: int) -> dict:
+    """brax ppo.train arguments matching cfg, running `epochs` training epochs of
+    cfg.iterations_per_chunk PPO iterations each (one epoch is brax's unit between progress
+    callbacks). batch_size = num_envs / num_minibatches sequences of unroll_length, so that
+    one brax training step collects exactly one mjxnav iteration's batch and splits it into
+    the same minibatches; num_updates_per_batch = num_epochs."""
+    import flax.linen as nn
+    from brax.training.agents.ppo import networks as brax_networks
+
+    ppo = cfg.ppo
+    steps_per_epoch = ppo.num_envs * ppo.unroll_length * cfg.iterations_per_chunk
+    return {
+        "num_timesteps": epochs * steps_per_epoch,
+        "num_evals": epochs + 1,  # brax runs num_evals - 1 training epochs
+        "run_evals": False,
+        "num_eval_envs": 1,
+        "max_devices_per_host": 1,
+        "wrap_env": True,
+        "wrap_env_fn": brax_wrap_env_fn,
+        "episode_length": cfg.env.episode_steps,
+        "action_repeat": 1,
+        "num_envs": ppo.num_envs,
+        "unroll_length": ppo.unroll_length,
+        "batch_size": ppo.num_envs // ppo.num_minibatches,
+        "num_minibatches": ppo.num_minibatches,
+        "num_updates_per_batch": ppo.num_epochs,
+        "learning_rate": ppo.learning_rate,
+        "entropy_cost": ppo.entropy_coef,
+        "discounting": ppo.gamma,
+        "gae_lambda": ppo.gae_lambda,
+        "clipping_epsilon": ppo.clip_epsilon,
+        "max_grad_norm": ppo.max_grad_norm if ppo.max_grad_norm > 0 else None,
+        "normalize_advantage": ppo.normalize_advantages,
+        "vf_loss_coefficient": ppo.value_coef,
+        "normalize_observations": False,
+        "reward_scaling": 1.0,
+        "network_factory": functools.partial(
+            brax_networks.make_ppo_networks,
+            policy_hidden_layer_sizes=tuple(ppo.hidden_sizes),
+            value_hidden_layer_sizes=tuple(ppo.hidden_sizes),
+            activation=nn.leaky_relu),
+        "seed": cfg.seed,
+        "save_checkpoint_path": None,
+    }
+
+
+def measure_brax_training(cfg: TrainConfig, settings: Settings) -> dict:
+    """brax ppo.train on NavEnv, timed by brax's own per-epoch wall time (its
+    `training/walltime` increments) and by host timestamps of its progress callbacks.
+
+    With jax's own device_put_replicated (jax < 0.10) brax compiles its pmapped training
+    epoch on the first call and again on the second (seen with brax's own `fast` env too: the
+    replicated state's sharding differs from the one the epoch returns; `replicate_to_devices`
+    avoids it). So the first two epochs are set apart either way, and `train_chunks` steady
+    epochs follow them.
+    """
+    from brax.training.agents.ppo import train as brax_ppo
+
+    epochs = 2 + settings.train_chunks
+    kwargs = brax_train_kwargs(cfg, epochs)
+    stamps: list[tuple[float, int, float, float]] = []
+
+    def progress(step, metrics):
+        stamps.append((time.perf_counter(), int(step), float(metrics.get("training/sps", math.nan)),
+                       float(metrics.get("training/walltime", math.nan))))
+
+    env = NavEnv(cfg.env)
+    with device_put_replicated_shim() as shimmed:
+        t0 = time.perf_counter()
+        brax_ppo.train(env, progress_fn=progress, **kwargs)
+        total_s = time.perf_counter() - t0
+    if len(stamps) != epochs:
+        raise RuntimeError(f"expected {epochs} brax progress callbacks, got {len(stamps)}")
+    walltimes = [s[3] for s in stamps]
+    epoch_s = [walltimes[0]] + [b - a for a, b in itertools.pairwise(walltimes)]
+    host_s = [b[0] - a[0] for a, b in itertools.pairwise(stamps[1:])]
+    steady = epoch_s[2:]
+    steps_per_epoch = kwargs["num_timesteps"] // epochs
+    median = statistics.median(steady)
+    return {
+        "status": "ok",
+        "shim_device_put_replicated": shimmed,
+        "steps_per_epoch": steps_per_epoch,
+        "env_steps_done": stamps[-1][1],
+        "total_s": total_s,
+        "setup_s": stamps[0][0] - t0 - epoch_s[0],
+        "first_epoch_s": epoch_s[0],
+        "second_epoch_s": epoch_s[1],
+        "compile_s": epoch_s[0] + epoch_s[1] - 2 * median,
+        "epoch_s_all": steady,
+        "epoch_s_median": median,
+        "steps_per_s": steps_per_epoch / median,
+        "steps_per_s_min": steps_per_epoch / max(steady),
+        "steps_per_s_max": steps_per_epoch / min(steady),
+        "steps_per_s_host": steps_per_epoch / statistics.median(host_s),
+        "brax_reported_sps": [s[2] for s in stamps[2:]],
+        "matched_settings": {k: v for k, v in kwargs.items()
+                             if k not in ("network_factory", "wrap_env_fn")},
+        "networks": f"make_ppo_networks(policy/value hidden {tuple(cfg.ppo.hidden_sizes)}, "
+                    "activation leaky_relu), tanh-normal policy",
+    }
+
+
+def brax_section(settings: Settings, clock: Clock, report: Report, key: jax.Array) -> dict:
+    """brax's PPO on the same NavEnv beside mjxnav's, per preset; ratio = mjxnav / brax."""
+    out = {"what": "brax.training.agents.ppo.train on NavEnv (VmapWrapper + BraxEpisodeInfo, "
+                   "no auto-reset wrapper), matched settings; steps/s = steps per epoch / "
+                   "median steady epoch time (brax's training/walltime increments; the first "
+                   "two epochs compile); compile_s = first + second epoch - 2 x median steady",
+           "presets": {}}
+    report.data["sections"]["brax"] = out
+    ours = report.data["sections"].get("ppo", {}).get("presets", {})
+    for name, cfg, overrides in training_configs(settings):
+        label = f"brax {name}"
+        if clock.late():
+            record = skipped("time budget")
+        else:
+            record = guarded(clock, label, measure_brax_training, cfg, settings)
+        mine = ours.get(name, {})
+        mine_sps = mine.get("steps_per_s") if mine.get("status") == "ok" else None
+        brax_sps = record.get("steps_per_s")
+        record["mjxnav_steps_per_s"] = mine_sps
+        record["ratio_mjxnav_over_brax"] = (mine_sps / brax_sps if mine_sps and brax_sps else None)
+        out["presets"][name] = {"overrides": overrides, **record}
+        if record["status"] == "ok":
+            ratio = record["ratio_mjxnav_over_brax"]
+            log(clock, f"{label}: {fmt_rate(brax_sps)} steps/s, first epoch "
+                       f"{record['first_epoch_s']:.1f} s"
+                       + (f", mjxnav/brax = {ratio:.2f}" if ratio else ""))
+        report.save(clock)
+    return out
