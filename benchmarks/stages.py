@@ -35,17 +35,23 @@ from mjxnav.rotations import quat_from_yaw
 
 
 class _FrozenQuadrotor(Quadrotor):
-    """physics_step is the identity: control_period then runs only the controller's loops, on
-    the production schedule (velocity 50 Hz, attitude 250 Hz, rate and mixer 1 kHz)."""
+    """The physics step is the identity: control_period then runs only the controller's loops,
+    on the production schedule (velocity 50 Hz, attitude 250 Hz, rate and mixer 1 kHz).
 
-    def physics_step(self, state, rotor_cmd, model=None):
-        return state
+    control_period steps the backend through the `_step` that Quadrotor.__init__ picks (not
+    through the public physics_step), so that is what is replaced; the `controller` builder
+    checks that the vehicle indeed stays where it is."""
+
+    def __init__(self, mj_model, env_config: EnvConfig):
+        super().__init__(mj_model, env_config)
+        self._step = lambda state, rotor_cmd, model, disturbance: state
 
 
 class _HoveringQuadrotor(Quadrotor):
-    """control_period leaves vehicle and controller as they are."""
+    """control_period leaves vehicle and controller as they are (whatever else it is given:
+    model, disturbance)."""
 
-    def control_period(self, state, ctrl_state, velocity_cmd, model=None):
+    def control_period(self, state, ctrl_state, velocity_cmd, *args, **kwargs):
         return state, ctrl_state
 
 
@@ -177,6 +183,11 @@ def controller(inp: StageInputs):
     phys0 = jax.jit(jax.vmap(frozen.init))(
         jnp.concatenate([st.info["layout"].start, jnp.ones((inp.num_envs, 1))], axis=-1),
         inp.yaws())[0]
+    one = jax.tree.map(lambda x: x[0], (phys0, st.info["ctrl"]))
+    moved = jax.jit(frozen.control_period)(*one, jnp.array([1.0, 0.0], jnp.float32))[0]
+    if not all(jax.tree.leaves(jax.tree.map(lambda a, b: bool(jnp.all(a == b)), moved, one[0]))):
+        raise RuntimeError("_FrozenQuadrotor moved: Quadrotor.control_period no longer steps "
+                           "through _step; update the stub")
 
     def body(carry, command):
         phys, ctrl = carry
