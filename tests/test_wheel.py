@@ -27,7 +27,8 @@ def installed(tmp_path_factory):
     src.mkdir()
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(ROOT / name, src / name)
-    for name in ("mjxnav", "assets"):
+    # benchmarks/ is copied too, to check that the wheel leaves it out.
+    for name in ("mjxnav", "assets", "benchmarks"):
         shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
     dist = tmp / "dist"
     out = _pip("wheel", "--no-deps", "-q", str(src), "-w", str(dist), cwd=tmp)
@@ -55,7 +56,8 @@ def _python(site, cwd, *args, timeout=600):
 def test_wheel_ships_the_assets(installed):
     _, names = installed
     assert "mjxnav/assets/quadrotor.xml" in names
-    assert not any(n.startswith(("tests/", "assets/")) for n in names)
+    assert not any(n.startswith(("tests/", "assets/", "benchmarks/")) for n in names)
+    assert "mjxnav/bench.py" not in names  # the benchmark is not part of the library
 
 
 @pytest.mark.slow
