@@ -98,7 +98,6 @@ def _fly_fn(env, act):
     from mjxnav import lidar
 
     cfg = env.config
-    beams = cfg.lidar.num_beams
     scripted = isinstance(act, str)
 
     def run(params, layouts, key):
@@ -107,7 +106,7 @@ def _fly_fn(env, act):
 
         def body(carry, _):
             state, phase, ended = carry
-            ranges = (state.obs[:, 4:4 + beams] + 1.0) * (cfg.lidar.range_m / 2)
+            ranges = env.obs_layout.decode(state.obs, "lidar")
             util = lidar.utilization(ranges, cfg.lidar)
             if scripted:
                 action, phase = jax.vmap(scripted_action, (0, 0, 0, None))(

@@ -10,7 +10,8 @@ it continues bit for bit: nothing of the state lives outside the file.
 Policy (`RUN_DIR/policy.npz` + `RUN_DIR/policy.json`): what a deployment needs and nothing
 else. `policy.npz` holds plain float32 arrays named `actor/<layer>/kernel|bias`,
 `critic/<layer>/kernel|bias` and `log_std`; `policy.json` says how to run them: an MLP with
-LeakyReLU (slope 0.01) after each hidden layer, observation layout and scales, the action
+LeakyReLU (slope 0.01) after each hidden layer, the observation layout (`mjxnav.observation`:
+slices, meanings, scales), the action
 scale in m/s, and the full environment config. `load_policy` rebuilds the flax networks; on a
 robot, `numpy` alone can evaluate `actor` from these two files.
 
@@ -37,6 +38,7 @@ import jax
 import numpy as np
 from flax import traverse_util
 
+from mjxnav import observation
 from mjxnav.config import EnvConfig, PPOConfig, TrainConfig, critic_input_size, from_dict, to_dict
 
 FORMAT = 1
@@ -238,6 +240,7 @@ def save_policy(out_dir: str | Path, params, config: TrainConfig, extra: dict | 
     arrays = {**_flat(params.actor, "actor"), **_flat(params.critic, "critic"),
               "log_std": np.asarray(params.log_std, np.float32)}
     env = config.env
+    obs_layout = observation.layout(env)
     doc = {
         "format": FORMAT,
         "network": {
@@ -247,12 +250,10 @@ def save_policy(out_dir: str | Path, params, config: TrainConfig, extra: dict | 
             "action_std": config.ppo.action_std,
         },
         "observation": {
-            "size": env.observation_size,
-            "layout": ["(goal - position) / goal_scale_m, world x y, clipped to [-1, 1]",
-                       "(vx, vy) / velocity_scale_mps, world, clipped to [-1, 1]",
-                       f"{env.lidar.num_beams} LiDAR ranges r as 2 r / range_m - 1, beam i at "
-                       "yaw - fov/2 + i fov / (num_beams - 1), counter-clockwise",
-                       "previous action (2,)"],
+            "size": obs_layout.size,
+            "layout": [f"{f.name} [{obs_layout.slice(f.name).start}:{obs_layout.slice(f.name).stop}]"
+                       f": {f.meaning}" for f in obs_layout.fields],
+            "fields": obs_layout.describe(),
             "goal_scale_m": env.goal_scale_m,
             "velocity_scale_mps": env.velocity_scale_mps,
             "lidar": to_dict(env.lidar),

@@ -313,8 +313,11 @@ class EnvConfig:
 
     @property
     def observation_size(self) -> int:
-        """dx, dy, vx, vy, the LiDAR ranges and the previous action."""
-        return 4 + self.lidar.num_beams + 2
+        """dx, dy, vx, vy, the LiDAR ranges and the previous action: the size of
+        `mjxnav.observation.layout(self)`, where each field lies."""
+        from mjxnav.observation import layout
+
+        return layout(self).size
 
     @property
     def privileged_size(self) -> int:

@@ -7,11 +7,12 @@ Action: two numbers, clipped to [-1, 1] (NaN read as 0), times `max_speed_cmd_mp
 the horizontal velocity command (vx, vy) in the world frame that the cascaded controller
 tracks for one 0.02 s control period (20 physics substeps of 1 ms).
 
-Observation (423 values, each in [-1, 1]):
-- [0:2]   (goal - position) / goal_scale_m (15 m), world frame, clipped;
-- [2:4]   (vx, vy) / velocity_scale_mps (5 m/s), world frame, clipped;
-- [4:421] LiDAR ranges r as 2 r / range_m - 1 (so -1 is contact and +1 is nothing in 5 m);
-- [421:423] the previous action (the clipped policy output, zero after a reset).
+Observation (423 values, each in [-1, 1]), laid out by `mjxnav.observation.layout(config)`
+(`env.obs_layout`), which builds it here and which every consumer decodes it with:
+- `goal` [0:2]   (goal - position) / goal_scale_m (15 m), world frame, clipped;
+- `velocity` [2:4]   (vx, vy) / velocity_scale_mps (5 m/s), world frame, clipped;
+- `lidar` [4:421] LiDAR ranges r as 2 r / range_m - 1 (so -1 is contact and +1 is nothing in 5 m);
+- `prev_action` [421:423] the previous action (the clipped policy output, zero after a reset).
 
 Episodes end on collision (termination: the footprint of radius
 `ArenaConfig.vehicle_radius_m` touches a wall or cylinder, the vehicle leaves the arena's
@@ -52,7 +53,7 @@ import jax.numpy as jnp
 import mujoco
 from brax.envs.base import Env, State
 
-from mjxnav import arena, lidar, randomize, rewards
+from mjxnav import arena, lidar, observation, randomize, rewards
 from mjxnav.config import EnvConfig, validate_env
 from mjxnav.rotations import quat_yaw
 from mjxnav.quadrotor import Quadrotor
@@ -87,6 +88,8 @@ class NavEnv(Env):
                           cfg.control.flight_height_m, cfg.goal_radius_m))
         self.vehicle = Quadrotor(mj_model, cfg)
         self.geom_ids = arena.obstacle_geom_ids(self.vehicle.mj_model, cfg.arena_config)
+        self.obs_layout = observation.layout(cfg)
+        """Where each field of the observation lies and how it is encoded (mjxnav.observation)."""
         # Chosen at build time: None runs the nominal program, untouched.
         self._randomization = cfg.randomization if cfg.randomization.enabled else None
 
@@ -94,7 +97,7 @@ class NavEnv(Env):
 
     @property
     def observation_size(self) -> int:
-        return self.config.observation_size
+        return self.obs_layout.size
 
     @property
     def privileged_size(self) -> int:
@@ -320,7 +323,7 @@ class NavEnv(Env):
     @property
     def _sensed_size(self) -> int:
         """The observation's sensed part: goal offset, velocity and ranges (not prev. action)."""
-        return 4 + self.config.lidar.num_beams
+        return self.obs_layout.sensed_size
 
     def _delay_action(self, info: dict, action: jax.Array) -> tuple[dict, jax.Array]:
         """(info, the action the controller flies this step) under action latency."""
@@ -409,16 +412,13 @@ class NavEnv(Env):
 
     def _ranges_of(self, obs):
         """The LiDAR ranges (m) held in an observation."""
-        return (obs[4:4 + self.config.lidar.num_beams] + 1.0) * (self.config.lidar.range_m / 2)
+        return self.obs_layout.decode(obs, "lidar")
 
     def _observe(self, layout, kin, prev_action, ranges, info):
         """The undelayed observation; with randomization on, of the state estimate."""
-        cfg = self.config
         position, velocity = kin.position, kin.velocity
         if self._randomization is not None:
             position, velocity = randomize.estimate(position, velocity, info["processes"])
-        goal = (layout.goal - position[:2]) / cfg.goal_scale_m
-        velocity = velocity[:2] / cfg.velocity_scale_mps
-        scan = 2.0 * ranges / cfg.lidar.range_m - 1.0
-        obs = jnp.concatenate([goal, velocity, scan, prev_action])
-        return jnp.clip(jnp.nan_to_num(obs), -1.0, 1.0)
+        return self.obs_layout.encode({"goal": layout.goal - position[:2],
+                                       "velocity": velocity[:2], "lidar": ranges,
+                                       "prev_action": prev_action}, jnp)

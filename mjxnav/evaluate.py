@@ -124,7 +124,6 @@ class PolicyActor:
 @functools.lru_cache(maxsize=8)
 def _rollout_fn(env, actor):
     steps = env.config.episode_steps
-    beams = env.config.lidar.num_beams
 
     def run(params, layouts, key, perturbations):
         n = layouts.start.shape[0]
@@ -137,7 +136,7 @@ def _rollout_fn(env, actor):
 
         def body(carry, step_key):
             state, actor_carry, recorded, result, max_speed = carry
-            ranges0 = (state.obs[0, 4:4 + beams] + 1.0) * (env.config.lidar.range_m / 2)
+            ranges0 = env.obs_layout.decode(state.obs[0], "lidar")
             action, actor_carry = actor.act(params, actor_carry, state.obs, state.info, step_key)
             state = jax.vmap(env.step)(state, action)
             alive = ~recorded

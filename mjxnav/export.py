@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mjxnav import __version__
+from mjxnav import __version__, observation
 from mjxnav.checkpoint import CheckpointError, Policy, atomic_write, load_policy, probe_writable
 
 OPSET = 17
@@ -49,28 +49,9 @@ def _dense_layers(params_actor) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def observation_layout(env_config) -> dict:
-    """Where each part of the observation lies ([start, stop) indices) and how it is scaled.
-
-    Raises ExportError for an observation this layout does not describe."""
-    beams = env_config.lidar.num_beams
-    size = env_config.observation_size
-    if size != 4 + beams + 2:
-        raise ExportError(f"observation of {size} values is not goal (2) + velocity (2) + "
-                          f"{beams} LiDAR ranges + previous action (2): the exporter does not "
-                          "know its layout")
-    return {
-        "size": size,
-        "goal": {"slice": [0, 2], "meaning": "(goal - position) / goal_scale_m, world x y, "
-                 "clipped to [-1, 1]", "goal_scale_m": env_config.goal_scale_m},
-        "velocity": {"slice": [2, 4], "meaning": "(vx, vy) / velocity_scale_mps, world, clipped "
-                     "to [-1, 1]", "velocity_scale_mps": env_config.velocity_scale_mps},
-        "lidar": {"slice": [4, 4 + beams], "meaning": "ranges r as 2 r / range_m - 1; beam i at "
-                  "yaw - fov/2 + i fov / (num_beams - 1), counter-clockwise",
-                  "num_beams": beams, "fov_deg": env_config.lidar.fov_deg,
-                  "range_m": env_config.lidar.range_m},
-        "prev_action": {"slice": [4 + beams, size], "meaning": "the previous action (this "
-                        "graph's output), zero after a reset"},
-    }
+    """Where each part of the observation lies ([start, stop) indices) and how it is scaled:
+    `mjxnav.observation.layout(env_config).describe()`."""
+    return observation.layout(env_config).describe()
 
 
 def metadata(policy: Policy) -> dict[str, str]:

@@ -128,13 +128,12 @@ class NavGymEnv(gymnasium.Env):
         from mjxnav import render
 
         cfg = self.config
-        beams = cfg.lidar.num_beams
         obs = np.stack(self._trace["obs"])
         position = np.stack(self._trace["position"])
         inside = np.linalg.norm(position[:, :2] - self._layout.goal, axis=-1) < cfg.goal_radius_m
         flight = render.Flight(
             layout=self._layout, position=position, quat=np.stack(self._trace["quat"]),
-            ranges=(obs[:, 4:4 + beams] + 1.0) * (cfg.lidar.range_m / 2), outcome="flying",
+            ranges=self.env.obs_layout.decode(obs, "lidar"), outcome="flying",
             reached_step=int(np.argmax(inside)) if inside.any() else -1,
             control_period_s=cfg.control_period_s)
         instants = [len(flight.position) - 1]

@@ -45,7 +45,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from mjxnav import arena, lidar
+from mjxnav import arena, lidar, observation
 from mjxnav.config import EnvConfig
 
 _BIG = 1e6
@@ -349,11 +349,11 @@ class LidarPlanner:
     def decide(self, state: BugState, obs: jax.Array) -> tuple[jax.Array, BugState]:
         """(2,) action in [-1, 1] and the next state, for one env, from its observation (423,)."""
         cfg = self.env_config
-        beams = cfg.lidar.num_beams
         rng = cfg.lidar.range_m
-        goal = obs[0:2] * cfg.goal_scale_m
-        velocity = obs[2:4] * cfg.velocity_scale_mps
-        ranges = ((obs[4:4 + beams] + 1.0) * (rng / 2))[::self.beam_stride]
+        obs_layout = observation.layout(cfg)
+        goal = obs_layout.decode(obs, "goal")
+        velocity = obs_layout.decode(obs, "velocity")
+        ranges = obs_layout.decode(obs, "lidar")[::self.beam_stride]
         beam_world = self.heading_rad + lidar.beam_angles(cfg.lidar)[::self.beam_stride]
         points = ranges[:, None] * jnp.stack([jnp.cos(beam_world), jnp.sin(beam_world)], -1)
         hit = ranges < rng * (1 - 1e-6)

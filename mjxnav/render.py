@@ -89,10 +89,9 @@ def record_flight(policy, scenario: str = "env1", trial: int = 0, seed: int = 0,
     cfg = env.config
     layouts = evaluate.scenario_layouts(scenario, trial + 1, seed, cfg.arena_config)
     layout = jax.tree_util.tree_map(lambda a: a[trial], layouts)
-    beams = cfg.lidar.num_beams
 
     def ranges_of(obs):
-        return (obs[4:4 + beams] + 1.0) * (cfg.lidar.range_m / 2)
+        return env.obs_layout.decode(obs, "lidar")
 
     @jax.jit
     def fly(params, layout, key):

@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mjxnav import arena, control_numpy
+from mjxnav import arena, control_numpy, observation
 from mjxnav.checkpoint import (CheckpointError, Policy, atomic_write, atomic_write_json,
                                device_info, load_policy, versions)
 from mjxnav.config import SCENARIOS, ArenaConfig, EnvConfig
@@ -199,6 +199,7 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
     import mujoco
 
     cfg = env_config
+    obs_layout = observation.layout(cfg)
     gains, hover = _controller(cfg)
     trials = _layout_list(layouts)
     n = len(trials)
@@ -228,10 +229,8 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
 
     def observe(i, position, velocity, yaw, action):
         ranges = lidar.scan(models[i], datas[i], position, yaw)
-        obs = np.concatenate([(goal[i] - position[:2]) / cfg.goal_scale_m,
-                              velocity[:2] / cfg.velocity_scale_mps,
-                              2.0 * ranges / cfg.lidar.range_m - 1.0, action])
-        return np.clip(np.nan_to_num(obs), -1.0, 1.0)
+        return obs_layout.encode({"goal": goal[i] - position[:2], "velocity": velocity[:2],
+                                  "lidar": ranges, "prev_action": action}, np)
 
     def observe_all(alive_idx):
         yaw = quat_yaw(qpos[:, 3:7])

@@ -1,0 +1,220 @@
+"""The observation layout: one ordered list of named fields that the env builds and every
+consumer decodes from (as brax's and MuJoCo Playground's observations are described).
+
+`layout(env_config)` gives the `ObservationLayout` of a config (cached per config). Today's
+observation, 423 values each in [-1, 1], is
+
+| field | size | encoding of the physical value |
+| --- | --- | --- |
+| `goal` | 2 | (goal - position) / goal_scale_m, world x y |
+| `velocity` | 2 | (vx, vy) / velocity_scale_mps, world |
+| `lidar` | num_beams (417) | ranges r as 2 r / range_m - 1 (-1 contact, +1 nothing in range) |
+| `prev_action` | 2 | the previous action (the clipped policy output, zero after a reset) |
+
+and the whole vector is clipped to [-1, 1] (NaN read as 0) after encoding.
+
+    obs_layout = observation.layout(env_config)
+    obs = obs_layout.encode({"goal": goal - xy, "velocity": vxy, "lidar": ranges,
+                             "prev_action": a})     # the env's observation (jnp or np)
+    ranges = obs_layout.decode(obs, "lidar")        # m, from any (..., size) observation
+    parts = obs_layout.split(obs)                   # name -> obs[..., slice(name)]
+    obs_layout.describe()                           # JSON: slices, sizes, meanings, scales
+
+`encode` and `decode` work on NumPy and JAX arrays alike (the C MuJoCo flights of
+`mjxnav.sim2sim` build the same observation in NumPy), on any leading batch shape.
+
+The *sensed* fields (goal, velocity, LiDAR) come first: observation latency
+(`mjxnav.randomize`) delays that prefix, `sensed_size` long, while the previous action is
+current. Adding a sensor is one `Field` here (its name, size, encoding and meaning, built from
+its config entry in `layout`) and the env passing its raw value to `encode`; every consumer
+that decodes by name keeps working, and the policy and ONNX metadata describe it.
+
+This module imports nothing of mjxnav (the config is read by attribute), so `mjxnav.config`
+can size the observation from it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Mapping
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class Field:
+    """One named part of the observation: `size` values, encoded from a physical value.
+
+    The base field passes its value through unchanged (the previous action)."""
+
+    name: str
+    size: int
+    meaning: str
+    """What the encoded values are, for people reading a policy's metadata."""
+    sensed: bool = True
+    """Whether the value is sensed, and so lags under observation latency."""
+
+    def encode(self, value):
+        """The field's observation values from the physical value (..., size)."""
+        return value
+
+    def decode(self, part):
+        """The physical value from the field's observation values (..., size)."""
+        return part
+
+    def constants(self) -> dict:
+        """The field's encoding constants, by name (JSON-ready)."""
+        return {}
+
+    def describe(self) -> dict:
+        """JSON-ready: meaning, size, whether sensed, and the encoding constants."""
+        return {"meaning": self.meaning, "size": self.size, "sensed": self.sensed,
+                **self.constants()}
+
+
+@dataclasses.dataclass(frozen=True)
+class Scaled(Field):
+    """value / scale (the goal offset in m, the velocity in m/s)."""
+
+    scale: float = 1.0
+    scale_name: str = "scale"
+    """What `describe` calls the scale (the config field it comes from)."""
+
+    def constants(self) -> dict:
+        return {self.scale_name: self.scale}
+
+    def encode(self, value):
+        return value / self.scale
+
+    def decode(self, part):
+        return part * self.scale
+
+
+@dataclasses.dataclass(frozen=True)
+class Ranges(Field):
+    """LiDAR ranges r (m) as 2 r / range_m - 1: -1 is contact, +1 nothing within range_m."""
+
+    range_m: float = 5.0
+    fov_deg: float = 270.0
+
+    def constants(self) -> dict:
+        return {"num_beams": self.size, "fov_deg": self.fov_deg, "range_m": self.range_m}
+
+    def encode(self, value):
+        return 2.0 * value / self.range_m - 1.0
+
+    def decode(self, part):
+        return (part + 1.0) * (self.range_m / 2)
+
+
+@dataclasses.dataclass(frozen=True)
+class ObservationLayout:
+    """Ordered, named fields of the observation vector (see the module docstring)."""
+
+    fields: tuple[Field, ...]
+
+    def __post_init__(self):
+        names = [f.name for f in self.fields]
+        if len(set(names)) != len(names):
+            raise ValueError(f"observation fields must have distinct names (got {names})")
+        sensed = [f.sensed for f in self.fields]
+        if sensed != sorted(sensed, reverse=True):
+            raise ValueError("the sensed observation fields must come first (observation "
+                             f"latency delays that prefix): got {names}")
+
+    # ------------------------------------------------------------------ where things lie
+
+    @property
+    def size(self) -> int:
+        """Length of the observation vector."""
+        return sum(f.size for f in self.fields)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(f.name for f in self.fields)
+
+    @property
+    def sensed_size(self) -> int:
+        """Length of the sensed prefix (the part observation latency delays)."""
+        return sum(f.size for f in self.fields if f.sensed)
+
+    def field(self, name: str) -> Field:
+        for f in self.fields:
+            if f.name == name:
+                return f
+        raise KeyError(f"the observation has no field {name!r} (fields: {', '.join(self.names)})")
+
+    def slice(self, name: str) -> slice:
+        """Where field `name` lies: obs[..., layout.slice(name)]."""
+        start = 0
+        for f in self.fields:
+            if f.name == name:
+                return slice(start, start + f.size)
+            start += f.size
+        raise KeyError(f"the observation has no field {name!r} (fields: {', '.join(self.names)})")
+
+    # ------------------------------------------------------------------ building, reading
+
+    def split(self, obs) -> dict[str, Any]:
+        """name -> obs[..., slice(name)], the encoded values of each field."""
+        return {name: obs[..., self.slice(name)] for name in self.names}
+
+    def build(self, parts: Mapping[str, Any], xp=None):
+        """Concatenate already-encoded parts (name -> (..., size)) in layout order; no clipping."""
+        xp = xp or _namespace(*parts.values())
+        if set(parts) != set(self.names):
+            raise KeyError(f"observation parts must be exactly {', '.join(self.names)} "
+                           f"(got {', '.join(parts)})")
+        for f in self.fields:
+            if parts[f.name].shape[-1] != f.size:
+                raise ValueError(f"observation field {f.name!r} has {f.size} values "
+                                 f"(got shape {tuple(parts[f.name].shape)})")
+        return xp.concatenate([parts[name] for name in self.names], axis=-1)
+
+    def encode(self, values: Mapping[str, Any], xp=None):
+        """The observation from each field's physical value: every field encoded, concatenated
+        in layout order, NaN read as 0 and clipped to [-1, 1] (what the env emits)."""
+        xp = xp or _namespace(*values.values())
+        obs = self.build({f.name: f.encode(values[f.name]) for f in self.fields}, xp)
+        return xp.clip(xp.nan_to_num(obs), -1.0, 1.0)
+
+    def decode(self, obs, name: str):
+        """Field `name`'s physical value from observations (..., size)."""
+        return self.field(name).decode(obs[..., self.slice(name)])
+
+    def describe(self) -> dict:
+        """JSON-ready description: size, field order, and per field its [start, stop) slice,
+        size, meaning and constants (for policy.json and the ONNX metadata)."""
+        out: dict = {"size": self.size, "order": list(self.names), "sensed_size": self.sensed_size}
+        for f in self.fields:
+            s = self.slice(f.name)
+            out[f.name] = {"slice": [s.start, s.stop], **f.describe()}
+        return out
+
+
+def _namespace(*arrays):
+    """numpy for NumPy inputs (and Python numbers), jax.numpy as soon as one input is a JAX array
+    or tracer."""
+    if all(isinstance(a, (np.ndarray, np.generic, float, int)) for a in arrays):
+        return np
+    import jax.numpy as jnp
+
+    return jnp
+
+
+@functools.lru_cache(maxsize=64)
+def layout(env_config) -> ObservationLayout:
+    """The observation layout of an `EnvConfig` (cached: configs are frozen)."""
+    cfg = env_config
+    return ObservationLayout((
+        Scaled("goal", 2, "(goal - position) / goal_scale_m, world x y, clipped to [-1, 1]",
+               scale=cfg.goal_scale_m, scale_name="goal_scale_m"),
+        Scaled("velocity", 2, "(vx, vy) / velocity_scale_mps, world, clipped to [-1, 1]",
+               scale=cfg.velocity_scale_mps, scale_name="velocity_scale_mps"),
+        Ranges("lidar", cfg.lidar.num_beams, "ranges r as 2 r / range_m - 1; beam i at "
+               "yaw - fov/2 + i fov / (num_beams - 1), counter-clockwise",
+               range_m=cfg.lidar.range_m, fov_deg=cfg.lidar.fov_deg),
+        Field("prev_action", 2, "the previous action (the clipped policy output), zero after "
+              "a reset", sensed=False),
+    ))
