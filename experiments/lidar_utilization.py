@@ -95,7 +95,7 @@ def _fly_fn(env, act):
     import jax
     import jax.numpy as jnp
 
-    from mjxnav import lidar
+    from mjxnav import lidar, rollout
 
     cfg = env.config
     scripted = isinstance(act, str)
@@ -104,27 +104,26 @@ def _fly_fn(env, act):
         n = layouts.start.shape[0]
         state = jax.vmap(env.reset_to)(layouts, jax.random.split(key, n))
 
-        def body(carry, _):
-            state, phase, ended = carry
-            ranges = env.obs_layout.decode(state.obs, "lidar")
-            util = lidar.utilization(ranges, cfg.lidar)
+        def policy(state, _, phase):
             if scripted:
                 action, phase = jax.vmap(scripted_action, (0, 0, 0, None))(
                     state.info["layout"], state.info["prev_xy"], phase, cfg.max_speed_cmd_mps)
             else:
                 action = act.act(params, state.obs, None, True)
-            reached_before = state.info["reached"]
-            state = jax.vmap(env.step)(state, action)
-            done = state.done > 0
-            first_end = done & ~ended
-            reached = jnp.where(done, state.metrics["episode/reached"] > 0, state.info["reached"])
-            out = dict(utilization=util, alive=~ended, reached=reached | reached_before,
-                       success=state.metrics["episode/success"] * first_end,
-                       collision=state.metrics["episode/collision"] * first_end)
-            return (state, phase, ended | done), out
+            return action, phase, None
 
-        init = (state, jnp.zeros((n,), jnp.int32), jnp.zeros((n,), bool))
-        _, out = jax.lax.scan(body, init, None, length=cfg.episode_steps)
+        def record(step: rollout.Step):
+            state = step.next_state
+            done = state.done > 0
+            reached = jnp.where(done, state.metrics["episode/reached"] > 0, state.info["reached"])
+            ranges = env.obs_layout.decode(step.state.obs, "lidar")
+            return dict(utilization=lidar.utilization(ranges, cfg.lidar), alive=step.alive,
+                        reached=reached | step.state.info["reached"],
+                        success=state.metrics["episode/success"] * step.first_end,
+                        collision=state.metrics["episode/collision"] * step.first_end)
+
+        out = rollout.rollout(jax.vmap(env.step), policy, state, None, cfg.episode_steps,
+                              carry=jnp.zeros((n,), jnp.int32), record=record).records
         out["success"] = out["success"].sum(0)
         out["collision"] = out["collision"].sum(0)
         return out

@@ -3,9 +3,9 @@
 Each trial is the first episode of one environment: `trials` layouts are drawn from the
 scenario with keys derived from `seed` and the scenario's name (so they are held out from
 training, whose layouts come from the training seed), every environment starts with
-`NavEnv.reset_to(layout)`, and all of them fly `episode_steps` steps in one `lax.scan`, by which
-time every first episode has ended. Actions are the policy mean (deterministic, the default)
-or samples.
+`NavEnv.reset_to(layout)`, and all of them fly `episode_steps` steps in one `lax.scan`
+(`mjxnav.rollout.rollout`), by which time every first episode has ended. Actions are the policy
+mean (deterministic, the default) or samples.
 
 Per scenario it reports success, collision and timeout rates with 95 % Wilson intervals, time
 to the first goal reach (over the trials that reached it), path length, mean and maximum
@@ -51,6 +51,7 @@ from flax import struct
 from typing import Any, Protocol
 
 from mjxnav import arena, lidar
+from mjxnav import rollout as rollout_lib
 from mjxnav.checkpoint import (CheckpointError, Policy, atomic_write, atomic_write_json, device_info,
                                load_policy, probe_writable, versions)
 from mjxnav.config import (RANDOMIZATION_LIMITS, SCENARIOS, ArenaConfig, EnvConfig,
@@ -132,28 +133,34 @@ def _rollout_fn(env, actor):
         state = (jax.vmap(env.reset_to)(layouts, reset_keys) if perturbations is None
                  else jax.vmap(env.reset_to)(layouts, reset_keys, perturbations))
         names = [k for k in state.metrics if k.startswith("episode/")]
-        actor_carry = actor.init(params, layouts, state.obs)
 
-        def body(carry, step_key):
-            state, actor_carry, recorded, result, max_speed = carry
-            ranges0 = env.obs_layout.decode(state.obs[0], "lidar")
-            action, actor_carry = actor.act(params, actor_carry, state.obs, state.info, step_key)
-            state = jax.vmap(env.step)(state, action)
-            alive = ~recorded
-            first = (state.done > 0) & alive
-            result = {k: jnp.where(first, state.metrics[k], result[k]) for k in names}
-            speed = jnp.linalg.norm(state.info["final_velocity"][:, :2], axis=-1)
-            max_speed = jnp.where(alive, jnp.maximum(max_speed, speed), max_speed)
-            out = (state.info["final_position"], state.info["final_velocity"], alive, ranges0)
-            return (state, actor_carry, recorded | first, result, max_speed), out
+        def policy(state, step_key, carry):
+            action, carry = actor.act(params, carry, state.obs, state.info, step_key)
+            return action, carry, None
+
+        def record(step: rollout_lib.Step):
+            info = step.next_state.info
+            return (info["final_position"], info["final_velocity"], step.alive,
+                    env.obs_layout.decode(step.state.obs[0], "lidar"))
+
+        def outcome(acc, step: rollout_lib.Step):
+            """The first episode's episode/* figures and its top speed."""
+            result, max_speed = acc
+            metrics = step.next_state.metrics
+            result = {k: jnp.where(step.first_end, metrics[k], result[k]) for k in names}
+            speed = jnp.linalg.norm(step.next_state.info["final_velocity"][:, :2], axis=-1)
+            max_speed = jnp.where(step.alive, jnp.maximum(max_speed, speed), max_speed)
+            return result, max_speed
 
         zeros = jnp.zeros((n,), jnp.float32)
-        init = (state, actor_carry, jnp.zeros((n,), bool), {k: zeros for k in names}, zeros)
-        (_, _, recorded, result, max_speed), (pos, vel, alive, ranges) = jax.lax.scan(
-            body, init, jax.random.split(k_act, steps))
+        unroll = rollout_lib.rollout(jax.vmap(env.step), policy, state, k_act, steps,
+                                     carry=actor.init(params, layouts, state.obs), record=record,
+                                     fold=(({k: zeros for k in names}, zeros), outcome))
+        pos, vel, alive, ranges = unroll.records
+        result, max_speed = unroll.fold
         outcome = {k.removeprefix("episode/"): v for k, v in result.items()}
         outcome["max_speed_mps"] = max_speed
-        outcome["ended"] = recorded.astype(jnp.float32)
+        outcome["ended"] = unroll.ended.astype(jnp.float32)
         return Rollout(layouts=layouts, position=pos, velocity=vel, alive=alive, ranges=ranges,
                        outcome=outcome)
 

@@ -1,11 +1,11 @@
 """The PPO trainer: `make_train(config, env) -> Trainer`, one pure function per granularity.
 
 An *iteration* collects `unroll_length` steps from each of `num_envs` auto-resetting
-environments (a `lax.scan` over a `vmap`ped `env.step`), computes GAE advantages, then runs
-`num_epochs` passes of `num_minibatches` Adam updates over a fresh random permutation of the
-flattened `T * B` batch (two nested `lax.scan`s). A *chunk* is `iterations_per_chunk` iterations in
-one more `lax.scan`, compiled once by `jax.jit` with the state donated; host work (logs,
-checkpoints, progress) happens between chunks. `train(key)` is the whole run as one pure
+environments (`mjxnav.rollout.rollout`: a `lax.scan` over a `vmap`ped `env.step`), computes
+GAE advantages, then runs `num_epochs` passes of `num_minibatches` Adam updates over a fresh
+random permutation of the flattened `T * B` batch (two nested `lax.scan`s). A *chunk* is
+`iterations_per_chunk` iterations in one more `lax.scan`, compiled once by `jax.jit` with the
+state donated; host work (logs, checkpoints, progress) happens between chunks. `train(key)` is the whole run as one pure
 function: `jax.jit(trainer.train)` runs it, `jax.jit(jax.vmap(trainer.train))` a seed sweep.
 
 Run length: steps_per_iteration = num_envs * unroll_length, and
@@ -59,6 +59,7 @@ import optax
 from brax.envs.base import Env, State
 from flax import struct
 
+from mjxnav import rollout as rollout_lib
 from mjxnav.config import ConfigError, PPOConfig, TrainConfig, validate_ppo
 from mjxnav.losses import Batch, compute_gae, explained_variance, ppo_loss
 from mjxnav.networks import Networks, Params, gaussian_log_prob, gaussian_sample, make_networks
@@ -301,18 +302,21 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
 
         env_ids = member_envs(env_state.obs.shape[0])
 
-        def env_step(state: State, step_key: jax.Array):
-            obs = state.obs
-            mean, std = networks.policy(params, obs)
+        def policy(state: State, step_key: jax.Array, carry):
+            mean, std = networks.policy(params, state.obs)
             # Per-environment noise keyed by the global index: identical on 1 or N devices.
             env_keys = jax.vmap(jax.random.fold_in, (None, 0))(step_key, env_ids)
             u = jax.vmap(gaussian_sample)(env_keys, mean, std)
-            next_state = _strong_types(jax.vmap(env.step)(state, jnp.clip(u, -1.0, 1.0)))
+            return jnp.clip(u, -1.0, 1.0), carry, (u, mean, std)
+
+        def record(step: rollout_lib.Step):
+            state, next_state = step.state, step.next_state
+            u, mean, std = step.extras
             info = next_state.info
-            critic_obs = critic_input(obs, state.info.get("privileged"))
+            critic_obs = critic_input(state.obs, state.info.get("privileged"))
             next_critic_obs = critic_input(info["final_obs"], info.get("final_privileged"))
             transition = Transition(
-                obs=obs,
+                obs=state.obs,
                 actions=u,
                 log_probs=gaussian_log_prob(mean, std, u),
                 rewards=next_state.reward,
@@ -322,11 +326,12 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
                 next_values=networks.value(params, next_critic_obs),
                 critic_obs=critic_obs if ppo.privileged_critic else None,
             )
-            return next_state, (transition, next_state.metrics)
+            return transition, next_state.metrics
 
-        keys = jax.random.split(key, ppo.unroll_length)
-        env_state, (transitions, env_metrics) = jax.lax.scan(env_step, env_state, keys)
-        return env_state, transitions, env_metrics
+        unroll = rollout_lib.rollout(lambda s, a: _strong_types(jax.vmap(env.step)(s, a)), policy,
+                                     env_state, key, ppo.unroll_length, record=record)
+        transitions, env_metrics = unroll.records
+        return unroll.state, transitions, env_metrics
 
     def update_minibatch(carry, minibatch: Batch, hyper: Hyperparams):
         params, opt_state = carry

@@ -76,13 +76,13 @@ def record_flight(policy, scenario: str = "env1", trial: int = 0, seed: int = 0,
                   deterministic: bool = True, env=None) -> Flight:
     """Fly trial `trial` of `scenario`'s evaluation layouts (as `mjxnav.evaluate`) with the policy.
 
-    One episode, stepped in a jitted `lax.scan` over `episode_steps`; instants after the episode
-    ended are dropped.
+    One episode, stepped in a jitted `lax.scan` over `episode_steps` (`mjxnav.rollout`);
+    instants after the episode ended are dropped.
     """
     import jax
     import jax.numpy as jnp
 
-    from mjxnav import evaluate
+    from mjxnav import evaluate, rollout
     from mjxnav.env import NavEnv
 
     env = env or NavEnv(policy.env_config)
@@ -99,23 +99,23 @@ def record_flight(policy, scenario: str = "env1", trial: int = 0, seed: int = 0,
         state = env.reset_to(layout, k_reset)
         kin = env.vehicle.kinematics(state.pipeline_state)
 
-        def body(carry, step_key):
-            state, ended = carry
-            action = policy.networks.act(params, state.obs, step_key, deterministic)
-            state = env.step(state, action)
+        def act(state, step_key):
+            return policy.networks.act(params, state.obs, step_key, deterministic)
+
+        def record(step: rollout.Step):
+            state = step.next_state
             done = state.done > 0
             # On the step an episode ends, obs already belongs to the next episode: keep the
             # last scan of this one (final_obs) and the attitude of the reset state is unused.
             quat = env.vehicle.kinematics(state.pipeline_state).quat
             ranges = ranges_of(jnp.where(done, state.info["final_obs"], state.obs))
-            out = (state.info["final_position"], quat, ranges, ~ended, done,
-                   state.metrics["episode/success"], state.metrics["episode/collision"],
-                   jnp.where(done, state.metrics["episode/reached"] > 0, state.info["reached"]))
-            return (state, ended | done), out
+            return (state.info["final_position"], quat, ranges, step.alive, done,
+                    state.metrics["episode/success"], state.metrics["episode/collision"],
+                    jnp.where(done, state.metrics["episode/reached"] > 0, state.info["reached"]))
 
-        keys = jax.random.split(k_act, cfg.episode_steps)
-        _, out = jax.lax.scan(body, (state, jnp.zeros((), bool)), keys)
-        return kin.position, kin.quat, ranges_of(state.obs), out
+        unroll = rollout.rollout(env.step, rollout.stateless(act), state, k_act, cfg.episode_steps,
+                                 record=record)
+        return kin.position, kin.quat, ranges_of(state.obs), unroll.records
 
     pos0, quat0, ranges0, out = jax.device_get(fly(policy.params, layout, jax.random.PRNGKey(seed)))
     position, quat, ranges, alive, done, success, collision, reached = (np.asarray(x) for x in out)
