@@ -16,7 +16,8 @@ the arena, the critic's inputs) is one config for every member: set it with
 `--section.field value` as for `mjxnav.train`, and run another sweep to compare it.
 
 Every member has `ppo.num_envs` environments of its own; all members step in one
-`jax.vmap(Trainer.chunk)`, compiled once. Between chunks the host logs, and every
+`jax.vmap(Trainer.chunk)`, compiled once, driven by the host loop of `mjxnav.train`
+(`mjxnav.loop.run_chunks`). Between chunks the host logs, and every
 `eval_every_chunks` chunks (and at the end) evaluates each member's policy mean on
 `eval_trials` held-out layouts of `eval_arena` (the `eval_seed` stream, disjoint from
 training). The folder `--out` receives:
@@ -41,7 +42,6 @@ import datetime
 import itertools
 import math
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -49,6 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxnav import checkpoint as ckpt
+from mjxnav import loop
 from mjxnav.config import ConfigError, TrainConfig, preset, to_dict, validate
 from mjxnav.ppo import HYPERPARAMS, Hyperparams
 from mjxnav.rewards import WEIGHTS
@@ -180,7 +181,7 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
                                   for k, v in info["reward_weights"].items()}
         return state.replace(env_state=state.env_state.replace(info=info))
 
-    chunk = jax.jit(jax.vmap(trainer.chunk), donate_argnums=0)
+    chunk_fn = jax.jit(jax.vmap(trainer.chunk), donate_argnums=0)
     every = config.eval_every_chunks if evaluate_every is None else evaluate_every
     eval_layouts = evaluate.scenario_layouts(config.eval_arena, config.eval_trials, config.eval_seed,
                                              env.config.arena_config)
@@ -196,63 +197,59 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
             out.append(summary)
         return out
 
-    t0 = time.time()
+    clock = loop.Clock()
     state = jax.jit(init)(keys, hyper, weights)
     good = jax.device_get(state.params)
     nan_members: set[str] = set()
     curves = {"env_steps": [], "wall_s": [], "train": {k: [] for k in TRAIN_CURVES},
               "eval": {"env_steps": [], "success": [], "collision": [], "timeout": [], "wall_s": []}}
-    compile_s, eval_s = None, 0.0
-    steady_s, steady_chunks = 0.0, 0
     chunk_steps = trainer.steps_per_iteration * config.iterations_per_chunk
     finals = None
-    for c in range(trainer.num_chunks):
-        t_chunk = time.time()
-        state, metrics = chunk(state)
-        metrics = jax.device_get(metrics)
-        dt = time.time() - t_chunk
-        if compile_s is None:
-            compile_s = dt
-        else:
-            steady_s += dt
-            steady_chunks += 1
-        bad = np.asarray(metrics["nan"]).max(axis=1) > 0
-        nan_members |= {m.name for m, b in zip(members, bad) if b}
-        params_now = jax.device_get(state.params)
+
+    def keep_finite(chunk: loop.Chunk) -> None:
+        """A member whose loss or parameters went non-finite keeps its last finite parameters."""
+        nonlocal good
+        bad = np.asarray(chunk.metrics["nan"]).max(axis=1) > 0
+        nan_members.update(m.name for m, b in zip(members, bad) if b)
+        params_now = jax.device_get(chunk.state.params)
         good = jax.tree.map(lambda new, old: np.where(bad.reshape((-1,) + (1,) * (old.ndim - 1)), old, new),
                             params_now, good)
-        steps = (c + 1) * chunk_steps
+
+    def record(chunk: loop.Chunk, clock: loop.Clock) -> None:
+        """The chunk's training figures and evaluation in the curves, and a progress line."""
+        nonlocal finals
+        steps = (chunk.index + 1) * chunk_steps
         curves["env_steps"].append(steps)
-        curves["wall_s"].append(time.time() - t0 - eval_s)
+        curves["wall_s"].append(chunk.train_s)
         for k in TRAIN_CURVES:
-            curves["train"][k].append(np.asarray(metrics[k]).mean(axis=1).tolist())
-        last = c + 1 == trainer.num_chunks
-        if (last and final_eval) or (every and (c + 1) % every == 0 and not last):
-            t_eval = time.time()
-            summaries = evaluate_all(good)
-            eval_s += time.time() - t_eval
+            curves["train"][k].append(np.asarray(chunk.metrics[k]).mean(axis=1).tolist())
+        summaries = chunk.evaluation
+        if summaries is not None:
             ev = curves["eval"]
             ev["env_steps"].append(steps)
-            ev["wall_s"].append(time.time() - t0 - eval_s)
+            ev["wall_s"].append(clock.train_s())
             for rate in ("success", "collision", "timeout"):
                 ev[rate].append([s[f"{rate}_rate"] for s in summaries])
-            if last:
+            if chunk.last:
                 finals = summaries
             best = max(range(len(members)), key=lambda i: summaries[i]["success_rate"])
             log and log(f"{steps / 1e6:.1f}M steps per member: held-out success "
                 + " ".join(f"{100 * s['success_rate']:.0f}" for s in summaries)
                 + f" % (best {members[best].name})")
-        elif log and (c % 10 == 0):
+        elif log and (chunk.index % 10 == 0):
             log(f"{steps / 1e6:.1f}M steps per member, train success "
                 + " ".join(f"{100 * v:.0f}" for v in curves["train"]["episode/success"][-1]) + " %")
-    train_s = time.time() - t0 - eval_s
+
+    schedule = loop.Schedule(num_chunks=trainer.num_chunks, eval_every=every, final_eval=final_eval)
+    hooks = loop.Hooks(check=keep_finite, evaluate=lambda chunk: evaluate_all(good), log=record)
+    state, clock = loop.run_chunks(chunk_fn, state, schedule, hooks, clock)
     member_steps = trainer.num_chunks * chunk_steps
     timing = {
-        "compile_s": compile_s, "train_s": train_s, "eval_s": eval_s,
+        "compile_s": clock.compile_s, "train_s": clock.train_s(), "eval_s": clock.eval_s,
         "env_steps_per_member": member_steps,
-        "steps_per_s_all_members": (steady_chunks * chunk_steps * len(members) / steady_s
-                                    if steady_s > 0 else None),
-        "compilations_of_chunk": chunk._cache_size(),
+        "steps_per_s_all_members": (clock.steady_chunks * chunk_steps * len(members) / clock.steady_s
+                                    if clock.steady_s > 0 else None),
+        "compilations_of_chunk": chunk_fn._cache_size(),
     }
     return SweepResult(members=list(members), params=good, curves=curves, finals=finals,
                        nan_members=sorted(nan_members), timing=timing,

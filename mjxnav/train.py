@@ -21,6 +21,10 @@ training in it is refused. `--resume` verifies each checkpoint and falls back to
 that loads, saying which one is damaged. A NaN in the loss or the parameters, or a loss or
 gradient norm above `divergence_limit`, stops the run with status 3, keeping the last good
 checkpoint.
+
+The host loop over compiled chunks is `mjxnav.loop.run_chunks` (shared with `mjxnav.sweep`);
+`run` gives it this command's hooks: the NaN / divergence stop, the periodic evaluation, the
+metrics.jsonl / TensorBoard record and progress line, and the checkpoint.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ import jax
 import numpy as np
 
 from mjxnav import checkpoint as ckpt
+from mjxnav import loop
 from mjxnav.config import PRESETS, ConfigError, TrainConfig, from_dict, preset, to_dict, validate
 
 EXIT_USAGE = 2
@@ -335,6 +340,11 @@ def build(cfg: TrainConfig) -> Built:
     return Built(env, ppo.make_parallel_train(cfg, env, devices))
 
 
+def _chunk_summary(metrics: dict) -> dict:
+    """Each metric's mean over the chunk's iterations, as a Python float."""
+    return {k: float(np.mean(v)) for k, v in metrics.items()}
+
+
 DIVERGENCE_METRICS = ("ppo/loss", "ppo/value_loss", "ppo/grad_norm")
 """Per-iteration metrics whose magnitude above `divergence_limit` stops the run."""
 
@@ -419,72 +429,76 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
           f"iterations on {trainer.num_devices} {jax.default_backend()} device(s) -> {run_dir}",
           file=sys.stderr)
 
-    t_start = time.time()
-    compile_s = None
-    steady_time, steady_steps = 0.0, 0
-    chunk_time, chunk_count = 0.0, 0
-    eval_s = 0.0  # periodic evaluations, excluded from train_wall_s
+    clock = loop.Clock()
 
     def timing() -> dict:
         """The run's time so far, over every segment."""
-        return {"wall_s": prior["wall_s"] + time.time() - t_start,
-                "compile_s": prior["compile_s"] + (compile_s or 0.0),
-                "steady_time_s": prior["steady_time_s"] + steady_time,
-                "steady_steps": prior["steady_steps"] + steady_steps,
-                "eval_s": prior["eval_s"] + eval_s,
-                "chunk_time_s": prior["chunk_time_s"] + chunk_time,
-                "chunk_steps": prior["chunk_steps"] + chunk_count * chunk_steps,
+        return {"wall_s": prior["wall_s"] + clock.elapsed(),
+                "compile_s": prior["compile_s"] + (clock.compile_s or 0.0),
+                "steady_time_s": prior["steady_time_s"] + clock.steady_s,
+                "steady_steps": prior["steady_steps"] + clock.steady_chunks * chunk_steps,
+                "eval_s": prior["eval_s"] + clock.eval_s,
+                "chunk_time_s": prior["chunk_time_s"] + clock.chunk_s,
+                "chunk_steps": prior["chunk_steps"] + clock.chunks * chunk_steps,
                 "segments": prior["segments"] + 1}
 
-    for chunk in range(first_chunk, trainer.num_chunks):
-        t0 = time.time()
-        state, metrics = trainer.train_chunk(state)
-        metrics = jax.device_get(metrics)
-        dt = time.time() - t0
-        chunk_time += dt
-        chunk_count += 1
-        if compile_s is None:
-            compile_s = dt
-        else:
-            steady_time += dt
-            steady_steps += chunk_steps
-        summary = {k: float(np.mean(v)) for k, v in metrics.items()}
-        iteration = int(state.iteration)
-        env_steps = int(state.env_steps)
-        diverged = _divergence(metrics, cfg.divergence_limit)
-        if summary["nan"] > 0 or diverged:
+    def check(chunk: loop.Chunk) -> None:
+        """Stop on a NaN or a diverged loss, naming the last good checkpoint."""
+        nan = float(np.mean(chunk.metrics["nan"])) > 0
+        diverged = _divergence(chunk.metrics, cfg.divergence_limit)
+        if nan or diverged:
+            iteration = int(chunk.state.iteration)
             logger.close()
             good = ckpt.list_checkpoints(run_dir)
             where = f"the last good checkpoint is {good[-1]}" if good else "no checkpoint was written yet"
-            what = "NaN in the loss or parameters" if summary["nan"] > 0 else f"training diverged: {diverged}"
+            what = "NaN in the loss or parameters" if nan else f"training diverged: {diverged}"
             raise FloatingPointError(f"{what} during iterations "
                                      f"{iteration - cfg.iterations_per_chunk + 1}..{iteration}; "
                                      f"stopped, {where}")
-        rate = steady_steps / steady_time if steady_time > 0 else chunk_steps / dt
-        record = {"iteration": iteration, "env_steps": env_steps,
-                  "wall_s": prior["wall_s"] + time.time() - t_start, "steps_per_s": rate, **summary}
-        if cfg.eval_every_chunks and (chunk + 1) % cfg.eval_every_chunks == 0 and chunk + 1 < trainer.num_chunks:
-            t_eval = time.time()
-            params = trainer.to_host(state).params if trainer.num_devices > 1 else state.params
-            policy = ckpt.Policy(trainer.networks, params, cfg.env, cfg.ppo, str(run_dir))
-            results, _ = evaluate.evaluate(policy, (cfg.eval_arena,), cfg.eval_trials, cfg.eval_seed, env=env)
-            record.update({f"eval/{k}": v for k, v in results[cfg.eval_arena].items()
+
+    def periodic_eval(chunk: loop.Chunk) -> dict:
+        """The held-out evaluation of the chunk's policy mean: `evaluate.summarize`'s figures."""
+        state = chunk.state
+        params = trainer.to_host(state).params if trainer.num_devices > 1 else state.params
+        policy = ckpt.Policy(trainer.networks, params, cfg.env, cfg.ppo, str(run_dir))
+        results, _ = evaluate.evaluate(policy, (cfg.eval_arena,), cfg.eval_trials, cfg.eval_seed, env=env)
+        return results[cfg.eval_arena]
+
+    def log(chunk: loop.Chunk, clock: loop.Clock) -> None:
+        """One metrics.jsonl / TensorBoard record and the progress line."""
+        nonlocal last_metrics
+        summary = _chunk_summary(chunk.metrics)
+        env_steps = int(chunk.state.env_steps)
+        rate = (clock.steady_chunks * chunk_steps / clock.steady_s if clock.steady_s > 0
+                else chunk_steps / chunk.seconds)
+        record = {"iteration": int(chunk.state.iteration), "env_steps": env_steps,
+                  "wall_s": prior["wall_s"] + chunk.wall_s, "steps_per_s": rate, **summary}
+        if chunk.evaluation is not None:
+            record.update({f"eval/{k}": v for k, v in chunk.evaluation.items()
                            if isinstance(v, (int, float))})
-            eval_s += time.time() - t_eval
-            record["eval_s"] = prior["eval_s"] + eval_s
+            record["eval_s"] = prior["eval_s"] + clock.eval_s
         logger.log(record)
         last_metrics = summary
-        progress.update(env_steps, rate, summary, final=chunk + 1 == trainer.num_chunks)
-        if (chunk + 1) % cfg.checkpoint_every_chunks == 0 or chunk + 1 == trainer.num_chunks:
-            host_state = trainer.to_host(state)  # every process takes part in the gather
-            if writer:
-                try:
-                    ckpt.save_checkpoint(run_dir, host_state,
-                                         {**meta, "timing": timing(), "last_metrics": summary})
-                except OSError as e:
-                    logger.close()
-                    raise UsageError(f"cannot write a checkpoint in {run_dir / ckpt.CHECKPOINT_DIR}: "
-                                     f"{e.strerror or e}; the last good checkpoint is kept") from None
+        progress.update(env_steps, rate, summary, final=chunk.last)
+
+    def save(chunk: loop.Chunk, clock: loop.Clock) -> None:
+        """An atomic checkpoint of the whole state, with the run's timing."""
+        host_state = trainer.to_host(chunk.state)  # every process takes part in the gather
+        if writer:
+            try:
+                ckpt.save_checkpoint(run_dir, host_state, {**meta, "timing": timing(),
+                                                           "last_metrics": _chunk_summary(chunk.metrics)})
+            except OSError as e:
+                logger.close()
+                raise UsageError(f"cannot write a checkpoint in {run_dir / ckpt.CHECKPOINT_DIR}: "
+                                 f"{e.strerror or e}; the last good checkpoint is kept") from None
+
+    schedule = loop.Schedule(num_chunks=trainer.num_chunks, first_chunk=first_chunk,
+                             eval_every=cfg.eval_every_chunks,
+                             checkpoint_every=cfg.checkpoint_every_chunks)
+    state, clock = loop.run_chunks(trainer.train_chunk, state, schedule,
+                                   loop.Hooks(check=check, evaluate=periodic_eval, log=log,
+                                              checkpoint=save), clock)
     cache_size = trainer.train_chunk._cache_size()
     total = timing()
     train_s = total["wall_s"] - total["eval_s"]
@@ -516,7 +530,7 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
         "compilations_of_train_chunk": cache_size,
         "final_train_metrics": last_metrics,
         "eval": {"scenario": cfg.eval_arena, "trials": cfg.eval_trials, **final},
-        "total_wall_s": prior["wall_s"] + time.time() - t_start,
+        "total_wall_s": prior["wall_s"] + clock.elapsed(),
     }
     ckpt.atomic_write_json(run_dir / "summary.json", summary)
     lo, hi = final["success_ci95"]
