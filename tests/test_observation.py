@@ -1,0 +1,108 @@
+"""mjxnav.observation: the one layout the env builds and every consumer decodes."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxnav import arena, lidar, observation
+from mjxnav.config import EnvConfig, LidarConfig
+from mjxnav.env import NavEnv
+
+
+def _fresh_values(layout, rng, batch):
+    """Physical values inside each field's unclipped range, drawn fresh (no fixed seed)."""
+    goal = layout.field("goal").scale
+    speed = layout.field("velocity").scale
+    r = layout.field("lidar").range_m
+    return {"goal": rng.uniform(-goal, goal, (batch, 2)),
+            "velocity": rng.uniform(-speed, speed, (batch, 2)),
+            "lidar": rng.uniform(0.0, r, (batch, layout.field("lidar").size)),
+            "prev_action": rng.uniform(-1.0, 1.0, (batch, 2))}
+
+
+def test_default_layout_is_the_papers_423_values():
+    lay = observation.layout(EnvConfig())
+    assert lay.names == ("goal", "velocity", "lidar", "prev_action")
+    assert lay.size == 423 == EnvConfig().observation_size
+    assert [lay.slice(n) for n in lay.names] == [slice(0, 2), slice(2, 4), slice(4, 421),
+                                                 slice(421, 423)]
+    assert lay.sensed_size == 421
+    doc = json.loads(json.dumps(lay.describe()))
+    assert doc["order"] == list(lay.names) and doc["size"] == 423
+    assert doc["lidar"]["slice"] == [4, 421] and doc["lidar"]["num_beams"] == 417
+    assert doc["goal"]["goal_scale_m"] == 15.0 and doc["velocity"]["velocity_scale_mps"] == 5.0
+    assert doc["prev_action"]["sensed"] is False
+
+
+@pytest.mark.parametrize("xp", [np, jnp], ids=["numpy", "jax"])
+def test_encode_decode_split_build_round_trip_on_fresh_inputs(xp):
+    seed = int(np.random.SeedSequence().entropy % 2**32)
+    rng = np.random.default_rng(seed)
+    cfg = EnvConfig(goal_scale_m=float(rng.uniform(5, 20)), velocity_scale_mps=float(rng.uniform(1, 6)),
+                    lidar=LidarConfig(num_beams=int(rng.integers(3, 500)), range_m=float(rng.uniform(2, 10))))
+    lay = observation.layout(cfg)
+    assert lay.size == cfg.observation_size == 6 + cfg.lidar.num_beams
+    values = {k: xp.asarray(v, xp.float32) for k, v in _fresh_values(lay, rng, 64).items()}
+    obs = lay.encode(values)
+    assert obs.shape == (64, lay.size) and float(obs.min()) >= -1 and float(obs.max()) <= 1
+    for name in lay.names:
+        np.testing.assert_allclose(np.asarray(lay.decode(obs, name)), np.asarray(values[name]),
+                                   rtol=1e-5, atol=1e-5, err_msg=f"{name}, seed {seed}")
+    parts = lay.split(obs)
+    assert list(parts) == list(lay.names)
+    np.testing.assert_array_equal(np.asarray(lay.build(parts)), np.asarray(obs))
+    # One observation (no batch axis) decodes the same as its row of the batch.
+    np.testing.assert_array_equal(np.asarray(lay.decode(obs[3], "lidar")),
+                                  np.asarray(lay.decode(obs, "lidar"))[3])
+
+
+def test_encode_clips_and_zeroes_nan_as_the_env_does():
+    lay = observation.layout(EnvConfig())
+    values = {"goal": np.array([100.0, -100.0]), "velocity": np.array([np.nan, 1.0]),
+              "lidar": np.full(417, 5.0), "prev_action": np.array([0.5, -0.25])}
+    obs = lay.encode(values)
+    np.testing.assert_array_equal(obs[:2], [1.0, -1.0])
+    assert obs[2] == 0.0 and obs[3] == np.float64(1.0) / 5.0
+    np.testing.assert_array_equal(obs[4:421], 1.0)
+    np.testing.assert_array_equal(obs[421:], [0.5, -0.25])
+
+
+def test_layout_errors_name_the_field():
+    lay = observation.layout(EnvConfig())
+    with pytest.raises(KeyError, match="no field 'sonar'"):
+        lay.slice("sonar")
+    parts = lay.split(np.zeros(423))
+    with pytest.raises(ValueError, match="'lidar' has 417 values"):
+        lay.build({**parts, "lidar": np.zeros(10)})
+    with pytest.raises(KeyError, match="exactly goal, velocity, lidar, prev_action"):
+        lay.build({k: v for k, v in parts.items() if k != "goal"})
+    with pytest.raises(ValueError, match="sensed observation fields must come first"):
+        observation.ObservationLayout((observation.Field("a", 1, "", sensed=False),
+                                       observation.Field("b", 1, "")))
+    with pytest.raises(ValueError, match="distinct names"):
+        observation.ObservationLayout((observation.Field("a", 1, ""), observation.Field("a", 2, "")))
+
+
+def test_the_env_builds_its_observation_with_the_layout_of_its_config():
+    """A non-default sensor (31 beams over 180 degrees, 3 m) and scales: the env's first
+    observation decodes, field by field, to the goal offset, velocity, scan and action."""
+    cfg = EnvConfig(arena="6x6", backend="rigid", goal_scale_m=9.0, velocity_scale_mps=2.0,
+                    lidar=LidarConfig(num_beams=31, fov_deg=180.0, range_m=3.0))
+    env = NavEnv(cfg)
+    assert env.obs_layout is observation.layout(cfg) and env.observation_size == 37
+    lay = arena.scenario("9x9", jax.random.PRNGKey(7), cfg.arena_config)
+    state = jax.jit(env.reset_to)(lay, jax.random.PRNGKey(0))
+    obs = np.asarray(state.obs)
+    assert obs.shape == (37,)
+    decoded = env.obs_layout.split(obs)
+    np.testing.assert_allclose(env.obs_layout.decode(obs, "goal"),
+                               np.clip((lay.goal - lay.start) / 9.0, -1, 1) * 9.0, atol=1e-5)
+    np.testing.assert_allclose(decoded["velocity"], 0.0, atol=1e-5)
+    np.testing.assert_allclose(env.obs_layout.decode(obs, "lidar"),
+                               lidar.scan(lay, lay.start, lay.start_yaw, cfg.lidar), atol=1e-5)
+    np.testing.assert_array_equal(decoded["prev_action"], 0.0)
+    assert dataclasses.replace(cfg, lidar=LidarConfig()).observation_size == 423
