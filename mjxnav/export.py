@@ -2,12 +2,13 @@
 
 `python -m mjxnav.export --policy RUN_DIR [--out policy.onnx]` writes the actor's mean as one
 ONNX graph: input `obs` [B, observation_size] float32 (423 values, the layout of
-`mjxnav.env`), output `action` [B, 2] float32 = clip(actor mean, -1, 1), which the vehicle
+`mjxnav.observation`), output `action` [B, 2] float32 = clip(actor mean, -1, 1), which the vehicle
 multiplies by the action scale (3 m/s) to get its world-frame velocity command. B is symbolic;
 there is no sampling and no PRNG in the graph. The graph is built from the saved weights with
 onnx's helper API (MatMul, Add, LeakyRelu(0.01) after each hidden layer, Clip), and its
-metadata (`metadata_props`) holds the observation layout, the action scale (m/s), the control
-period (s) and the mjxnav version, as strings (JSON for the layout).
+metadata (`metadata_props`) holds the observation layout (`ObservationLayout.describe()`), the
+action scale (m/s), the control period (s) and the mjxnav version, as strings (JSON for the
+layout).
 
 `NumpyPolicy` runs the same actor from `policy.npz` with NumPy alone (what a robot without
 JAX or onnxruntime runs). Both are tested against the JAX policy (`tests/test_export.py`).
