@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import json
-import math
 import os
 import re
 import socket
@@ -14,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import numpy as np
 
 from benchmarks.harness import Clock, Settings, fmt_rate
 from mjxnav import checkpoint
@@ -25,22 +23,6 @@ SCHEMA = 1
 
 COMMAND = ["python", "-m", "benchmarks.bench"]
 """How a run is started (from the repository root); the result's `command` begins with it."""
-
-
-def _finite(x):
-    """JSON-safe: numpy scalars to Python, NaN and inf to None, recursively."""
-    if isinstance(x, dict):
-        return {str(k): _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        x = float(x)
-        return x if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
 
 
 def device_slug(device_kind: str, backend: str) -> str:
@@ -87,7 +69,7 @@ class Report:
     def save(self, clock: Clock | None = None) -> None:
         if clock is not None:
             self.data["elapsed_s"] = clock.elapsed()
-        text = json.dumps(_finite(self.data), indent=2, sort_keys=True) + "\n"
+        text = json.dumps(checkpoint.jsonable(self.data), indent=2, sort_keys=True) + "\n"
         checkpoint.atomic_write(self.json_path, text.encode())
         # Rendered from the JSON as written, so that the two files always agree.
         checkpoint.atomic_write(self.md_path, render_markdown(json.loads(text)).encode())

@@ -22,7 +22,9 @@ interrupted write never leaves a half-written checkpoint or policy behind.
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import io
+import itertools
 import json
 import math
 import os
@@ -110,14 +112,33 @@ def atomic_write(path: str | Path, data: bytes) -> None:
         raise
 
 
+def run_dir_name(stem: str, root: str | Path = "runs") -> Path:
+    """root/<stem>-<YYYYmmdd-HHMMSS>: the default folder of a training run or a sweep."""
+    return Path(root) / f"{stem}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+
+
+def claim_run_dir(stem: str, root: str | Path = "runs") -> Path:
+    """`run_dir_name(stem, root)` created with an atomic mkdir, so that two runs never share
+    it: a -2, -3, ... suffix when another run took the name in the same second."""
+    base = run_dir_name(stem, root)
+    base.parent.mkdir(parents=True, exist_ok=True)
+    for i in itertools.count(1):
+        run_dir = base if i == 1 else base.with_name(f"{base.name}-{i}")
+        try:
+            run_dir.mkdir()
+            return run_dir
+        except FileExistsError:
+            continue
+
+
 def jsonable(obj: Any) -> Any:
-    """obj with numpy scalars and arrays turned into Python numbers and lists, tuples into
+    """obj with numpy scalars and arrays turned into Python numbers, booleans and lists, tuples into
     lists, keys into strings and non-finite floats into None (JSON has no NaN)."""
     if isinstance(obj, dict):
         return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, np.integer)):
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
         obj = obj.item()
     if isinstance(obj, np.ndarray):
         return jsonable(obj.tolist())

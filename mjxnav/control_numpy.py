@@ -138,6 +138,12 @@ def quat_from_yaw(yaw: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------------- loops
 
 
+def quat_yaw(q: np.ndarray) -> np.ndarray:
+    """Heading (rad) of the body x axis of quaternions (..., 4) (w, x, y, z), as `mjxnav.rotations.quat_yaw`."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
 def limit_acceleration(g: NumpyGains, accel: np.ndarray) -> np.ndarray:
     """`control.limit_acceleration` for (N, 3)."""
     tz = np.clip(accel[:, 2] + g.gravity, g.min_accel, g.max_accel)

@@ -122,9 +122,11 @@ def draw_layout(ax, layout, goal_radius_m: float = 1.0, *, show_start: bool = Tr
 
 
 def beam_angles_rad(num_beams: int, fov_deg: float = 270.0) -> np.ndarray:
-    """(B,) beam directions relative to the heading, rad, as `mjxnav.lidar.beam_angles`."""
-    fov = np.radians(fov_deg)
-    return np.zeros(1) if num_beams == 1 else -fov / 2 + np.arange(num_beams) * fov / (num_beams - 1)
+    """(B,) beam directions relative to the heading, rad: `mjxnav.lidar.beam_angles` as numpy."""
+    from mjxnav import lidar
+    from mjxnav.config import LidarConfig
+
+    return np.asarray(lidar.beam_angles(LidarConfig(num_beams=num_beams, fov_deg=fov_deg)), np.float64)
 
 
 def beam_endpoints(position_xy, yaw_rad: float, ranges_m, fov_deg: float = 270.0) -> np.ndarray:

@@ -146,12 +146,6 @@ class Lidar:
         return ranges
 
 
-def quat_yaw(q: np.ndarray) -> np.ndarray:
-    """Heading (rad) of the body x axis of quaternions (..., 4) (w, x, y, z)."""
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 # ------------------------------------------------------------------------------ controller
 
 
@@ -239,7 +233,7 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
                                   "lidar": ranges, "prev_action": action}, np)
 
     def observe_all(alive_idx):
-        yaw = quat_yaw(qpos[:, 3:7])
+        yaw = control_numpy.quat_yaw(qpos[:, 3:7])
         return np.stack([observe(i, qpos[i, :3], qvel[i, :3], yaw[i], prev_action[i])
                          for i in alive_idx])
 

@@ -392,8 +392,7 @@ def parse_args(argv):
     members = make_members(seeds, sets)
     for m in members:
         member_config(config, m)  # every member's values pass validation
-    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    out = Path(known.out or f"runs/sweep-{name}-{stamp}")
+    out = Path(known.out) if known.out else ckpt.run_dir_name(f"sweep-{name}")
     return config, members, out
 
 

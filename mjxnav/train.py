@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
-import itertools
 import json
 import math
 import os
@@ -174,19 +173,9 @@ def _check_writable(folder: Path, what: str) -> None:
 
 
 def default_run_dir(cfg: TrainConfig, preset_name: str) -> Path:
-    """runs/<preset>-<arena>-s<seed>-<time>, claimed with an atomic mkdir; a -2, -3, ... suffix
-    when two runs start in the same second."""
-    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    """runs/<preset>-<arena>-s<seed>-<time>, claimed by `checkpoint.claim_run_dir`."""
     arena_name = cfg.env.arena.replace(':', '').replace(',', '+')
-    base = f"runs/{preset_name}-{arena_name}-s{cfg.seed}-{stamp}"
-    Path("runs").mkdir(parents=True, exist_ok=True)
-    for i in itertools.count(1):
-        run_dir = Path(base if i == 1 else f"{base}-{i}")
-        try:
-            run_dir.mkdir()
-            return run_dir
-        except FileExistsError:
-            continue
+    return ckpt.claim_run_dir(f"{preset_name}-{arena_name}-s{cfg.seed}")
 
 
 def check_model_timestep(cfg: TrainConfig) -> TrainConfig:
