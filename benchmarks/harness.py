@@ -285,8 +285,8 @@ def strong(tree):
 def env_config(backend: str, arena_config: ArenaConfig | None = None,
                num_beams: int = 417) -> EnvConfig:
     """The benchmarked environment: arena "random", defaults elsewhere."""
-    return EnvConfig(arena="random", backend=backend,
-                     arena_config=arena_config or ArenaConfig(),
+    return EnvConfig(scenario="random", backend=backend,
+                     arena=arena_config or ArenaConfig(),
                      lidar=LidarConfig(num_beams=num_beams))
 
 

@@ -214,7 +214,7 @@ def lidar_scan(inp: StageInputs):
 def layout_sampling(inp: StageInputs):
     """The configured arena's sampler, a fresh layout per env and step."""
     cfg = inp.config
-    sample = jax.vmap(arena.sampler(cfg.arena, cfg.arena_config))
+    sample = jax.vmap(arena.sampler(cfg.scenario, cfg.arena))
     keys = jax.random.split(inp.k_keys, inp.num_envs)
 
     def body(carry, _):
@@ -283,7 +283,7 @@ class Stage:
 def stage_table(backends: tuple[str, ...], config: EnvConfig) -> dict[str, Stage]:
     """name -> Stage of every stage measured with these backends, in measuring order (after
     the full steps, the most telling first). `config`: the benchmarked env's configuration."""
-    a = config.arena_config
+    a = config.arena
     table = {f"env_step_{b}": Stage(b, "the full NavEnv.step", env_step(b)) for b in backends}
     if "mjx" in backends:
         table["mjx_physics"] = Stage(
@@ -310,7 +310,7 @@ def stage_table(backends: tuple[str, ...], config: EnvConfig) -> dict[str, Stage
                "observation, reward, collision, bookkeeping, auto-reset draw"),
         static_vehicle_step)
     table["layout_sampling"] = Stage(
-        None, f"arena.sampler('{config.arena}') draw of a fresh layout (the auto-reset's arena "
+        None, f"arena.sampler('{config.scenario}') draw of a fresh layout (the auto-reset's arena "
               "draw)", layout_sampling)
     table["env_reset"] = Stage(
         None, "NavEnv.reset: layout draw + vehicle/controller init + LiDAR scan + observation",

@@ -117,8 +117,8 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
 
     env = NavEnv(cfg.env)
-    layouts = evaluate.scenario_layouts(cfg.eval_arena, cfg.eval_trials, cfg.eval_seed,
-                                        env.config.arena_config)
+    layouts = evaluate.scenario_layouts(cfg.eval_scenario, cfg.eval_trials, cfg.eval_seed,
+                                        env.config.arena)
     curve = {"env_steps": [], "wall_s": [], "success": [], "collision": [], "timeout": []}
     finals: dict = {}
     t0 = time.time()
@@ -176,7 +176,7 @@ def main(argv=None) -> int:
                 "brax's deterministic policy on the gpu preset's evaluation layouts",
         "command": ["python -m experiments.brax_baseline", *(sys.argv[1:] if argv is None else argv)],
         "settings": settings, "env_steps": curve["env_steps"][-1], "seed": args.seed,
-        "eval_arena": cfg.eval_arena, "eval_trials": cfg.eval_trials, "eval_seed": cfg.eval_seed,
+        "eval_scenario": cfg.eval_scenario, "eval_trials": cfg.eval_trials, "eval_seed": cfg.eval_seed,
         "curve": curve, "final": finals,
         "timing": {"total_s": total_s, "eval_s": eval_s[0], "train_s": total_s - eval_s[0]},
         "env_config": dataclasses.asdict(cfg.env), "versions": versions(), "device": device_info(),
@@ -194,7 +194,7 @@ def main(argv=None) -> int:
           for s, w, a, c, t in zip(curve["env_steps"], curve["wall_s"], curve["success"],
                                    curve["collision"], curve["timeout"])),
         "", f"Final: {100 * finals['success_rate']:.1f} % [{100 * lo:.0f}, {100 * hi:.0f}] "
-        f"over {cfg.eval_trials} held-out {cfg.eval_arena} layouts.", ""]
+        f"over {cfg.eval_trials} held-out {cfg.eval_scenario} layouts.", ""]
     atomic_write(out / "results.md", "\n".join(lines).encode())
     print(f"wrote {out / 'results.json'} and {out / 'results.md'}", file=sys.stderr)
     return 0

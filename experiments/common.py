@@ -95,11 +95,11 @@ def get_budget(name: str) -> Budget:
 def train_config(budget: Budget, arena: str, seed: int = 0) -> TrainConfig:
     """The exact TrainConfig of `budget` in `arena` (a scenario name or weighted mix)."""
     cfg = preset(budget.preset)
-    env = dataclasses.replace(cfg.env, arena=arena, backend=budget.backend)
+    env = dataclasses.replace(cfg.env, scenario=arena, backend=budget.backend)
     names, _ = parse_arena_mix(arena)
     if any(registry.get(n).places_cylinders for n in names):
         # The cpu preset's arena settings are trimmed for cylinder-free arenas.
-        env = dataclasses.replace(env, arena_config=ArenaConfig())
+        env = dataclasses.replace(env, arena=ArenaConfig())
     if budget.episode_steps is not None:
         env = dataclasses.replace(env, episode_steps=budget.episode_steps)
     ppo_fields = dict(num_envs=budget.num_envs, unroll_length=budget.unroll_length,
@@ -221,15 +221,15 @@ def train_sweep(config: TrainConfig, seeds: Sequence[int], run_dir: str | Path |
     for i, seed in enumerate(seeds):
         params = jax.tree.map(lambda x: np.asarray(x[i]), result.params)
         seed_config = dataclasses.replace(config, seed=seed)
-        source = f"in memory: {config.env.arena} seed {seed}"
+        source = f"in memory: {config.env.scenario} seed {seed}"
         if run_dir is not None:
-            out = Path(run_dir) / f"{config.env.arena.replace(':', '').replace(',', '+')}-seed{seed}"
+            out = Path(run_dir) / f"{config.env.scenario.replace(':', '').replace(',', '+')}-seed{seed}"
             checkpoint.save_policy(out, params, seed_config, {"seed": seed, "env_steps": steps})
             source = str(out / checkpoint.POLICY_ARRAYS)
         params = jax.tree.map(jnp.asarray, params)
         policies.append(checkpoint.Policy(networks, params, config.env, config.ppo, source))
     nan_seeds = sorted(m.seed for m in members if m.name in set(result.nan_members))
-    return Sweep(arena=config.env.arena, seeds=seeds, config=config, policies=policies,
+    return Sweep(arena=config.env.scenario, seeds=seeds, config=config, policies=policies,
                  env_steps=steps, compile_s=result.timing["compile_s"],
                  train_s=result.timing["train_s"], history=history, nan_seeds=nan_seeds)
 
@@ -245,7 +245,7 @@ def evaluation_env(env_config):
     one compiled rollout serve the policies of every training arena. The env is cached per
     config, so experiments run in one process share their compiled rollouts too.
     """
-    return _evaluation_env(dataclasses.replace(env_config, arena="6x6"))
+    return _evaluation_env(dataclasses.replace(env_config, scenario="6x6"))
 
 
 @functools.lru_cache(maxsize=4)

@@ -208,7 +208,7 @@ def run(budget_name: str = "small", seeds=(0,), out_dir: str | Path | None = Non
     results, traces, training = {}, {}, {}
     for arena in arenas:
         t0 = time.time()
-        layouts = evaluate.scenario_layouts(arena, trials, EVAL_SEED, env.config.arena_config)
+        layouts = evaluate.scenario_layouts(arena, trials, EVAL_SEED, env.config.arena)
         key = jax.random.PRNGKey(EVAL_SEED)
         reference = fly(env, layouts, "scripted", key)
         entry = {"reference": flight_statistics(reference)}
@@ -232,7 +232,7 @@ def run(budget_name: str = "small", seeds=(0,), out_dir: str | Path | None = Non
             entry["training"] = training_statistics(history)
         per_seed = []
         for seed, policy in policies:
-            policy_config = dataclasses.replace(policy.env_config, arena=env.config.arena)
+            policy_config = dataclasses.replace(policy.env_config, scenario=env.config.scenario)
             policy_env = env if policy_config == env.config else common.evaluation_env(policy_config)
             flights = fly(policy_env, layouts, policy.networks, key, policy.params)
             per_seed.append({"seed": seed, **flight_statistics(flights)})

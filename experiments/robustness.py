@@ -153,7 +153,7 @@ def run(policy_path: str, scenario: str = "6x6", trials: int = 100, seed: int = 
     policy = load_policy(policy_path)
     env_config = policy.env_config
     out = Path(out_dir) if out_dir else common.RESULTS_DIR / NAME
-    layouts = evaluate.scenario_layouts(scenario, trials, seed, env_config.arena_config)
+    layouts = evaluate.scenario_layouts(scenario, trials, seed, env_config.arena)
     common.log(f"{policy_path}: {scenario}, {trials} trials per point")
     nominal_env = NavEnv(dataclasses.replace(env_config, randomization=point_config(None)))
     nominal = evaluate.run_trials(policy, nominal_env, layouts, seed).outcome

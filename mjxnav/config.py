@@ -69,7 +69,7 @@ class ArenaConfig:
     """Candidate positions drawn per start, goal or cylinder before a slot is left empty."""
 
     def __post_init__(self):
-        validate_arena(self, "env.arena_config.")
+        validate_arena(self, "env.arena.")
 
 
 @dataclass(frozen=True)
@@ -289,7 +289,7 @@ RANDOMIZATION_LIMITS = {
 class EnvConfig:
     """The navigation task: arena, sensor, controller, reward and episode."""
 
-    arena: str = "random"
+    scenario: str = "random"
     """A scenario name of `mjxnav.scenarios` (built in: 6x6, 9x9, 12x12, open, random,
     env1..env4) or a weighted mix such as "6x6:1,random:3"; every reset draws from it."""
     backend: Backend = "mjx"
@@ -315,7 +315,8 @@ class EnvConfig:
     """Below this the vehicle has hit the floor: a collision."""
     max_altitude_m: float = 3.0
     """Above this the vehicle has left the arena: a collision."""
-    arena_config: ArenaConfig = field(default_factory=ArenaConfig)
+    arena: ArenaConfig = field(default_factory=ArenaConfig)
+    """Capacity of the compiled model and the procedural arenas' geometry."""
     lidar: LidarConfig = field(default_factory=LidarConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
@@ -407,7 +408,7 @@ class TrainConfig:
     """Write a checkpoint every this many chunks (and always at the end)."""
     eval_every_chunks: int = 0
     """Evaluate on held-out layouts every this many chunks; 0 only evaluates at the end."""
-    eval_arena: str = "6x6"
+    eval_scenario: str = "6x6"
     """Scenario (a name of `mjxnav.scenarios`) of the periodic and final evaluation."""
     eval_trials: int = 100
     """Trials of each evaluation."""
@@ -480,14 +481,14 @@ def parse_arena_mix(spec: str) -> tuple[tuple[str, ...], tuple[float, ...]]:
         name, _, w = part.strip().partition(":")
         if not scenarios.is_registered(name):
             raise ConfigError(
-                f"env.arena must name scenarios from {', '.join(scenarios.names())}, optionally "
+                f"env.scenario must name scenarios from {', '.join(scenarios.names())}, optionally "
                 f"weighted as name:weight (got {spec!r})"
             )
         try:
             weight = float(w) if w else 1.0
         except ValueError:
             weight = -1.0
-        _check(weight > 0 and math.isfinite(weight), "env.arena weight", "> 0", w)
+        _check(weight > 0 and math.isfinite(weight), "env.scenario weight", "> 0", w)
         names.append(name)
         weights.append(weight)
     total = sum(weights)
@@ -583,7 +584,7 @@ def validate_control(cfg: ControlConfig, physics_dt_s: float | None = 0.001,
 def validate_env(cfg: EnvConfig, prefix: str = "env.") -> None:
     """Raise ValueError naming the first out-of-range field of an EnvConfig."""
     _finite_fields(cfg, prefix)
-    parse_arena_mix(cfg.arena)
+    parse_arena_mix(cfg.scenario)
     _literal_fields(cfg, prefix)
     _check(cfg.episode_steps >= 1, f"{prefix}episode_steps", ">= 1", cfg.episode_steps)
     _positive(cfg, prefix, "control_period_s", "physics_dt_s", "max_speed_cmd_mps", "goal_radius_m",
@@ -594,7 +595,7 @@ def validate_env(cfg: EnvConfig, prefix: str = "env.") -> None:
     _check(0 <= cfg.min_altitude_m < cfg.control.flight_height_m < cfg.max_altitude_m,
            f"{prefix}control.flight_height_m", "between min_altitude_m and max_altitude_m",
            cfg.control.flight_height_m)
-    validate_arena(cfg.arena_config, prefix + "arena_config.")
+    validate_arena(cfg.arena, prefix + "arena.")
     validate_lidar(cfg.lidar, prefix + "lidar.")
     validate_randomization(cfg.randomization, prefix + "randomization.")
     validate_control(cfg.control, cfg.physics_dt_s, prefix + "control.")
@@ -650,8 +651,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         _check(getattr(cfg, name) >= 1, name, ">= 1", getattr(cfg, name))
     _check(cfg.eval_every_chunks >= 0, "eval_every_chunks", ">= 0", cfg.eval_every_chunks)
     _check(cfg.num_devices >= 0, "num_devices", ">= 0 (0: every device)", cfg.num_devices)
-    _check(scenarios.is_registered(cfg.eval_arena), "eval_arena", f"one of {', '.join(scenarios.names())}",
-           cfg.eval_arena)
+    _check(scenarios.is_registered(cfg.eval_scenario), "eval_scenario",
+           f"one of {', '.join(scenarios.names())}", cfg.eval_scenario)
     _check(0 <= cfg.seed < 2**31, "seed", "in [0, 2**31)", cfg.seed)
     return cfg
 
@@ -662,7 +663,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
 def _paper() -> TrainConfig:
     """Table 1 as printed: 4056 steps per batch, 20 full-batch updates, lr 3e-3, MC returns."""
     return TrainConfig(
-        env=EnvConfig(arena="6x6"),
+        env=EnvConfig(scenario="6x6"),
         ppo=PPOConfig(
             num_envs=8,
             unroll_length=507,  # 8 * 507 = 4056 timesteps per batch
@@ -686,7 +687,7 @@ def _paper() -> TrainConfig:
 def _gpu() -> TrainConfig:
     """Thousands of MJX environments on one accelerator, the randomized environment, 2e8 steps."""
     return TrainConfig(
-        env=EnvConfig(arena="random", backend="mjx", reward=RewardConfig(distance_mode="signed")),
+        env=EnvConfig(scenario="random", backend="mjx", reward=RewardConfig(distance_mode="signed")),
         ppo=PPOConfig(
             num_envs=16384,
             unroll_length=32,
@@ -702,7 +703,7 @@ def _gpu() -> TrainConfig:
         iterations_per_chunk=10,
         checkpoint_every_chunks=10,
         eval_every_chunks=4,
-        eval_arena="random",
+        eval_scenario="random",
         eval_trials=1000,
     )
 
@@ -717,8 +718,8 @@ def _cpu() -> TrainConfig:
     with the decay, 96-97 %).
     """
     return TrainConfig(
-        env=EnvConfig(arena="6x6", backend="rigid", reward=RewardConfig(distance_mode="signed"),
-                      arena_config=ArenaConfig(max_walls=6, max_cylinders=2, random_num_cylinders=2)),
+        env=EnvConfig(scenario="6x6", backend="rigid", reward=RewardConfig(distance_mode="signed"),
+                      arena=ArenaConfig(max_walls=6, max_cylinders=2, random_num_cylinders=2)),
         ppo=PPOConfig(
             num_envs=256,
             unroll_length=32,
@@ -738,7 +739,7 @@ def _cpu() -> TrainConfig:
 def _tiny() -> TrainConfig:
     """Seconds on a CPU: for tests and notebooks."""
     return TrainConfig(
-        env=EnvConfig(arena="6x6", backend="rigid", episode_steps=100),
+        env=EnvConfig(scenario="6x6", backend="rigid", episode_steps=100),
         ppo=PPOConfig(
             num_envs=16,
             unroll_length=16,
@@ -803,12 +804,41 @@ def to_dict(cfg) -> dict:
     return dataclasses.asdict(cfg)
 
 
+RENAMED_KEYS = (
+    (EnvConfig, "arena", str, "scenario"),
+    (EnvConfig, "arena_config", dict, "arena"),
+    (TrainConfig, "eval_arena", str, "eval_scenario"),
+)
+"""Keys of files written before a field was renamed, which `from_dict` still reads: (config
+class, old key, type of the old value, field now). Applied in order, each only where the key
+holds a value of that type: so an EnvConfig's "arena" holding a string is the old scenario name
+(`EnvConfig.scenario`), while "arena" holding a dict is the new `ArenaConfig`, and the old
+"arena_config" then moves into its place (issue 14). A file holding both an old key and its
+new name is rejected."""
+
+
+def _renamed_keys(cls, data: dict) -> dict:
+    """`data` with the old keys of `RENAMED_KEYS` for `cls` under their current names."""
+    renames = [(old, kind, new) for c, old, kind, new in RENAMED_KEYS if c is cls]
+    if not renames:
+        return data
+    data = dict(data)
+    for old, kind, new in renames:
+        if old in data and isinstance(data[old], kind):
+            if new in data:
+                raise ConfigError(f"{cls.__name__} holds both {old!r} (the name before {new!r}) "
+                                  f"and {new!r}")
+            data[new] = data.pop(old)
+    return data
+
+
 def from_dict(cls, data: dict):
     """Rebuild a config dataclass from `to_dict` output: nested configs by their type hints,
-    tuples restored; unknown keys rejected."""
+    tuples restored; keys renamed since the file was written read as their new fields
+    (`RENAMED_KEYS`); unknown keys rejected."""
     kwargs = {}
     hints = _hints(cls)
-    for key, value in data.items():
+    for key, value in _renamed_keys(cls, data).items():
         if key not in hints:
             raise ConfigError(f"{cls.__name__} has no field {key!r}")
         kind = hints[key]

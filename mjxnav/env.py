@@ -82,7 +82,7 @@ EPISODE_METRICS = ("return", "length", "success", "collision", "timeout", "reach
 def footprint_clearance(config: EnvConfig, layout: arena.Layout, xy: jax.Array) -> jax.Array:
     """Distance (m) between the vehicle's footprint (radius `ArenaConfig.vehicle_radius_m`) at
     `xy` (2,) and the nearest wall or cylinder of `layout`; negative where they overlap."""
-    return arena.distance_to_obstacles(layout, xy) - config.arena_config.vehicle_radius_m
+    return arena.distance_to_obstacles(layout, xy) - config.arena.vehicle_radius_m
 
 
 def shaping_distance(config: EnvConfig, layout: arena.Layout, xy: jax.Array) -> jax.Array:
@@ -197,14 +197,14 @@ class NavEnv(Env):
         validate_env(self.config)
         assert self.config.privileged_size == len(PRIVILEGED_FEATURES)
         cfg = self.config
-        self._sample_layout = arena.sampler(cfg.arena, cfg.arena_config)
+        self._sample_layout = arena.sampler(cfg.scenario, cfg.arena)
         # One model with every wall and cylinder slot, compiled once; each environment writes
         # its own layout into its copy of the geom arrays.
         mj_model = mujoco.MjModel.from_xml_string(
-            arena.to_mjcf(arena.empty_layout(cfg.arena_config), cfg.arena_config,
+            arena.to_mjcf(arena.empty_layout(cfg.arena), cfg.arena,
                           cfg.control.flight_height_m, cfg.goal_radius_m))
         self.vehicle = Quadrotor(mj_model, cfg)
-        self.geom_ids = arena.obstacle_geom_ids(self.vehicle.mj_model, cfg.arena_config)
+        self.geom_ids = arena.obstacle_geom_ids(self.vehicle.mj_model, cfg.arena)
         self.obs_layout = observation.layout(cfg)
         """Where each field of the observation lies and how it is encoded (mjxnav.observation)."""
         # Chosen at build time: None runs the nominal program, untouched.
@@ -374,7 +374,7 @@ class NavEnv(Env):
         if self.config.backend != "mjx":
             return None
         return arena.write_geoms(self.vehicle.mjx_model, layout, self.geom_ids,
-                                 self.config.arena_config)
+                                 self.config.arena)
 
     def _begin(self, layout: arena.Layout, rng: jax.Array,
                perturbation: randomize.Perturbation | None = None):

@@ -290,7 +290,7 @@ def _classify_one(layout, position, alive, success, collision, reached, env_conf
     near_end = layout.has_gap & (jnp.min(jnp.linalg.norm(contact - ends, axis=-1)) <= gap_end_m)
 
     side = jnp.sign(layout.goal[0] - layout.gap[0])
-    beyond = (position[:, 0] - layout.gap[0]) * side > cfg.arena_config.wall_thickness_m / 2
+    beyond = (position[:, 0] - layout.gap[0]) * side > cfg.arena.wall_thickness_m / 2
     passed = jnp.any(beyond & alive)
     # Scans are taken where the previous step ended (the start for the first one).
     scan_xy = jnp.concatenate([layout.start[None], position[:-1, :2]], axis=0)
@@ -383,19 +383,19 @@ def evaluate(policy, scenarios=DEFAULT_SCENARIOS, trials: int = 100, seed: int =
 
     `policy` is a `Policy` or an `Actor` (a planner of `mjxnav.planners`, say). Without `env`,
     it flies in its own environment config (a Policy's `env_config`, an Actor's `env_config`
-    attribute, else `EnvConfig()`) except for the arena settings, which are `arena_config`
-    (default: the standard `ArenaConfig()`), so policies trained with other arena settings (a
-    smaller model capacity, say) meet the same layouts.
+    attribute, else `EnvConfig()`) except for the arena settings (`EnvConfig.arena`), which are
+    `arena_config` (default: the standard `ArenaConfig()`), so policies trained with other arena
+    settings (a smaller model capacity, say) meet the same layouts.
     """
     from mjxnav.env import NavEnv
 
     if env is None:
         own = getattr(policy, "env_config", None) or EnvConfig()
-        env_config = dataclasses.replace(own, arena_config=arena_config or ArenaConfig())
+        env_config = dataclasses.replace(own, arena=arena_config or ArenaConfig())
         env = NavEnv(env_config)
     summaries, rollouts = {}, {}
     for name in scenarios:
-        layouts = scenario_layouts(name, trials, seed, env.config.arena_config, jitter_m)
+        layouts = scenario_layouts(name, trials, seed, env.config.arena, jitter_m)
         rollout = run_trials(policy, env, layouts, seed, deterministic)
         lidar_cfg = env.config.lidar
         identical = (registry.get(name).fixed and deterministic and jitter_m == 0

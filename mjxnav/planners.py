@@ -208,7 +208,7 @@ class PrivilegedPlanner:
 
     def plan(self, layout: arena.Layout) -> FieldPlan:
         """The cost-to-go of one layout (computed once per episode, at reset)."""
-        inflate = self.env_config.arena_config.vehicle_radius_m + self.margin_m
+        inflate = self.env_config.arena.vehicle_radius_m + self.margin_m
         grid = occupancy_grid(layout, self.grid_cells, inflate, self.soft_m, self.soft_cost)
         return FieldPlan(distance_field(grid, layout.goal, self.max_sweeps), grid.origin, grid.cell_m)
 
@@ -230,7 +230,7 @@ class PrivilegedPlanner:
             here < 0.5 * _BIG)
         heading = jnp.where(direct, to_goal / jnp.maximum(dist, 1e-6), dirs[jnp.argmin(score)])
         clearance = (arena.distance_to_obstacles(layout, xy)
-                     - self.env_config.arena_config.vehicle_radius_m)
+                     - self.env_config.arena.vehicle_radius_m)
         # The cost-to-go overstates the distance near walls (their raised cost): on the final
         # approach the straight distance sets the stopping speed (Table 3's goals lie 0.5 m
         # from the room's wall).
@@ -360,7 +360,7 @@ class LidarPlanner:
 
         angles = jnp.arange(self.directions) * (2 * jnp.pi / self.directions) - jnp.pi
         dirs = jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=-1)
-        radius = cfg.arena_config.vehicle_radius_m + self.margin_m
+        radius = cfg.arena.vehicle_radius_m + self.margin_m
         free = free_distances(points, hit, dirs, radius, rng)
         free_wide = free_distances(points, hit, dirs, self.follow_standoff_m, rng)
         visible = jnp.abs(_wrap(angles - self.heading_rad)) <= jnp.deg2rad(self.blind_deg)

@@ -87,7 +87,7 @@ def record_flight(policy, scenario: str = "env1", trial: int = 0, seed: int = 0,
 
     env = env or NavEnv(policy.env_config)
     cfg = env.config
-    layouts = evaluate.scenario_layouts(scenario, trial + 1, seed, cfg.arena_config)
+    layouts = evaluate.scenario_layouts(scenario, trial + 1, seed, cfg.arena)
     layout = jax.tree_util.tree_map(lambda a: a[trial], layouts)
 
     def ranges_of(obs):
@@ -264,7 +264,7 @@ def mujoco_frames(flight: Flight, env_config, instants, width: int = 480, height
     from mjxnav import arena
 
     cfg = env_config
-    xml = arena.to_mjcf(flight.layout, cfg.arena_config, cfg.control.flight_height_m, cfg.goal_radius_m)
+    xml = arena.to_mjcf(flight.layout, cfg.arena, cfg.control.flight_height_m, cfg.goal_radius_m)
     model = mujoco.MjModel.from_xml_string(xml)
     # The parked obstacle slots (1 km away) inflate the model's extent, and with it the near
     # clipping plane (znear * extent) beyond the whole arena: size the view to the arena.

@@ -1,7 +1,7 @@
 """The scenario registry: the names a config, the evaluator and the command lines accept.
 
 A scenario is a layout generator `fn(config: ArenaConfig, key: jax.Array | None) -> Layout`
-registered under a name with `register_scenario`. `EnvConfig.arena` and `TrainConfig.eval_arena`
+registered under a name with `register_scenario`. `EnvConfig.scenario` and `TrainConfig.eval_scenario`
 store names (or a weighted mix of them), validation asks this registry, and
 `mjxnav.arena.scenario(name, key)` looks the generator up here, so a new arena generator is one
 function and one `register_scenario` call:

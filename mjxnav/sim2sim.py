@@ -159,7 +159,7 @@ def _controller(env_config: EnvConfig):
     from mjxnav.quadrotor import VehicleParams
 
     params = VehicleParams.from_model(mujoco.MjModel.from_xml_string(arena.to_mjcf(
-        arena.empty_layout(env_config.arena_config), env_config.arena_config)))
+        arena.empty_layout(env_config.arena), env_config.arena)))
     gains = control_numpy.gains_of(control.Gains.create(env_config.control, params))
     return gains, np.asarray(params.hover_thrust_n(), np.float64)
 
@@ -206,7 +206,7 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
     models, datas, obstacles = [], [], []
     for lay in trials:
         model = mujoco.MjModel.from_xml_string(arena.to_mjcf(
-            lay, cfg.arena_config, cfg.control.flight_height_m, cfg.goal_radius_m))
+            lay, cfg.arena, cfg.control.flight_height_m, cfg.goal_radius_m))
         if not np.isclose(model.opt.timestep, cfg.physics_dt_s):
             raise ValueError(f"scene timestep {model.opt.timestep} s is not {cfg.physics_dt_s} s")
         data = mujoco.MjData(model)
@@ -281,7 +281,7 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
         reached[idx] |= inside
         finite = np.all(np.isfinite(qpos[idx]), axis=-1) & np.all(np.isfinite(qvel[idx]), axis=-1)
         clearance = np.array([obstacles[i].clearance(qpos[i, :3]) if ok else -np.inf
-                              for i, ok in zip(idx, finite)]) - cfg.arena_config.vehicle_radius_m
+                              for i, ok in zip(idx, finite)]) - cfg.arena.vehicle_radius_m
         in_bounds = np.all((xy >= lo[idx]) & (xy <= hi[idx]), axis=-1)
         collided = ((clearance < 0) | ~in_bounds | (position[:, 2] < cfg.min_altitude_m)
                     | (position[:, 2] > cfg.max_altitude_m) | ~finite)
@@ -390,13 +390,13 @@ def compare(policy: Policy, act, scenarios=DEFAULT_SCENARIOS, trials: int = 100,
     (`ArenaConfig()`), as in `mjxnav.evaluate.evaluate`."""
     from mjxnav.env import NavEnv
 
-    env_config = dataclasses.replace(policy.env_config, arena_config=ArenaConfig(),
+    env_config = dataclasses.replace(policy.env_config, arena=ArenaConfig(),
                                      backend=mjx_backend)
     env = NavEnv(env_config)
     out = {}
     for name in scenarios:
         jitter = table3_jitter_m if registry.get(name).fixed else 0.0
-        layouts = scenario_layouts(name, trials, seed, env_config.arena_config, jitter)
+        layouts = scenario_layouts(name, trials, seed, env_config.arena, jitter)
         t0 = time.perf_counter()
         rollout = run_trials(policy, env, layouts, seed)
         o = {k: np.asarray(v) > 0 for k, v in rollout.outcome.items() if k in

@@ -19,7 +19,7 @@ Every member has `ppo.num_envs` environments of its own; all members step in one
 `jax.vmap(Trainer.chunk)`, compiled once, driven by the host loop of `mjxnav.train`
 (`mjxnav.loop.run_chunks`). Between chunks the host logs, and every
 `eval_every_chunks` chunks (and at the end) evaluates each member's policy mean on
-`eval_trials` held-out layouts of `eval_arena` (the `eval_seed` stream, disjoint from
+`eval_trials` held-out layouts of `eval_scenario` (the `eval_seed` stream, disjoint from
 training). The folder `--out` receives:
 
 - `config.json`: the base config, the members, versions, device, command line;
@@ -183,8 +183,8 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
 
     chunk_fn = jax.jit(jax.vmap(trainer.chunk), donate_argnums=0)
     every = config.eval_every_chunks if evaluate_every is None else evaluate_every
-    eval_layouts = evaluate.scenario_layouts(config.eval_arena, config.eval_trials, config.eval_seed,
-                                             env.config.arena_config)
+    eval_layouts = evaluate.scenario_layouts(config.eval_scenario, config.eval_trials, config.eval_seed,
+                                             env.config.arena)
 
     def evaluate_all(params) -> list[dict]:
         out = []
@@ -283,7 +283,7 @@ def aggregate(members, finals) -> dict:
 def markdown(result: SweepResult, groups: dict, config: TrainConfig) -> str:
     pct = lambda r: f"{100 * r:.0f} %"  # noqa: E731
     ci = lambda c: f"[{100 * c[0]:.0f}, {100 * c[1]:.0f}]"  # noqa: E731
-    lines = [f"Held-out evaluation: {config.eval_trials} `{config.eval_arena}` layouts per member "
+    lines = [f"Held-out evaluation: {config.eval_trials} `{config.eval_scenario}` layouts per member "
              f"(seed {config.eval_seed}), policy mean, after "
              f"{result.timing['env_steps_per_member']:,} env steps per member.", "",
              "| setting | seeds | success (mean) | per seed | pooled 95 % CI | collision | timeout |",
@@ -343,7 +343,7 @@ def write_outputs(out: Path, config: TrainConfig, result: SweepResult, argv) -> 
     ckpt.atomic_write_json(out / "config.json", record)
     ckpt.atomic_write_json(out / "curves.json", ckpt.jsonable({"members": [m.name for m in result.members],
                                                            **result.curves}))
-    results = {"eval": {"scenario": config.eval_arena, "trials": config.eval_trials,
+    results = {"eval": {"scenario": config.eval_scenario, "trials": config.eval_trials,
                         "seed": config.eval_seed},
                "settings": groups,
                "members": {m.name: s for m, s in zip(result.members, result.finals)},
@@ -412,7 +412,7 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
     log = lambda msg: print(f"[{datetime.datetime.now():%H:%M:%S}] {msg}", file=sys.stderr, flush=True)  # noqa: E731
-    log(f"sweep of {len(members)} members x {config.ppo.num_envs} envs, {config.env.arena} "
+    log(f"sweep of {len(members)} members x {config.ppo.num_envs} envs, {config.env.scenario} "
         f"({config.env.backend}), {config.ppo.total_timesteps:,} steps each -> {out}")
     result = run_sweep(config, members, log)
     write_outputs(out, config, result, ["python -m mjxnav.sweep", *argv])

@@ -1,15 +1,16 @@
 """`python -m mjxnav.train`: train a navigation policy with PPO.
 
     python -m mjxnav.train                         # preset picked for the machine (gpu or cpu)
-    python -m mjxnav.train --preset paper --arena 9x9 --seed 3 --run-dir runs/paper9
+    python -m mjxnav.train --preset paper --scenario 9x9 --seed 3 --run-dir runs/paper9
     python -m mjxnav.train --ppo.num-envs 1024 --env.lidar.noise-std-m 0.02
     python -m mjxnav.train --preset gpu-dr        # gpu, with per-episode domain randomization
     python -m mjxnav.train --env.randomization.mass -0.2 0.2 --env.randomization.obs-latency 0 3
     python -m mjxnav.train --resume runs/paper9    # continue a stopped run exactly
 
 Every field of `mjxnav.config.TrainConfig` can be set as `--section.field value` (see
-`--help`); `--preset` (paper, gpu, cpu, tiny, gpu-dr, cpu-dr) picks the starting values, `--arena` is short for
-`--env.arena`. A run directory holds config.json (the full config), meta.json (versions,
+`--help`); `--preset` (paper, gpu, cpu, tiny, gpu-dr, cpu-dr) picks the starting values,
+`--scenario` is short for `--env.scenario` (`--arena`, its name before, still works but is
+deprecated). A run directory holds config.json (the full config), meta.json (versions,
 device, command line), metrics.jsonl and TensorBoard events (tb/), checkpoints/ (written
 atomically), and at the end policy.npz + policy.json (the final policy, see
 `mjxnav.checkpoint`) and eval/ (the final evaluation on held-out layouts).
@@ -96,18 +97,25 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, str, Path | None]:
     """(config, preset name, resume dir or None) from the command line."""
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--preset", default=None)
-    pre.add_argument("--arena", default=None)
+    pre.add_argument("--scenario", default=None)
+    pre.add_argument("--arena", default=None)  # deprecated alias of --scenario
     pre.add_argument("--resume", default=None)
     known, rest = pre.parse_known_args(argv)
     if any(a in ("-h", "--help") for a in rest):
         print(__doc__)
-        print("options: --preset {" + ",".join(PRESETS) + "}  --arena NAME  --resume RUN_DIR\n")
+        print("options: --preset {" + ",".join(PRESETS) + "}  --scenario NAME  --resume RUN_DIR\n")
+    if known.arena is not None:
+        print("note: --arena is deprecated, use --scenario (short for --env.scenario)", file=sys.stderr)
+        if known.scenario is not None and known.scenario != known.arena:
+            raise UsageError(f"--arena {known.arena} and --scenario {known.scenario} disagree; "
+                             "give --scenario only")
+        known.scenario = known.arena
     if known.resume is not None:
         allowed = {"--ppo.total-timesteps", "--ppo.total_timesteps", "--progress", "--no-progress"}
         extra = [a for a in rest if a.startswith("--") and a.split("=")[0] not in allowed]
-        if known.preset or known.arena or extra:
+        if known.preset or known.scenario or extra:
             raise UsageError("--resume takes the run's saved config; only --ppo.total-timesteps "
-                             f"may change (got {' '.join([*extra] or ['--preset/--arena'])})")
+                             f"may change (got {' '.join([*extra] or ['--preset/--scenario'])})")
         run_dir = Path(known.resume)
         config_path = run_dir / "config.json"
         if not config_path.is_file():
@@ -122,8 +130,8 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, str, Path | None]:
         return validate(check_model_timestep(cfg)), saved.get("preset", "?"), run_dir
     name = known.preset or default_preset()
     base = preset(name)
-    if known.arena is not None:
-        base = dataclasses.replace(base, env=dataclasses.replace(base.env, arena=known.arena))
+    if known.scenario is not None:
+        base = dataclasses.replace(base, env=dataclasses.replace(base.env, scenario=known.scenario))
     cfg = _cli(base, rest)
     return validate(check_model_timestep(cfg)), name, None
 
@@ -173,9 +181,9 @@ def _check_writable(folder: Path, what: str) -> None:
 
 
 def default_run_dir(cfg: TrainConfig, preset_name: str) -> Path:
-    """runs/<preset>-<arena>-s<seed>-<time>, claimed by `checkpoint.claim_run_dir`."""
-    arena_name = cfg.env.arena.replace(':', '').replace(',', '+')
-    return ckpt.claim_run_dir(f"{preset_name}-{arena_name}-s{cfg.seed}")
+    """runs/<preset>-<scenario>-s<seed>-<time>, claimed by `checkpoint.claim_run_dir`."""
+    scenario_name = cfg.env.scenario.replace(':', '').replace(',', '+')
+    return ckpt.claim_run_dir(f"{preset_name}-{scenario_name}-s{cfg.seed}")
 
 
 def check_model_timestep(cfg: TrainConfig) -> TrainConfig:
@@ -413,7 +421,7 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
     progress = Progress(trainer.num_iterations * trainer.steps_per_iteration, cfg.progress)
     chunk_steps = trainer.steps_per_iteration * cfg.iterations_per_chunk
     first_chunk = start_iteration // cfg.iterations_per_chunk
-    print(f"training {cfg.env.arena} ({cfg.env.backend}) for {trainer.num_iterations * trainer.steps_per_iteration:,}"
+    print(f"training {cfg.env.scenario} ({cfg.env.backend}) for {trainer.num_iterations * trainer.steps_per_iteration:,}"
           f" steps: {cfg.ppo.num_envs} envs x {cfg.ppo.unroll_length} steps x {trainer.num_iterations} "
           f"iterations on {trainer.num_devices} {jax.default_backend()} device(s) -> {run_dir}",
           file=sys.stderr)
@@ -450,8 +458,8 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
         state = chunk.state
         params = trainer.to_host(state).params if trainer.num_devices > 1 else state.params
         policy = ckpt.Policy(trainer.networks, params, cfg.env, cfg.ppo, str(run_dir))
-        results, _ = evaluate.evaluate(policy, (cfg.eval_arena,), cfg.eval_trials, cfg.eval_seed, env=env)
-        return results[cfg.eval_arena]
+        results, _ = evaluate.evaluate(policy, (cfg.eval_scenario,), cfg.eval_trials, cfg.eval_seed, env=env)
+        return results[cfg.eval_scenario]
 
     def log(chunk: loop.Chunk, clock: loop.Clock) -> None:
         """One metrics.jsonl / TensorBoard record and the progress line."""
@@ -495,12 +503,12 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
 
     params = trainer.to_host(state).params
     policy = ckpt.Policy(trainer.networks, params, cfg.env, cfg.ppo, str(run_dir))
-    results, _ = evaluate.evaluate(policy, (cfg.eval_arena,), cfg.eval_trials, cfg.eval_seed, env=env)
+    results, _ = evaluate.evaluate(policy, (cfg.eval_scenario,), cfg.eval_trials, cfg.eval_seed, env=env)
     if not writer:
         return {}
     ckpt.save_policy(run_dir, params, cfg, {"env_steps": int(state.env_steps), "seed": cfg.seed})
     evaluate.write_results(run_dir / "eval", results, policy, cfg.eval_trials, cfg.eval_seed, True)
-    final = results[cfg.eval_arena]
+    final = results[cfg.eval_scenario]
     if total["steady_time_s"] > 0:
         steps_per_s, rate_note = total["steady_steps"] / total["steady_time_s"], "after compilation"
     elif total["chunk_time_s"] > 0:  # every segment ran a single chunk
@@ -518,12 +526,12 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
         "segments": total["segments"],
         "compilations_of_train_chunk": cache_size,
         "final_train_metrics": last_metrics,
-        "eval": {"scenario": cfg.eval_arena, "trials": cfg.eval_trials, **final},
+        "eval": {"scenario": cfg.eval_scenario, "trials": cfg.eval_trials, **final},
         "total_wall_s": prior["wall_s"] + clock.elapsed(),
     }
     ckpt.atomic_write_json(run_dir / "summary.json", summary)
     lo, hi = final["success_ci95"]
-    print(f"final evaluation, {cfg.eval_arena}, {cfg.eval_trials} held-out trials: success "
+    print(f"final evaluation, {cfg.eval_scenario}, {cfg.eval_trials} held-out trials: success "
           f"{100 * final['success_rate']:.0f} % [95 % CI {100 * lo:.0f}-{100 * hi:.0f}], collision "
           f"{100 * final['collision_rate']:.0f} %, timeout {100 * final['timeout_rate']:.0f} %"
           f" ({summary['total_wall_s']:.0f} s)")

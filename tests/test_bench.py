@@ -52,7 +52,7 @@ def test_run_writes_complete_results(quick_run):
 
 def test_env_section_records(quick_run):
     env = quick_run[2]["sections"]["env"]
-    assert env["config"]["rigid"]["arena"] == "random"
+    assert env["config"]["rigid"]["scenario"] == "random"
     (point,) = env["points"]
     assert point["backend"] == "rigid" and point["num_envs"] == 16 and point["status"] == "ok"
     for key in ("env_steps_per_s", "env_steps_per_s_min", "env_steps_per_s_max", "ms_per_step",

@@ -11,7 +11,7 @@ import mjxnav
 from benchmarks.brax_compat import device_put_replicated_shim
 from mjxnav.config import EnvConfig
 
-CONFIG = EnvConfig(arena="6x6", backend="rigid", episode_steps=40)
+CONFIG = EnvConfig(scenario="6x6", backend="rigid", episode_steps=40)
 
 
 @pytest.fixture(scope="module")

@@ -45,7 +45,7 @@ def with_start(layout, start, goal=None):
 
 
 def test_shapes_bounds_and_no_nan_over_1000_steps():
-    env = make_env(arena="random", backend="rigid")
+    env = make_env(scenario="random", backend="rigid")
     assert env.observation_size == 423 and env.action_size == 2
     n, steps = 64, 1000
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
@@ -66,7 +66,7 @@ def test_mjx_backend_steps_and_matches_rigid():
     actions = jax.random.uniform(jax.random.PRNGKey(2), (steps, n, 2), minval=-1, maxval=1)
     obs = {}
     for backend in ("mjx", "rigid"):
-        env = make_env(arena="6x6", backend=backend)
+        env = make_env(scenario="6x6", backend=backend)
         states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
         _, traj = rollout_fn(env)(states, actions)
         obs[backend] = np.asarray(traj.obs)
@@ -75,7 +75,7 @@ def test_mjx_backend_steps_and_matches_rigid():
 
 
 def test_auto_reset_draws_new_layouts():
-    env = make_env(arena="random", backend="rigid", episode_steps=3)
+    env = make_env(scenario="random", backend="rigid", episode_steps=3)
     n = 16
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), n))
     final, traj = rollout_fn(env)(states, jnp.zeros((3, n, 2)))
@@ -90,7 +90,7 @@ def test_auto_reset_draws_new_layouts():
 
 
 def test_observation_layout():
-    env = make_env(arena="6x6", backend="rigid")
+    env = make_env(scenario="6x6", backend="rigid")
     lay = arena.scenario("9x9", jax.random.PRNGKey(5))
     state = batch_reset_to(env, [lay])
     obs = np.asarray(state.obs[0])
@@ -105,7 +105,7 @@ def test_observation_layout():
 
 def test_scripted_goal_collision_and_timeout():
     """Three flights in one batch: into the goal, into a wall, and holding until the limit."""
-    env = make_env(arena="6x6", backend="rigid", episode_steps=120)
+    env = make_env(scenario="6x6", backend="rigid", episode_steps=120)
     base = arena.scenario("6x6")  # interior wall x in [0.9, 1.1], opening y in [0.5, 2.0]
     goal_run = with_start(base, [-2.2, -1.5], goal=[-0.6, -1.5])
     wall_run = with_start(base, [0.5, -1.0])
@@ -146,7 +146,7 @@ def test_scripted_goal_collision_and_timeout():
 
 
 def test_leaving_the_goal_costs_k_leave():
-    env = make_env(arena="6x6", backend="rigid", episode_steps=120)
+    env = make_env(scenario="6x6", backend="rigid", episode_steps=120)
     lay = with_start(arena.scenario("6x6"), [-2.2, -1.5], goal=[-1.4, -1.5])  # starts 0.8 m off
     states = batch_reset_to(env, [lay])
     actions = np.zeros((120, 1, 2), np.float32)
@@ -159,7 +159,7 @@ def test_leaving_the_goal_costs_k_leave():
 @pytest.mark.parametrize("exact", [False, True])
 def test_final_obs_lidar(exact):
     """By default final_obs reuses the previous step's scan; exact_final_obs rescans."""
-    env = make_env(arena="6x6", backend="rigid", episode_steps=4, exact_final_obs=exact)
+    env = make_env(scenario="6x6", backend="rigid", episode_steps=4, exact_final_obs=exact)
     lay = arena.scenario("6x6")
     states = batch_reset_to(env, [lay])
     _, traj = rollout_fn(env)(states, jnp.full((4, 1, 2), 1.0))
@@ -175,7 +175,7 @@ def test_final_obs_lidar(exact):
 
 
 def test_same_key_same_rollout():
-    env = make_env(arena="random", backend="rigid")
+    env = make_env(scenario="random", backend="rigid")
     keys = jax.random.split(jax.random.PRNGKey(9), 4)
     actions = jax.random.uniform(jax.random.PRNGKey(10), (50, 4, 2), minval=-1, maxval=1)
     a = rollout_fn(env)(jax.vmap(env.reset)(keys), actions)[1]
@@ -185,7 +185,7 @@ def test_same_key_same_rollout():
 
 def test_brax_acting_drives_navenv():
     # brax's EpisodeWrapper adds its own info keys; NavEnv must carry them through its reset.
-    env = VmapWrapper(EpisodeWrapper(make_env(arena="6x6", backend="rigid"), 800, 1))
+    env = VmapWrapper(EpisodeWrapper(make_env(scenario="6x6", backend="rigid"), 800, 1))
     state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
 
     def policy(obs, key):
@@ -200,7 +200,7 @@ def test_brax_acting_drives_navenv():
 
 
 @pytest.mark.parametrize("kwargs,field", [
-    (dict(arena="7x7"), "env.arena"), (dict(episode_steps=0), "env.episode_steps"),
+    (dict(scenario="7x7"), "env.scenario"), (dict(episode_steps=0), "env.episode_steps"),
     (dict(backend="bullet"), "env.backend"), (dict(control_period_s=0.0205), "env.control_period_s"),
 ])
 def test_bad_config_names_the_field(kwargs, field):

@@ -223,7 +223,7 @@ def test_actor_params_are_a_jit_argument(policy_dir):
 
     policy = checkpoint.load_policy(policy_dir)
     env = NavEnv(policy.env_config)
-    layouts = evaluate.scenario_layouts("random", TRIALS, 5, env.config.arena_config)
+    layouts = evaluate.scenario_layouts("random", TRIALS, 5, env.config.arena)
 
     @dataclasses.dataclass(frozen=True)
     class Foreign:

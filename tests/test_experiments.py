@@ -21,7 +21,7 @@ def test_budgets_build_valid_configs():
     for budget in common.BUDGETS.values():
         for arena in ("6x6", "open", "random"):
             cfg = common.train_config(budget, arena, seed=3)
-            assert cfg.env.arena == arena and cfg.seed == 3 and cfg.env.backend == budget.backend
+            assert cfg.env.scenario == arena and cfg.seed == 3 and cfg.env.backend == budget.backend
             assert cfg.ppo.num_envs == budget.num_envs
             assert cfg.ppo.total_timesteps == budget.total_timesteps
     assert common.BUDGETS["full"].total_timesteps == 200_000_000  # Table 1
@@ -64,7 +64,7 @@ def test_reference_flight_reproduces_figure8_ordering():
     env = common.evaluation_env(common.train_config(common.BUDGETS["small"], "6x6").env)
     stats = {}
     for arena in ("6x6", "9x9", "12x12"):
-        layouts = evaluate.scenario_layouts(arena, 3, 0, env.config.arena_config)
+        layouts = evaluate.scenario_layouts(arena, 3, 0, env.config.arena)
         flights = lidar_utilization.fly(env, layouts, "scripted", jax.random.PRNGKey(0))
         stats[arena] = lidar_utilization.flight_statistics(flights)
         assert stats[arena]["reached_rate"] == 1.0 and stats[arena]["collision_rate"] == 0.0, arena

@@ -41,8 +41,8 @@ def jax_actions(policy, obs):
 def flown_observations(policy, trials=4, steps=100):
     """What the policy read flying fresh layouts of its arena in C MuJoCo (`sim2sim.fly`, no
     JAX in the loop)."""
-    config = dataclasses.replace(policy.env_config, arena_config=ArenaConfig(), episode_steps=steps)
-    layouts = scenario_layouts("random", trials, 3, config.arena_config)
+    config = dataclasses.replace(policy.env_config, arena=ArenaConfig(), episode_steps=steps)
+    layouts = scenario_layouts("random", trials, 3, config.arena)
     flights = sim2sim.fly(export.NumpyPolicy.from_policy(policy), layouts, config, record_obs=True)
     return flights.observations
 

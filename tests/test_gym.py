@@ -12,7 +12,7 @@ from mjxnav import arena  # noqa: E402
 from mjxnav.config import EnvConfig  # noqa: E402
 from mjxnav.gym import NavGymEnv, NavVectorEnv  # noqa: E402
 
-CONFIG = EnvConfig(arena="6x6", backend="rigid", episode_steps=20)
+CONFIG = EnvConfig(scenario="6x6", backend="rigid", episode_steps=20)
 
 
 def test_gymnasium_env_checker_passes():

@@ -90,11 +90,11 @@ def test_layout_errors_name_the_field():
 def test_the_env_builds_its_observation_with_the_layout_of_its_config():
     """A non-default sensor (31 beams over 180 degrees, 3 m) and scales: the env's first
     observation decodes, field by field, to the goal offset, velocity, scan and action."""
-    cfg = EnvConfig(arena="6x6", backend="rigid", goal_scale_m=9.0, velocity_scale_mps=2.0,
+    cfg = EnvConfig(scenario="6x6", backend="rigid", goal_scale_m=9.0, velocity_scale_mps=2.0,
                     lidar=LidarConfig(num_beams=31, fov_deg=180.0, range_m=3.0))
     env = NavEnv(cfg)
     assert env.obs_layout is observation.layout(cfg) and env.observation_size == 37
-    lay = arena.scenario("9x9", jax.random.PRNGKey(7), cfg.arena_config)
+    lay = arena.scenario("9x9", jax.random.PRNGKey(7), cfg.arena)
     state = jax.jit(env.reset_to)(lay, jax.random.PRNGKey(0))
     obs = np.asarray(state.obs)
     assert obs.shape == (37,)

@@ -91,7 +91,7 @@ def flights():
         if name not in HOVERING:
             actions[:MOVING_STEPS, i] = moving[:, 0]
     stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[perturbation(**v) for v in CASES.values()])
-    env = NavEnv(EnvConfig(arena="6x6", backend="rigid", episode_steps=400, randomization=STRUCTURE))
+    env = NavEnv(EnvConfig(scenario="6x6", backend="rigid", episode_steps=400, randomization=STRUCTURE))
     reset, (obs, reward, pos, vel, thrust, proc) = rollout_fn(env)(layouts, keys, stacked, jnp.asarray(actions))
     out = {name: {"obs": np.concatenate([np.asarray(reset.obs[i])[None], np.asarray(obs[:, i])]),
                   "reward": np.asarray(reward[:, i]), "position": np.asarray(pos[:, i]),
@@ -113,7 +113,7 @@ def test_zero_perturbation_flies_like_the_nominal_environment(flights):
     arrays, not constants). One nominal step is compiled, not a second rollout."""
     zero = flights["zero"]
     assert np.abs(zero["position"][:, :2] - zero["position"][0, :2]).max() > 0.2  # it flew
-    nominal = NavEnv(EnvConfig(arena="6x6", backend="rigid", episode_steps=400))
+    nominal = NavEnv(EnvConfig(scenario="6x6", backend="rigid", episode_steps=400))
     state = jax.jit(nominal.reset_to)(flights["layout"], flights["keys"][0])
     np.testing.assert_allclose(state.obs, zero["obs"][0], atol=1e-6)
     step = jax.jit(nominal.step)
@@ -129,8 +129,8 @@ def test_all_off_is_the_nominal_program():
     assert not EnvConfig().randomization.enabled and STRUCTURE.enabled
     off = RandomizationConfig(gust_time_constant_s=3.0, wind_drag_per_s=1.0, bias_time_constant_s=2.0)
     assert not off.enabled
-    env = NavEnv(EnvConfig(arena="6x6", backend="rigid"))
-    off_env = NavEnv(EnvConfig(arena="6x6", backend="rigid", randomization=off))
+    env = NavEnv(EnvConfig(scenario="6x6", backend="rigid"))
+    off_env = NavEnv(EnvConfig(scenario="6x6", backend="rigid", randomization=off))
     state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
     assert "perturbation" not in state.info and "processes" not in state.info
     key, action = jax.random.PRNGKey(0), jnp.zeros(2)

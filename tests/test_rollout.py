@@ -16,7 +16,7 @@ B, T = 3, 9
 @functools.lru_cache(maxsize=None)
 def tiny_env():
     # Episodes of 4 steps: within 9 steps every environment ends (and restarts) its first one.
-    return NavEnv(EnvConfig(arena="6x6", backend="rigid", episode_steps=4))
+    return NavEnv(EnvConfig(scenario="6x6", backend="rigid", episode_steps=4))
 
 
 def random_action(state, key):

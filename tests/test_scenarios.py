@@ -40,21 +40,21 @@ def test_built_ins_in_order():
 
 def test_registered_scenario_is_accepted_everywhere(registered, fresh_seed):
     assert registered in scenarios.names()
-    validate(TrainConfig(env=EnvConfig(arena=f"6x6:1,{registered}:1"), eval_arena=registered))
+    validate(TrainConfig(env=EnvConfig(scenario=f"6x6:1,{registered}:1"), eval_scenario=registered))
     assert evaluate.parse_scenarios(f"6x6,{registered}") == ("6x6", registered)
     key = jax.random.PRNGKey(fresh_seed)
     layout = arena.scenario(registered, key)
     np.testing.assert_array_equal(layout.wall_valid[4:6], [False, False])
-    env = NavEnv(EnvConfig(arena=registered, backend="rigid", episode_steps=5))
+    env = NavEnv(EnvConfig(scenario=registered, backend="rigid", episode_steps=5))
     state = jax.jit(env.reset)(key)
     assert np.all(np.isfinite(state.obs))
 
 
 def test_unknown_names_name_the_field():
-    with pytest.raises(ConfigError, match="env.arena must name scenarios from random, 6x6"):
-        validate(TrainConfig(env=EnvConfig(arena="maze")))
-    with pytest.raises(ConfigError, match="eval_arena"):
-        validate(TrainConfig(eval_arena="maze"))
+    with pytest.raises(ConfigError, match="env.scenario must name scenarios from random, 6x6"):
+        validate(TrainConfig(env=EnvConfig(scenario="maze")))
+    with pytest.raises(ConfigError, match="eval_scenario"):
+        validate(TrainConfig(eval_scenario="maze"))
     with pytest.raises(ValueError, match="--scenarios must list names"):
         evaluate.parse_scenarios("6x6,maze")
     with pytest.raises(ConfigError, match="scenario must be one of"):

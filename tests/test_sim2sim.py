@@ -61,11 +61,11 @@ def test_c_mujoco_flights_match_the_jax_ones():
     """Short flights of the committed policy in C MuJoCo (NumPy runner) and in the rigid
     backend: the same outcomes, and the vehicle ends within a centimetre."""
     policy = load_policy(POLICY)
-    config = dataclasses.replace(policy.env_config, arena_config=ArenaConfig(), episode_steps=60)
+    config = dataclasses.replace(policy.env_config, arena=ArenaConfig(), episode_steps=60)
     layouts = jax.tree_util.tree_map(
         lambda a, b: jnp.concatenate([a, b]),
-        scenario_layouts("6x6", 2, 0, config.arena_config),
-        scenario_layouts("random", 2, 0, config.arena_config))
+        scenario_layouts("6x6", 2, 0, config.arena),
+        scenario_layouts("random", 2, 0, config.arena))
     flights = sim2sim.fly(NumpyPolicy.from_policy(policy), layouts, config, record_obs=True)
     rollout = run_trials(policy, NavEnv(config), layouts)
     length = np.asarray(rollout.outcome["length"]).astype(int)

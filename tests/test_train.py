@@ -82,12 +82,36 @@ def test_resume_reproduces_uninterrupted_run(full_run, tmp_path):
     assert rows == [2, 4]
 
 
+def test_resume_of_run_written_before_rename(full_run, tmp_path):
+    """A run whose config.json and checkpoints hold the keys before issue 14's renames
+    (env.arena = scenario name, env.arena_config, eval_arena) resumes to the same result."""
+    from test_config_compat import old_keys
+
+    code, half = _run(tmp_path, "half", "--ppo.total-timesteps", str(TINY_STEPS // 2))
+    assert code == 0
+    saved = json.loads((half / "config.json").read_text())
+    saved["config"] = old_keys(saved["config"])
+    (half / "config.json").write_text(json.dumps(saved))
+    for path in ckpt.list_checkpoints(half):
+        arrays = dict(np.load(path))
+        meta = json.loads(arrays["meta"].tobytes().decode())
+        meta["config"] = old_keys(meta["config"])
+        arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+        with open(path, "wb") as f:
+            np.savez(f, **arrays)
+    assert train.main(["--resume", str(half), "--ppo.total-timesteps", str(TINY_STEPS)]) == 0
+    a = np.load(ckpt.list_checkpoints(full_run)[-1])
+    b = np.load(ckpt.list_checkpoints(half)[-1])
+    for k in [k for k in a.files if k.startswith("leaf_")]:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
 @pytest.mark.parametrize("args,needle", [
     (["--preset", "huge"], "preset must be one of"),
-    (["--preset", "tiny", "--arena", "7x7"], "env.arena"),
+    (["--preset", "tiny", "--scenario", "7x7"], "env.scenario"),
     (["--preset", "tiny", "--ppo.num-envs", "0"], "ppo.num_envs must be >= 1"),
     (["--preset", "tiny", "--env.lidar.fov-deg", "400"], "env.lidar.fov_deg must be in (0, 360]"),
-    (["--preset", "tiny", "--env.arena-config.random-num-cylinders", "9"], "random_num_cylinders"),
+    (["--preset", "tiny", "--env.arena.random-num-cylinders", "9"], "random_num_cylinders"),
     (["--preset", "tiny", "--run-dir", "/proc/mjxnav-run"], "is not writable"),
     (["--resume", "/nonexistent/run"], "not a run directory"),
 ])

@@ -1,0 +1,93 @@
+"""Files written before a config field was renamed still load (`config.RENAMED_KEYS`, issue 14:
+`EnvConfig.arena` -> `scenario`, `EnvConfig.arena_config` -> `arena`, `TrainConfig.eval_arena`
+-> `eval_scenario`)."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from mjxnav import checkpoint as ckpt
+from mjxnav import train
+from mjxnav.config import (ArenaConfig, ConfigError, EnvConfig, TrainConfig, from_dict, preset,
+                           to_dict)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def old_keys(train_dict: dict) -> dict:
+    """A TrainConfig dict as written before the rename."""
+    doc = json.loads(json.dumps(train_dict))
+    env = doc["env"]
+    env["arena_config"] = env.pop("arena")
+    env["arena"] = env.pop("scenario")
+    doc["eval_arena"] = doc.pop("eval_scenario")
+    return doc
+
+
+@pytest.mark.parametrize("name", ["cpu", "gpu", "tiny", "paper"])
+def test_old_format_train_config_loads(name):
+    cfg = preset(name)
+    old = old_keys(to_dict(cfg))
+    assert "scenario" not in old["env"] and isinstance(old["env"]["arena"], str)
+    assert from_dict(TrainConfig, old) == cfg
+    assert from_dict(EnvConfig, old["env"]) == cfg.env
+    assert from_dict(TrainConfig, json.loads(json.dumps(to_dict(cfg)))) == cfg
+
+
+def test_new_keys_are_the_fields():
+    d = to_dict(preset("cpu"))
+    assert d["env"]["scenario"] == "6x6" and d["env"]["arena"]["max_walls"] == 6
+    assert d["eval_scenario"] == "6x6"
+    assert not {"arena_config"} & set(d["env"]) and "eval_arena" not in d
+
+
+def test_old_and_new_key_together_rejected():
+    d = to_dict(EnvConfig())
+    with pytest.raises(ConfigError, match="'arena'.*'scenario'"):
+        from_dict(EnvConfig, {**d, "arena": "6x6"})
+    with pytest.raises(ConfigError, match="'arena_config'.*'arena'"):
+        from_dict(EnvConfig, {**d, "arena_config": to_dict(ArenaConfig())})
+    with pytest.raises(ConfigError, match="'eval_arena'.*'eval_scenario'"):
+        from_dict(TrainConfig, {"eval_arena": "6x6", "eval_scenario": "9x9"})
+    with pytest.raises(ConfigError, match="no field 'arena_confi'"):
+        from_dict(EnvConfig, {"arena_confi": {}})
+
+
+def test_committed_policy_written_before_rename_loads():
+    doc = json.loads((ROOT / "policies" / "cpu" / ckpt.POLICY_JSON).read_text())
+    assert isinstance(doc["env_config"]["arena"], str) and "arena_config" in doc["env_config"]
+    policy = ckpt.load_policy(ROOT / "policies" / "cpu")
+    assert policy.env_config.scenario == doc["env_config"]["arena"]
+    assert policy.env_config.arena == from_dict(ArenaConfig, doc["env_config"]["arena_config"])
+
+
+@pytest.mark.parametrize("path", sorted(str(p.relative_to(ROOT)) for p in
+                                        (ROOT / "experiments" / "results").rglob("config.json")))
+def test_committed_run_configs_load(path):
+    doc = json.loads((ROOT / path).read_text())
+    cfg = from_dict(TrainConfig, doc["config"])
+    assert cfg.env.scenario == doc["config"]["env"]["arena"]
+    assert cfg.eval_scenario == doc["config"]["eval_arena"]
+
+
+def test_resume_compares_after_renaming():
+    current = to_dict(preset("tiny"))
+    assert train._same_run(old_keys(current), current)
+    other = old_keys(current)
+    other["env"]["arena"] = "9x9"
+    assert not train._same_run(other, current)
+
+
+def test_arena_flag_is_a_deprecated_alias(capsys):
+    cfg, name, _ = train.parse_args(["--preset", "tiny", "--arena", "9x9"])
+    assert name == "tiny" and cfg.env.scenario == "9x9"
+    err = capsys.readouterr().err
+    assert "--arena is deprecated" in err and len(err.strip().splitlines()) == 1
+    cfg, _, _ = train.parse_args(["--preset", "tiny", "--scenario", "9x9"])
+    assert cfg.env.scenario == "9x9" and "deprecated" not in capsys.readouterr().err
+    cfg, _, _ = train.parse_args(["--preset", "tiny", "--env.scenario", "12x12",
+                                  "--eval-scenario", "9x9", "--env.arena.max-walls", "7"])
+    assert (cfg.env.scenario, cfg.eval_scenario, cfg.env.arena.max_walls) == ("12x12", "9x9", 7)
+    with pytest.raises(train.UsageError, match="disagree"):
+        train.parse_args(["--preset", "tiny", "--arena", "9x9", "--scenario", "6x6"])
