@@ -329,14 +329,14 @@ def _alive_steps(rollout, trial: int) -> int:
     return int(np.sum(np.asarray(rollout.alive)[:, trial]))
 
 
-def lidar_figure(rollout, trial: int = 0, instants: Sequence[int] | None = None,
+def lidar_figure(rollout, instants: Sequence[int] | None = None,
                  lidar_config=None, goal_radius_m: float = 1.0, control_period_s: float = 0.02,
                  scenario: str = "") -> Figure:
     """The LiDAR of one trial: the scans at a few instants drawn in the arena (top row), the
     range of each beam against its angle at those instants, and the share of beams returning
     inside the range along the flight (the paper's "effective utilization", Figure 8).
 
-    The Rollout records trial 0's scans only, so `trial` must be 0. The heading is the start
+    It draws trial 0, the one trial whose scans a Rollout records. The heading is the start
     heading: the controller holds yaw, and the Rollout does not record attitude.
 
     Args:
@@ -345,8 +345,7 @@ def lidar_figure(rollout, trial: int = 0, instants: Sequence[int] | None = None,
     """
     from mjxnav.config import LidarConfig
 
-    if trial != 0:
-        raise ValueError("a Rollout records the LiDAR of trial 0 only")
+    trial = 0
     cfg = lidar_config or LidarConfig()
     ranges = np.asarray(rollout.ranges)
     steps = max(1, _alive_steps(rollout, trial))
@@ -481,7 +480,7 @@ def evaluation_figures(rollout, scenario: str, out_dir: str | Path, env_config=N
     out_dir = Path(out_dir)
     figures = {
         "trajectories": trajectories_figure(rollout, scenario, cfg.goal_radius_m),
-        "lidar": lidar_figure(rollout, 0, lidar_config=cfg.lidar, goal_radius_m=cfg.goal_radius_m,
+        "lidar": lidar_figure(rollout, lidar_config=cfg.lidar, goal_radius_m=cfg.goal_radius_m,
                               control_period_s=cfg.control_period_s, scenario=scenario),
         "timeseries": timeseries_figure(rollout, 0, cfg.control_period_s, scenario, cfg.goal_radius_m),
     }

@@ -13,7 +13,7 @@ from mjxnav.config import PPOConfig
 from mjxnav.networks import (
     Params, gaussian_entropy, gaussian_log_prob, gaussian_sample, make_networks,
 )
-from np_reference import np_mlp
+from helpers.np_reference import np_mlp
 
 OBS, ACT = 423, 2
 

@@ -13,7 +13,7 @@ def test_two_devices_match_one(fresh_seed):
     seed = fresh_seed % 2**20
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
            "JAX_PLATFORMS": "cpu"}
-    out = subprocess.run([sys.executable, str(Path(__file__).with_name("parallel_check.py")), str(seed)],
+    out = subprocess.run([sys.executable, str(Path(__file__).parent / "helpers" / "parallel_check.py"), str(seed)],
                          capture_output=True, text=True, env=env, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])

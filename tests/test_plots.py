@@ -1,11 +1,11 @@
-"""Figures of mjxnav.plots and the frame writers of mjxnav.render, on synthetic data (no training)."""
+"""Figures of mjxnav.plots, on synthetic data (no training)."""
 
 import jax
 import numpy as np
 import pytest
-from PIL import Image
 
-from mjxnav import arena, evaluate, plots, render
+from mjxnav import arena, evaluate, plots
+from helpers.images import assert_png
 from mjxnav.config import ArenaConfig, EnvConfig
 from mjxnav.scenarios import names as scenario_names
 
@@ -31,12 +31,6 @@ def _synthetic_rollout(scenario: str, trials: int = N) -> evaluate.Rollout:
                             ranges=ranges, outcome=outcome)
 
 
-def _assert_png(path, min_bytes=5_000):
-    assert path.is_file() and path.stat().st_size > min_bytes, path
-    image = np.asarray(Image.open(path).convert("RGB"), float)
-    assert image.std() > 5, f"{path} looks blank"
-
-
 def test_draw_layout_every_scenario():
     for name in scenario_names():
         layout = arena.scenario(name, jax.random.PRNGKey(3))
@@ -59,7 +53,7 @@ def test_layout_figure_with_scan(tmp_path):
     layout = arena.scenario("random", jax.random.PRNGKey(1))
     ranges = lidar.scan(layout, layout.start, layout.start_yaw)
     fig = plots.layout_figure(layout, EnvConfig(), "random", ranges_m=np.asarray(ranges))
-    _assert_png(plots.save(fig, tmp_path / "layout.png"))
+    assert_png(plots.save(fig, tmp_path / "layout.png"))
 
 
 def test_beam_endpoints_match_lidar_angles():
@@ -79,13 +73,8 @@ def test_evaluation_figures_written(tmp_path, scenario):
     paths = plots.evaluation_figures(_synthetic_rollout(scenario), scenario, tmp_path, EnvConfig())
     assert [p.name for p in paths] == [f"{scenario}_{k}.png" for k in ("trajectories", "lidar", "timeseries")]
     for p in paths:
-        _assert_png(p)
+        assert_png(p)
     assert plt.get_fignums() == before, "plots must not leave figures in pyplot"
-
-
-def test_lidar_figure_rejects_other_trials():
-    with pytest.raises(ValueError, match="trial 0"):
-        plots.lidar_figure(_synthetic_rollout("6x6"), trial=1)
 
 
 def test_scan_positions_lag_one_step():
@@ -98,90 +87,19 @@ def test_scan_positions_lag_one_step():
 def test_experiment_charts(tmp_path):
     rollouts = {name: _synthetic_rollout("6x6", 2) for name in ("env1", "env2", "env3")}
     for kind in ("trajectories", "position", "velocity"):
-        _assert_png(plots.save(plots.scenarios_figure(rollouts, kind), tmp_path / f"{kind}.png"))
+        assert_png(plots.save(plots.scenarios_figure(rollouts, kind), tmp_path / f"{kind}.png"))
     with pytest.raises(ValueError):
         plots.scenarios_figure(rollouts, "speed")
     fig = plots.comparison_figure(["6x6", "9x9", "open"], [20, 10, 0], [[10, 30], [5, 18], [0, 4]],
                                   [65, (70, 90), None], per_seed=[[18, 22], [9, 11], [0, 0]])
-    _assert_png(plots.save(fig, tmp_path / "bars.png"))
+    assert_png(plots.save(fig, tmp_path / "bars.png"))
     fig = plots.heatmap_figure(["a", "b"], ["x", "y", "z"], [[0.1, 0.5, 1.0], [0.0, np.nan, 0.3]])
-    _assert_png(plots.save(fig, tmp_path / "heat.png"))
+    assert_png(plots.save(fig, tmp_path / "heat.png"))
     traces = np.random.default_rng(1).uniform(0.4, 1.0, (50, 4))
     traces[30:, 0] = np.nan
     fig = plots.traces_figure({"6x6": traces, "single": traces[:, 1]}, bands={"6x6": (0.95, 1.0)})
-    _assert_png(plots.save(fig, tmp_path / "traces.png"))
+    assert_png(plots.save(fig, tmp_path / "traces.png"))
     rollout = _synthetic_rollout("random", 3)
     paths = [plots.trial_path(rollout, i) for i in range(3)]
     fig = plots.paths_figure(rollout.layouts, paths, ["success", "collision", "timeout"])
-    _assert_png(plots.save(fig, tmp_path / "paths.png"))
-
-
-# ------------------------------------------------------------------------------ rendering
-
-
-def _flight(steps: int = 30) -> render.Flight:
-    layout = jax.tree_util.tree_map(np.asarray, arena.scenario("env2"))
-    start, goal = layout.start, layout.goal
-    xy = start + np.linspace(0, 1, steps + 1)[:, None] * (goal - start)
-    position = np.concatenate([xy, np.ones((steps + 1, 1))], axis=-1)
-    quat = np.tile([1.0, 0.0, 0.0, 0.0], (steps + 1, 1))
-    ranges = np.full((steps + 1, 417), 5.0)
-    ranges[:, 100:300] = 2.0
-    return render.Flight(layout=layout, position=position, quat=quat, ranges=ranges,
-                         outcome="success", reached_step=steps - 5, control_period_s=0.02)
-
-
-def test_frame_instants():
-    flight = _flight(30)
-    instants = render.frame_instants(flight, fps=25.0, hover_s=0.04)
-    assert instants[0] == 0 and instants[-1] == 27 and np.all(np.diff(instants)[:-1] == 2)
-    assert render.frame_instants(flight, fps=50.0, hover_s=None)[-1] == 30
-
-
-def test_matplotlib_video_and_still(tmp_path, monkeypatch):
-    flight = _flight(12)
-    cfg = EnvConfig()
-    gif, used, notes = render.render(flight, cfg, tmp_path / "f.gif", renderer="matplotlib", fps=25)
-    assert used == "matplotlib" and not notes
-    with Image.open(gif) as image:
-        assert image.n_frames == len(render.frame_instants(flight, 25.0, 1.0))
-    png, _, _ = render.render(flight, cfg, tmp_path / "f.png", renderer="matplotlib")
-    _assert_png(png)
-    # Without an MP4 encoder, a GIF is written beside the requested file and the note says so.
-    monkeypatch.setattr(render, "ffmpeg_executable", lambda: None)
-    path, _, notes = render.render(flight, cfg, tmp_path / "f.mp4", renderer="matplotlib")
-    assert path == tmp_path / "f.gif" and "no MP4 encoder" in notes
-
-
-def test_mujoco_failure_falls_back(tmp_path, monkeypatch):
-    def broken(*args, **kwargs):
-        raise RuntimeError("no GL here")
-        yield  # pragma: no cover
-
-    monkeypatch.setattr(render, "mujoco_frames", broken)
-    path, used, notes = render.render(_flight(4), EnvConfig(), tmp_path / "f.png", renderer="auto")
-    assert used == "matplotlib" and "no GL here" in notes and path.is_file()
-
-
-def test_scene_decoration_without_gl():
-    """The beams and the path go into the mjvScene (no GL context needed to fill a scene)."""
-    import mujoco
-
-    flight = _flight(10)
-    cfg = EnvConfig()
-    model = mujoco.MjModel.from_xml_string(arena.to_mjcf(flight.layout))
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    scene = mujoco.MjvScene(model, maxgeom=2000)
-    mujoco.mjv_updateScene(model, data, mujoco.MjvOption(), None, mujoco.MjvCamera(),
-                           mujoco.mjtCatBit.mjCAT_ALL, scene)
-    before = scene.ngeom
-    render.decorate_scene(scene, flight, 10, cfg, beam_every=4)
-    assert scene.ngeom == before + len(range(0, 417, 4)) + 10
-    assert scene.geoms[before].type == mujoco.mjtGeom.mjGEOM_LINE
-
-
-def test_render_cli_rejects_bad_input(capsys):
-    assert render.main(["--policy", "x", "--out", "a.avi"]) == 2
-    assert render.main(["--policy", "x", "--scenario", "moon"]) == 2
-    assert "error" in capsys.readouterr().err
+    assert_png(plots.save(fig, tmp_path / "paths.png"))

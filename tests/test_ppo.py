@@ -16,8 +16,8 @@ from mjxnav.config import PPOConfig, TrainConfig
 from mjxnav.losses import Batch, compute_gae, explained_variance, ppo_loss
 from mjxnav.networks import gaussian_log_prob, make_networks
 from mjxnav.ppo import _strong_types, aggregate_env_metrics, make_train
-from np_reference import np_mlp
-from toy_env import ToyEnv
+from helpers.np_reference import np_mlp
+from helpers.toy_env import ToyEnv
 
 
 def fresh_rng() -> tuple[np.random.Generator, int]:

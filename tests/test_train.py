@@ -173,29 +173,6 @@ def test_nan_stops_and_keeps_last_good_checkpoint(tmp_path, monkeypatch, capsys)
     assert not (run_dir / "policy.npz").exists()
 
 
-def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
-    path = tmp_path / "x.bin"
-    ckpt.atomic_write(path, b"good")
-
-    def fail(*_):
-        raise OSError("disk full")
-
-    monkeypatch.setattr(ckpt.os, "replace", fail)
-    with pytest.raises(OSError):
-        ckpt.atomic_write(path, b"partial")
-    assert path.read_bytes() == b"good"
-    assert [p.name for p in tmp_path.iterdir()] == ["x.bin"]
-
-
-def test_missing_or_corrupt_checkpoint(tmp_path):
-    with pytest.raises(ckpt.CheckpointError, match="policy not found"):
-        ckpt.load_policy(tmp_path / "nothing")
-    bad = tmp_path / "ckpt_000000001.npz"
-    bad.write_bytes(b"not a zip")
-    with pytest.raises(ckpt.CheckpointError, match="cannot read"):
-        ckpt.read_checkpoint_meta(bad)
-
-
 def test_short_navenv_training_improves_return():
     """Half a minute of PPO on NavEnv with the cpu preset's settings: the mean return of the
     episodes that end rises well above that of the first, nearly random, iterations."""

@@ -1,7 +1,8 @@
-"""Files written before a config field was renamed still load (`config.RENAMED_KEYS`, issue 14:
-`EnvConfig.arena` -> `scenario`, `EnvConfig.arena_config` -> `arena`, `TrainConfig.eval_arena`
--> `eval_scenario`)."""
+"""mjxnav.config: configs that check themselves, JSON round trips, and files written before a
+field was renamed (`config.RENAMED_KEYS`: `EnvConfig.arena` -> `scenario`,
+`EnvConfig.arena_config` -> `arena`, `TrainConfig.eval_arena` -> `eval_scenario`)."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -9,7 +10,8 @@ import pytest
 
 from mjxnav import checkpoint as ckpt
 from mjxnav import train
-from mjxnav.config import (ArenaConfig, ConfigError, EnvConfig, TrainConfig, from_dict, preset,
+from mjxnav.config import (PRESETS, ArenaConfig, ConfigError, ControlConfig, EnvConfig, LidarConfig,
+                           PPOConfig, RandomizationConfig, RewardConfig, TrainConfig, from_dict, preset,
                            to_dict)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -91,3 +93,36 @@ def test_arena_flag_is_a_deprecated_alias(capsys):
     assert (cfg.env.scenario, cfg.eval_scenario, cfg.env.arena.max_walls) == ("12x12", "9x9", 7)
     with pytest.raises(train.UsageError, match="disagree"):
         train.parse_args(["--preset", "tiny", "--arena", "9x9", "--scenario", "6x6"])
+
+
+# ------------------------------------------------------------------------- configs check themselves
+
+@pytest.mark.parametrize("build, message", [
+    (lambda: ArenaConfig(max_walls=3), "env.arena.max_walls must be >= 6"),
+    (lambda: LidarConfig(fov_deg=float("nan")), "env.lidar.fov_deg must be a finite number"),
+    (lambda: ControlConfig(max_tilt_deg=95.0), "env.control.max_tilt_deg must be in (0, 90)"),
+    (lambda: RewardConfig(distance_mode="euclid"), "env.reward.distance_mode must be one of approach, signed, path"),
+    (lambda: RandomizationConfig(mass=(0.2, 0.1)), "env.randomization.mass must be a pair"),
+    (lambda: EnvConfig(backend="bullet"), "env.backend must be one of mjx, rigid"),
+    (lambda: EnvConfig(control=ControlConfig(velocity_rate_hz=300.0)), "env.control.velocity_rate_hz must be a divisor"),
+    (lambda: PPOConfig(lr_schedule="cosine"), "ppo.lr_schedule must be one of constant, linear"),
+    (lambda: PPOConfig(num_envs=6, unroll_length=5, num_minibatches=4), "ppo.num_minibatches must be a divisor"),
+    (lambda: TrainConfig(eval_scenario="moon"), "eval_scenario must be one of random"),
+])
+def test_a_bad_value_cannot_be_built(build, message):
+    """Every config validates itself on construction (and on dataclasses.replace), naming the
+    field by its path in TrainConfig, as the command line spells it."""
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        build()
+
+
+def test_replace_checks_too():
+    cfg = preset("tiny")
+    with pytest.raises(ConfigError, match="ppo.num_envs must be >= 1"):
+        dataclasses.replace(cfg.ppo, num_envs=0)
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_presets_round_trip_through_json(name):
+    cfg = preset(name)
+    assert from_dict(TrainConfig, json.loads(json.dumps(to_dict(cfg)))) == cfg
