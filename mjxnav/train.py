@@ -81,12 +81,14 @@ def _cli(base: TrainConfig, args: list[str]) -> TrainConfig:
             raise
         lines = []
         for line in err.getvalue().splitlines()[1:]:  # below the box's title
-            if "────" in line:
+            line = re.sub(r"[│╭╮╰╯|]", " ", line).strip()
+            if line.startswith("For full helptext"):
                 break
-            line = re.sub(r"[│╭╮╰╯]", " ", line).strip()
-            if line:
+            if line and not re.fullmatch(r"[-─━═+\s]+", line):  # not a rule of the box
                 lines.append(line)
         message = " ".join(lines) or "could not parse the options (see --help)"
+        # A config's own check (in __post_init__) already names the field: drop tyro's preamble.
+        message = re.sub(r"^Error parsing [\w.]+: (?=[\w.]+ must )", "", re.sub(r"\s+", " ", message))
         err = io.StringIO()  # nothing of the box is shown
         raise UsageError(re.sub(r"\s+", " ", message)) from None
     finally:
@@ -128,6 +130,7 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, str, Path | None]:
                              f"({type(e).__name__}: {str(e)[:120]})") from None
         cfg = _cli(base, rest)
         return validate(check_model_timestep(cfg)), saved.get("preset", "?"), run_dir
+    _peek_physics_dt(rest)
     name = known.preset or default_preset()
     base = preset(name)
     if known.scenario is not None:
@@ -187,8 +190,14 @@ def default_run_dir(cfg: TrainConfig, preset_name: str) -> Path:
 
 
 def check_model_timestep(cfg: TrainConfig) -> TrainConfig:
-    """cfg, or a UsageError if env.physics_dt_s is not the vehicle model's timestep (checked
-    before the other fields, whose messages would blame the controller rates instead)."""
+    """cfg, or a UsageError if env.physics_dt_s is not the vehicle model's timestep."""
+    check_physics_dt(cfg.env.physics_dt_s)
+    return cfg
+
+
+def check_physics_dt(physics_dt_s: float) -> None:
+    """A UsageError if `physics_dt_s` is not the vehicle model's timestep. The command line checks
+    it before the config is built, whose own checks would blame the controller rates instead."""
     from mjxnav import quadrotor
 
     try:
@@ -196,10 +205,22 @@ def check_model_timestep(cfg: TrainConfig) -> TrainConfig:
         dt = float(quadrotor.load_model(path).opt.timestep)
     except (FileNotFoundError, ValueError) as e:
         raise UsageError(str(e).splitlines()[0]) from None
-    if not np.isclose(dt, cfg.env.physics_dt_s, rtol=1e-9, atol=0):
+    if not np.isclose(dt, physics_dt_s, rtol=1e-9, atol=0):
         raise UsageError(f"env.physics_dt_s must equal the vehicle model's timestep {dt:g} s "
-                         f"({path.name}) (got {cfg.env.physics_dt_s!r})")
-    return cfg
+                         f"({path.name}) (got {physics_dt_s!r})")
+
+
+def _peek_physics_dt(args: list[str]) -> None:
+    """Check an `--env.physics-dt-s` option against the model before tyro builds the config."""
+    peek = argparse.ArgumentParser(add_help=False)
+    peek.add_argument("--env.physics-dt-s", "--env.physics_dt_s", dest="dt", default=None)
+    text = peek.parse_known_args(args)[0].dt
+    try:
+        value = float(text) if text is not None else None
+    except ValueError:
+        return  # tyro names the bad number
+    if value is not None:
+        check_physics_dt(value)
 
 
 def prepare_run_dir(cfg: TrainConfig, preset_name: str, lock: bool = True) -> Path:

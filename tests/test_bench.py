@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from benchmarks import bench, brax_compat, harness, report, training
+from mjxnav import checkpoint as ckpt
 
 
 def _positive(x) -> bool:
@@ -167,7 +168,7 @@ def test_helpers():
     assert report.device_slug("cpu", "cpu") == "cpu"
     assert harness.is_out_of_memory(RuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating"))
     assert not harness.is_out_of_memory(ValueError("shapes do not match"))
-    assert report._finite({"a": float("nan"), "b": [np.float32(2.0), np.int64(3)]}) == {
+    assert ckpt.jsonable({"a": float("nan"), "b": [np.float32(2.0), np.int64(3)]}) == {
         "a": None, "b": [2.0, 3]}
     clock = harness.Clock(100.0, ("env", "ppo"))
     assert clock.start("env") == pytest.approx(100.0 * 3 / 5, rel=0.01)
