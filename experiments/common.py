@@ -31,12 +31,13 @@ import math
 import platform
 import sys
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from mjxnav import scenarios as registry
-from mjxnav.config import ArenaConfig, TrainConfig, parse_arena_mix, preset, to_dict, validate
+from mjxnav.config import (ArenaConfig, TrainConfig, override, parse_arena_mix, preset, to_dict,
+                           validate)
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 """Default parent of each experiment's output folder (`results/<name>/`)."""
@@ -44,45 +45,34 @@ RESULTS_DIR = Path(__file__).resolve().parent / "results"
 
 @dataclasses.dataclass(frozen=True)
 class Budget:
-    """One training and evaluation budget of the experiments."""
+    """One training and evaluation budget of the experiments: a preset and what it changes."""
 
     name: str
     preset: str
     """mjxnav preset the training config starts from."""
-    backend: str
-    """Physics backend (rigid or mjx)."""
-    num_envs: int
-    """Environments per seed."""
-    unroll_length: int
-    num_minibatches: int
-    num_epochs: int
-    total_timesteps: int
-    """Environment steps per seed (rounded up to whole chunks by the trainer)."""
-    iterations_per_chunk: int
-    """PPO iterations per compiled call; progress is reported between calls."""
-    eval_trials: int
-    """Trials per evaluated scenario."""
-    episode_steps: int | None = None
-    """Override of the preset's episode length (None keeps it)."""
-    hidden_sizes: tuple[int, ...] | None = None
-    """Override of the preset's hidden widths (None keeps them)."""
-    learning_rate: float | None = None
-    """Override of the preset's Adam learning rate (None keeps it)."""
+    overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    """Dotted config fields changed from the preset (`mjxnav.config.override`)."""
     note: str = ""
+
+    def config(self) -> TrainConfig:
+        """The preset with the overrides, before an experiment picks the scenario and seed."""
+        return override(preset(self.preset), self.overrides)
+
+    def describe(self) -> dict:
+        """For a results file: the budget and what it comes to (backend, envs, steps, trials)."""
+        cfg = self.config()
+        return {"name": self.name, "preset": self.preset, "overrides": dict(self.overrides),
+                "note": self.note, "backend": cfg.env.backend, "num_envs": cfg.ppo.num_envs,
+                "total_timesteps": cfg.ppo.total_timesteps, "eval_trials": cfg.eval_trials}
 
 
 BUDGETS = {
-    "tiny": Budget("tiny", "tiny", "rigid", num_envs=16, unroll_length=16, num_minibatches=2,
-                   num_epochs=2, total_timesteps=512, iterations_per_chunk=2, eval_trials=8,
-                   episode_steps=100, hidden_sizes=(32, 32),
+    "tiny": Budget("tiny", "tiny", {"ppo.num_minibatches": 2, "ppo.total_timesteps": 512},
                    note="seconds on a CPU; checks that the pipeline runs (tests, CI notebooks)"),
-    "small": Budget("small", "cpu", "rigid", num_envs=256, unroll_length=32, num_minibatches=4,
-                    num_epochs=4, total_timesteps=4_000_000, iterations_per_chunk=10,
-                    eval_trials=100,
+    "small": Budget("small", "cpu", {"ppo.total_timesteps": 4_000_000},
                     note="a 2-core CPU in minutes per policy; 2 % of the paper's 2e8 steps"),
-    "full": Budget("full", "gpu", "mjx", num_envs=16384, unroll_length=32, num_minibatches=8,
-                   num_epochs=4, total_timesteps=200_000_000, iterations_per_chunk=10,
-                   eval_trials=100, note="the paper's 2e8 steps per policy; for a GPU"),
+    "full": Budget("full", "gpu", {"eval_trials": 100},
+                   note="the paper's 2e8 steps per policy; for a GPU"),
 }
 
 
@@ -94,25 +84,13 @@ def get_budget(name: str) -> Budget:
 
 def train_config(budget: Budget, arena: str, seed: int = 0) -> TrainConfig:
     """The exact TrainConfig of `budget` in `arena` (a scenario name or weighted mix)."""
-    cfg = preset(budget.preset)
-    env = dataclasses.replace(cfg.env, scenario=arena, backend=budget.backend)
+    cfg = budget.config()
+    env = dataclasses.replace(cfg.env, scenario=arena)
     names, _ = parse_arena_mix(arena)
     if any(registry.get(n).places_cylinders for n in names):
         # The cpu preset's arena settings are trimmed for cylinder-free arenas.
         env = dataclasses.replace(env, arena=ArenaConfig())
-    if budget.episode_steps is not None:
-        env = dataclasses.replace(env, episode_steps=budget.episode_steps)
-    ppo_fields = dict(num_envs=budget.num_envs, unroll_length=budget.unroll_length,
-                      num_minibatches=budget.num_minibatches, num_epochs=budget.num_epochs,
-                      total_timesteps=budget.total_timesteps)
-    if budget.hidden_sizes is not None:
-        ppo_fields["hidden_sizes"] = budget.hidden_sizes
-    if budget.learning_rate is not None:
-        ppo_fields["learning_rate"] = budget.learning_rate
-    cfg = dataclasses.replace(cfg, env=env, ppo=dataclasses.replace(cfg.ppo, **ppo_fields),
-                              seed=seed, iterations_per_chunk=budget.iterations_per_chunk,
-                              eval_trials=budget.eval_trials, progress=False)
-    return validate(cfg)
+    return validate(dataclasses.replace(cfg, env=env, seed=seed, progress=False))
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -350,7 +328,7 @@ def run_record(budget: Budget, seeds: Sequence[int], argv: Sequence[str] | None 
     from mjxnav.checkpoint import device_info, versions
 
     return {
-        "budget": dataclasses.asdict(budget),
+        "budget": budget.describe(),
         "seeds": list(seeds),
         "machine": {**device_info(), "python": platform.python_version()},
         "versions": versions(),

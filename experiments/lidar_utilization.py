@@ -198,7 +198,7 @@ def run(budget_name: str = "small", seeds=(0,), out_dir: str | Path | None = Non
     from mjxnav import evaluate
 
     budget = common.get_budget(budget_name)
-    trials = trials or budget.eval_trials
+    trials = trials or budget.config().eval_trials
     out = Path(out_dir) if out_dir else common.RESULTS_DIR / NAME
     runs = Path(runs_dir) if runs_dir else out / "runs"
     record = common.run_record(budget, seeds)

@@ -44,7 +44,7 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
     policies, or the one policy folder it is), evaluate (see the module docstring); returns
     the JSON document."""
     budget = common.get_budget(budget_name)
-    trials = trials or budget.eval_trials
+    trials = trials or budget.config().eval_trials
     out = Path(out_dir) if out_dir else common.RESULTS_DIR / NAME
     runs = Path(runs_dir) if runs_dir else out / "runs"
     t_start = time.time()

@@ -16,7 +16,7 @@ import functools
 import math
 import typing
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 from mjxnav import scenarios
 
@@ -797,6 +797,24 @@ def preset(name: str) -> TrainConfig:
     if name not in PRESETS:
         raise ConfigError(f"preset must be one of {', '.join(PRESETS)} (got {name!r})")
     return PRESETS[name]()
+
+
+def override(cfg, values) -> Any:
+    """`cfg` with each dotted field of `values` replaced, e.g. {"ppo.num_envs": 256,
+    "env.arena.max_walls": 6}; nested configs are rebuilt (and so checked) on the way up.
+    An unknown path raises a ConfigError naming it."""
+    out = cfg
+    for path, value in dict(values).items():
+        out = _replace_path(out, path.split("."), value, path)
+    return out
+
+
+def _replace_path(obj, parts: list[str], value, path: str):
+    head, rest = parts[0], parts[1:]
+    if not dataclasses.is_dataclass(obj) or head not in {f.name for f in dataclasses.fields(obj)}:
+        raise ConfigError(f"{path} is not a config field")
+    new = _replace_path(getattr(obj, head), rest, value, path) if rest else value
+    return dataclasses.replace(obj, **{head: new})
 
 
 def to_dict(cfg) -> dict:

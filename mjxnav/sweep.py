@@ -50,7 +50,7 @@ import numpy as np
 
 from mjxnav import checkpoint as ckpt
 from mjxnav import loop
-from mjxnav.config import ConfigError, TrainConfig, preset, to_dict, validate
+from mjxnav.config import ConfigError, TrainConfig, override, preset, to_dict, validate
 from mjxnav.ppo import HYPERPARAMS, Hyperparams
 from mjxnav.rewards import WEIGHTS
 
@@ -124,13 +124,7 @@ def make_members(seeds, sets: dict[str, list[float]]) -> list[Member]:
 def member_config(config: TrainConfig, member: Member) -> TrainConfig:
     """The plain TrainConfig that trains what `member` trains (validated): for the record, and
     for the saved policy's files."""
-    ppo, reward = {}, {}
-    for field, value in member.settings:
-        section, name = field.rsplit(".", 1)
-        (ppo if section == "ppo" else reward)[name] = value
-    env = dataclasses.replace(config.env, reward=dataclasses.replace(config.env.reward, **reward))
-    return validate(dataclasses.replace(config, seed=member.seed, env=env,
-                                        ppo=dataclasses.replace(config.ppo, **ppo)))
+    return validate(dataclasses.replace(override(config, dict(member.settings)), seed=member.seed))
 
 
 def member_hyper(config: TrainConfig, members) -> tuple[Hyperparams, dict[str, jax.Array]]:

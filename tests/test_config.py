@@ -11,8 +11,8 @@ import pytest
 from mjxnav import checkpoint as ckpt
 from mjxnav import train
 from mjxnav.config import (PRESETS, ArenaConfig, ConfigError, ControlConfig, EnvConfig, LidarConfig,
-                           PPOConfig, RandomizationConfig, RewardConfig, TrainConfig, from_dict, preset,
-                           to_dict)
+                           PPOConfig, RandomizationConfig, RewardConfig, TrainConfig, from_dict, override,
+                           preset, to_dict)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -126,3 +126,13 @@ def test_replace_checks_too():
 def test_presets_round_trip_through_json(name):
     cfg = preset(name)
     assert from_dict(TrainConfig, json.loads(json.dumps(to_dict(cfg)))) == cfg
+
+
+def test_override_replaces_dotted_fields_and_checks_them():
+    cfg = override(preset("cpu"), {"ppo.num_envs": 64, "env.arena.max_walls": 7, "seed": 5})
+    assert cfg.ppo.num_envs == 64 and cfg.env.arena.max_walls == 7 and cfg.seed == 5
+    assert cfg.env.lidar == preset("cpu").env.lidar
+    with pytest.raises(ConfigError, match="ppo.no_such is not a config field"):
+        override(cfg, {"ppo.no_such": 1})
+    with pytest.raises(ConfigError, match="env.arena.max_walls must be >= 6"):
+        override(cfg, {"env.arena.max_walls": 3})

@@ -21,10 +21,11 @@ def test_budgets_build_valid_configs():
     for budget in common.BUDGETS.values():
         for arena in ("6x6", "open", "random"):
             cfg = common.train_config(budget, arena, seed=3)
-            assert cfg.env.scenario == arena and cfg.seed == 3 and cfg.env.backend == budget.backend
-            assert cfg.ppo.num_envs == budget.num_envs
-            assert cfg.ppo.total_timesteps == budget.total_timesteps
-    assert common.BUDGETS["full"].total_timesteps == 200_000_000  # Table 1
+            base = budget.config()
+            assert cfg.env.scenario == arena and cfg.seed == 3 and cfg.env.backend == base.env.backend
+            assert cfg.ppo.num_envs == base.ppo.num_envs
+            assert cfg.ppo.total_timesteps == base.ppo.total_timesteps
+    assert common.BUDGETS["full"].config().ppo.total_timesteps == 200_000_000  # Table 1
     small = common.train_config(common.BUDGETS["small"], "6x6")
     assert small.env.episode_steps == 800 and small.env.lidar.num_beams == 417
     with pytest.raises(ValueError, match="--budget"):

@@ -85,7 +85,7 @@ def test_resume_reproduces_uninterrupted_run(full_run, tmp_path):
 def test_resume_of_run_written_before_rename(full_run, tmp_path):
     """A run whose config.json and checkpoints hold the keys before issue 14's renames
     (env.arena = scenario name, env.arena_config, eval_arena) resumes to the same result."""
-    from test_config_compat import old_keys
+    from test_config import old_keys
 
     code, half = _run(tmp_path, "half", "--ppo.total-timesteps", str(TINY_STEPS // 2))
     assert code == 0
