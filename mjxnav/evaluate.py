@@ -58,9 +58,6 @@ from mjxnav.checkpoint import (CheckpointError, Policy, atomic_write, atomic_wri
 from mjxnav.config import (RANDOMIZATION_LIMITS, ArenaConfig, EnvConfig,
                            RandomizationConfig, check_randomization_range, to_dict)
 
-DEFAULT_SCENARIOS = registry.names()
-"""Every scenario registered when mjxnav.evaluate is imported (the built-ins: random, 6x6, 9x9,
-12x12, open, env1..env4); the command line's default asks the registry when it runs."""
 
 
 @struct.dataclass
@@ -377,9 +374,11 @@ def summarize(outcome: dict, identical: bool = False) -> dict:
     return out
 
 
-def evaluate(policy, scenarios=DEFAULT_SCENARIOS, trials: int = 100, seed: int = 0,
+def evaluate(policy, scenarios=None, trials: int = 100, seed: int = 0,
              deterministic: bool = True, jitter_m: float = 0.0, env=None, arena_config=None):
     """Summaries and rollouts of a policy on each scenario: ({name: summary}, {name: Rollout}).
+
+    `scenarios` defaults to every registered one (`mjxnav.scenarios.names()`, asked at the call).
 
     `policy` is a `Policy` or an `Actor` (a planner of `mjxnav.planners`, say). Without `env`,
     it flies in its own environment config (a Policy's `env_config`, an Actor's `env_config`
@@ -394,7 +393,7 @@ def evaluate(policy, scenarios=DEFAULT_SCENARIOS, trials: int = 100, seed: int =
         env_config = dataclasses.replace(own, arena=arena_config or ArenaConfig())
         env = NavEnv(env_config)
     summaries, rollouts = {}, {}
-    for name in scenarios:
+    for name in registry.names() if scenarios is None else scenarios:
         layouts = scenario_layouts(name, trials, seed, env.config.arena, jitter_m)
         rollout = run_trials(policy, env, layouts, seed, deterministic)
         lidar_cfg = env.config.lidar
