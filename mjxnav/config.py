@@ -154,7 +154,7 @@ class ControlConfig:
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Weights of the five reward terms of Equation 2 (Table 2).
+    """Weights of the five reward terms of Equation 2 (Table 2), and of the optional R_clear.
 
     k_v and k_a are printed positive in Table 2, but the text calls both penalties; they are
     stored negative here and each term is `weight * magnitude`.
@@ -176,6 +176,14 @@ class RewardConfig:
     """On reaching the episode's last step without ever reaching the goal (Eq. 7)."""
     speed_max_mps: float = 3.0
     """Speed above which R_v applies (Section 3.5: 3 m/s)."""
+    k_clear: float = 0.0
+    """Per control step near an obstacle: k_clear at contact, falling linearly to 0 where the
+    footprint's clearance reaches clear_margin_m (`mjxnav.rewards.clearance_reward`). Not in the
+    paper's Eq. 2 (0, the default, is the paper's reward); a dense cost of flying close to walls
+    and cylinders, where R_ng only charges the collision itself."""
+    clear_margin_m: float = 0.3
+    """Clearance (m, between the vehicle's footprint and the nearest obstacle) beyond which
+    the k_clear term is 0."""
     distance_mode: Literal["approach", "signed", "path"] = "approach"
     """R_dis as printed ("approach": progress pays, retreat is free), "signed" (retreat costs
     as much as progress pays: potential-based shaping, no reward for leaving and re-entering
@@ -614,6 +622,8 @@ def validate_reward(cfg: RewardConfig, prefix: str = "reward.") -> None:
     _positive(cfg, prefix, "speed_max_mps")
     _check(cfg.path_margin_m >= 0 and math.isfinite(cfg.path_margin_m),
            f"{prefix}path_margin_m", ">= 0", cfg.path_margin_m)
+    _check(cfg.k_clear <= 0, f"{prefix}k_clear", "<= 0 (a penalty)", cfg.k_clear)
+    _positive(cfg, prefix, "clear_margin_m")
 
 
 def validate_ppo(cfg: PPOConfig, prefix: str = "ppo.") -> None:

@@ -33,7 +33,7 @@ state `obs` describes, `info["final_privileged"]` of the one `final_obs` describ
 weights live in `info["reward_weights"]` (keyed by `rewards.WEIGHTS`, set from the config at
 `reset` and kept across auto-resets), so a sweep can give each member its own.
 
-Metrics: `reward/<term>` for the five terms of Eq. 2 every step; `episode/done` marks the step
+Metrics: `reward/<term>` for the five terms of Eq. 2 and R_clear every step; `episode/done` marks the step
 an episode ended, and on that step `episode/*` describe it: return, length, success (the goal
 was reached and the vehicle is inside its radius at the end), collision, timeout, reached,
 time_to_goal_s (of the first reach; 0 if never), path_length_m, mean_speed_mps,
@@ -129,7 +129,7 @@ class StepOutcome(NamedTuple):
     done: jax.Array
     """collided | truncated."""
     terms: dict
-    """The five reward terms (`rewards.TERMS`), NaN read as 0."""
+    """The reward terms (`rewards.TERMS`), NaN read as 0."""
     reward: jax.Array
     """Their sum."""
 
@@ -157,7 +157,8 @@ def step_outcome(config: EnvConfig, layout: arena.Layout, position: jax.Array,
         config.reward, prev_dist_m=info["prev_dist"], dist_m=shaping_dist,
         velocity_xy=velocity_xy, prev_velocity_xy=info["prev_velocity"],
         entered_first=entered_first, left=left, collided=collided,
-        timed_out_unreached=truncated & ~reached, weights=info["reward_weights"])
+        timed_out_unreached=truncated & ~reached, clearance_m=clearance,
+        weights=info["reward_weights"])
     terms = {k: jnp.nan_to_num(v) for k, v in terms.items()}
     reward = sum(terms.values())
     return StepOutcome(shaping_dist=shaping_dist, inside=inside, entered_first=entered_first,

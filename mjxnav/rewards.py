@@ -1,4 +1,5 @@
-"""The five reward terms of the paper's Equation 2, as named terms times named weights.
+"""The five reward terms of the paper's Equation 2, and one optional term, as named terms times
+named weights.
 
 Each term is a pure jittable function of scalars; `reward_terms` returns them all by name so
 the environment can log `reward/<term>` and sum them. Weights come from `RewardConfig`
@@ -16,6 +17,10 @@ Choices where the paper is silent:
   `paper` preset keeps Eq. 3.
 - R_ng pays k_obs on collision and k_step on the episode's last step if the goal was never
   reached; a collision on the last step counts as a collision only.
+
+Not in the paper: R_clear (`clearance_reward`, weight k_clear, 0 by default) charges every step
+flown within `RewardConfig.clear_margin_m` of an obstacle, in proportion to how close. Eq. 2
+charges only the collision, once; R_clear prices the near misses that lead to one.
 """
 
 from __future__ import annotations
@@ -25,10 +30,10 @@ import jax.numpy as jnp
 
 from mjxnav.config import RewardConfig
 
-TERMS = ("dis", "v", "a", "goal", "ng")
+TERMS = ("dis", "v", "a", "goal", "ng", "clear")
 """Names of the terms, logged as reward/<name>."""
 
-WEIGHTS = ("k_dis", "k_v", "k_a", "k_goal", "k_leave", "k_obs", "k_step")
+WEIGHTS = ("k_dis", "k_v", "k_a", "k_goal", "k_leave", "k_obs", "k_step", "k_clear")
 """The weights of `RewardConfig` that may be arrays (per environment, or per sweep member)."""
 
 
@@ -67,14 +72,23 @@ def failure_reward(k_obs, k_step, collided, timed_out_unreached):
     return jnp.where(collided, k_obs, jnp.where(timed_out_unreached, k_step, 0.0))
 
 
-def reward_terms(cfg: RewardConfig, *, prev_dist_m, dist_m, velocity_xy, prev_velocity_xy,
-                 entered_first, left, collided, timed_out_unreached,
-                 weights: dict | None = None) -> dict[str, jax.Array]:
-    """All five terms by name (`TERMS`); their sum is the step's reward (Eq. 2).
+def clearance_reward(k_clear, clearance_m, margin_m):
+    """k_clear * (1 - clearance / margin), clipped to [0, 1]: k_clear at contact (or overlap),
+    0 from `margin_m` of clearance on. Not in the paper (see the module docstring)."""
+    return k_clear * jnp.clip(1.0 - clearance_m / margin_m, 0.0, 1.0)
 
-    `weights` (keyed by `WEIGHTS`, scalars or arrays) replaces cfg's weights when given;
-    cfg still sets speed_max_mps and distance_mode. With distance_mode "path" the distances
-    passed in are path lengths (`mjxnav.arena.path_distance`), and R_dis is signed.
+
+def reward_terms(cfg: RewardConfig, *, prev_dist_m, dist_m, velocity_xy, prev_velocity_xy,
+                 entered_first, left, collided, timed_out_unreached, clearance_m,
+                 weights: dict | None = None) -> dict[str, jax.Array]:
+    """All terms by name (`TERMS`); their sum is the step's reward (Eq. 2, plus R_clear).
+
+    `clearance_m` is the footprint's distance to the nearest obstacle
+    (`mjxnav.env.footprint_clearance`). `weights` (keyed by `WEIGHTS`, scalars or arrays)
+    replaces cfg's weights when given; cfg still sets speed_max_mps, clear_margin_m and
+    distance_mode. With distance_mode "path" the distances passed in are path lengths
+    (`mjxnav.arena.path_distance`), and R_dis is signed. R_clear comes last in `TERMS`, so with
+    k_clear = 0 the summed reward is bit for bit Eq. 2's.
     """
     w = weights if weights is not None else {k: getattr(cfg, k) for k in WEIGHTS}
     speed = jnp.linalg.norm(velocity_xy, axis=-1)
@@ -85,4 +99,5 @@ def reward_terms(cfg: RewardConfig, *, prev_dist_m, dist_m, velocity_xy, prev_ve
         "a": acceleration_reward(w["k_a"], velocity_xy, prev_velocity_xy),
         "goal": goal_reward(w["k_goal"], w["k_leave"], entered_first, left),
         "ng": failure_reward(w["k_obs"], w["k_step"], collided, timed_out_unreached),
+        "clear": clearance_reward(w["k_clear"], clearance_m, cfg.clear_margin_m),
     }

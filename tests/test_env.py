@@ -10,7 +10,7 @@ from brax.envs.wrappers.training import EpisodeWrapper, VmapWrapper
 from brax.training import acting
 
 from mjxnav import arena, lidar
-from mjxnav.config import EnvConfig
+from mjxnav.config import EnvConfig, RewardConfig
 from mjxnav.env import EPISODE_METRICS, NavEnv
 
 
@@ -132,6 +132,7 @@ def test_scripted_goal_collision_and_timeout():
     assert m["reward/ng"][hit, 1] == -5.0 and m["episode/collision"][hit, 1] == 1
     assert m["episode/min_clearance_m"][hit, 1] < 0
     assert reward[hit, 1] == pytest.approx(sum(m[f"reward/{t}"][hit, 1] for t in ("dis", "v", "a", "goal", "ng")))
+    np.testing.assert_array_equal(m["reward/clear"], 0.0)  # k_clear = 0 by default: Eq. 2 as printed
 
     # Holding: truncated at the limit without reaching: k_step, a timeout, bootstrap obs kept.
     assert done[:, 2].sum() == 1 and done[-1, 2] == 1 and trunc[-1, 2] == 1
@@ -143,6 +144,31 @@ def test_scripted_goal_collision_and_timeout():
         assert set(np.unique(m[k])) <= {0.0, 1.0}
     outcome = m["episode/success"] + m["episode/collision"] + m["episode/timeout"]
     np.testing.assert_array_equal(outcome[done == 1], 1.0)
+
+
+def test_clearance_term_along_a_flight_into_the_wall(fresh_seed):
+    """With k_clear on, reward/clear of every step equals the formula applied to the footprint's
+    clearance at the step's end position, computed here from the layout by hand (distance to the
+    interior wall's face minus the vehicle radius), and it is part of the reward."""
+    rng = np.random.default_rng(fresh_seed)
+    k, margin = -float(rng.uniform(0.05, 0.5)), float(rng.uniform(0.2, 0.8))
+    env = make_env(scenario="6x6", backend="rigid", episode_steps=120,
+                   reward=RewardConfig(k_clear=k, clear_margin_m=margin))
+    y0 = float(rng.uniform(-1.5, -0.5))  # below the opening (y in [0.5, 2.0]), > 1 m from the enclosure
+    states = batch_reset_to(env, [with_start(arena.scenario("6x6"), [-1.0, y0])])
+    speed = float(rng.uniform(0.4, 1.0))  # 1.2-3 m/s commanded
+    _, traj = rollout_fn(env)(states, jnp.tile(jnp.array([speed, 0.0], jnp.float32), (100, 1, 1)))
+    done = np.asarray(traj.done[:, 0])
+    hit = int(np.argmax(done))
+    assert done[hit] and np.asarray(traj.metrics["episode/collision"])[hit, 0] == 1
+    x = np.asarray(traj.info["final_position"])[: hit + 1, 0, 0]
+    clearance = (0.9 - x) - 0.25  # the interior wall's face at x = 0.9, the footprint's radius
+    expected = k * np.clip(1 - clearance / margin, 0, 1)
+    got = np.asarray(traj.metrics["reward/clear"])[: hit + 1, 0]
+    np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-5)
+    assert got[0] == 0.0 and got[hit] == pytest.approx(k)
+    terms = sum(np.asarray(traj.metrics[f"reward/{t}"])[hit, 0] for t in ("dis", "v", "a", "goal", "ng", "clear"))
+    assert np.asarray(traj.reward)[hit, 0] == pytest.approx(terms)
 
 
 def test_leaving_the_goal_costs_k_leave():

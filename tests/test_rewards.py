@@ -53,10 +53,12 @@ def test_all_terms_on_random_inputs(fresh_seed):
     vel, prev_vel = rng.normal(0, 3, (n, 2)), rng.normal(0, 3, (n, 2))
     entered, left = rng.random(n) < 0.3, rng.random(n) < 0.3
     collided, timeout = rng.random(n) < 0.3, rng.random(n) < 0.3
+    clearance = rng.uniform(-0.1, 0.6, n)
     f = jax.jit(jax.vmap(lambda *a: rewards.reward_terms(
         CFG, prev_dist_m=a[0], dist_m=a[1], velocity_xy=a[2], prev_velocity_xy=a[3],
-        entered_first=a[4], left=a[5], collided=a[6], timed_out_unreached=a[7])))
-    got = f(*(jnp.asarray(x) for x in (prev, now, vel, prev_vel, entered, left, collided, timeout)))
+        entered_first=a[4], left=a[5], collided=a[6], timed_out_unreached=a[7], clearance_m=a[8])))
+    got = f(*(jnp.asarray(x) for x in (prev, now, vel, prev_vel, entered, left, collided, timeout,
+                                       clearance)))
     assert set(got) == set(rewards.TERMS)
     speed = np.linalg.norm(vel, axis=-1)
     expected = {
@@ -65,6 +67,7 @@ def test_all_terms_on_random_inputs(fresh_seed):
         "a": -0.01 * np.abs(vel - prev_vel).sum(-1),
         "goal": 10.0 * entered - 3.0 * left,
         "ng": np.where(collided, -5.0, np.where(timeout, -3.0, 0.0)),
+        "clear": np.zeros(n),  # k_clear = 0: the paper's reward
     }
     for k, v in expected.items():
         np.testing.assert_allclose(got[k], v, rtol=1e-5, atol=1e-6, err_msg=k)
@@ -80,3 +83,34 @@ def test_signed_distance_mode_charges_retreat():
     approach = sum(float(f(2.5, a, b, False)) for a, b in zip(path[:-1], path[1:]))
     signed = sum(float(f(2.5, a, b, True)) for a, b in zip(path[:-1], path[1:]))
     assert approach == pytest.approx(2.5 * 1.4) and signed == pytest.approx(0.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("clearance,expected", [(0.6, 0.0), (0.3, 0.0), (0.15, -0.1 * 0.5),
+                                                (0.0, -0.1), (-0.05, -0.1)])
+def test_clearance_reward(clearance, expected):
+    got = jax.jit(rewards.clearance_reward)(-0.1, clearance, 0.3)
+    np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-9)
+
+
+def test_clearance_term_on_random_inputs(fresh_seed):
+    """R_clear with a nonzero weight and margin, against the formula by hand; the other terms
+    are unchanged by it."""
+    rng = np.random.default_rng(fresh_seed)
+    k, margin = -rng.uniform(0.01, 1.0), rng.uniform(0.1, 1.0)
+    cfg = RewardConfig(k_clear=k, clear_margin_m=margin)
+    clearance = rng.uniform(-0.2, 1.5 * margin, 512)
+    z2, z = jnp.zeros(2), jnp.zeros(())
+    f = jax.jit(jax.vmap(lambda c: rewards.reward_terms(
+        cfg, prev_dist_m=z + 3.0, dist_m=z + 2.9, velocity_xy=z2, prev_velocity_xy=z2,
+        entered_first=False, left=False, collided=False, timed_out_unreached=False, clearance_m=c)))
+    got = f(jnp.asarray(clearance))
+    expected = k * np.minimum(1.0, np.maximum(0.0, (margin - clearance) / margin))
+    np.testing.assert_allclose(got["clear"], expected, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(got["dis"], 2.5 * 0.1, rtol=1e-5)  # 0.1 m of progress, as without R_clear
+    assert "k_clear" in rewards.WEIGHTS
+
+
+@pytest.mark.parametrize("field,value", [("k_clear", 0.1), ("clear_margin_m", 0.0)])
+def test_clearance_settings_are_checked(field, value):
+    with pytest.raises(ValueError, match=f"env.reward.{field}"):
+        RewardConfig(**{field: value})
