@@ -13,10 +13,9 @@ import os
 import tempfile
 
 import jax
-import numpy as np
 import pytest
 
-SEED_VARIABLE = "MJXNAV_TEST_SEED"
+from helpers.seeds import SEED_VARIABLE, draw_seed
 
 _CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="mjxnav-xla-cache-"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
@@ -44,14 +43,7 @@ def quads(mj_model):
 @pytest.fixture
 def fresh_seed(request):
     """A seed in [0, 2**31): drawn afresh for each test, or `MJXNAV_TEST_SEED` when set."""
-    fixed = os.environ.get(SEED_VARIABLE)
-    if fixed is not None:
-        try:
-            seed = int(fixed)
-        except ValueError:
-            raise pytest.UsageError(f"{SEED_VARIABLE} must be a whole number (got {fixed!r})") from None
-    else:
-        seed = int(np.random.default_rng().integers(2**31))
+    seed = draw_seed()
     request.node.user_properties.append(("fresh_seed", seed))
     return seed
 

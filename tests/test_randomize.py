@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers.seeds import SEED_VARIABLE, draw_seed
 
 from mjxnav import arena, control, lidar, ppo, randomize
 from mjxnav.config import (TRAINING_RANDOMIZATION, ConfigError, EnvConfig, LidarConfig,
@@ -46,8 +47,10 @@ HOVERING = ("mass", "thrust", "wind")
 
 
 def fresh_rng():
-    seed = int(np.random.SeedSequence().entropy % 2**31)
-    print(f"seed {seed}")
+    """A fresh generator and its seed (`MJXNAV_TEST_SEED` replays one): module fixtures cannot
+    take the function-scoped `fresh_seed`, so the seed is printed for the failure report."""
+    seed = draw_seed()
+    print(f"seed {seed}; replay with {SEED_VARIABLE}={seed}")
     return np.random.default_rng(seed), seed
 
 
@@ -196,9 +199,13 @@ def test_state_estimate_error_enters_the_observation_and_the_velocity_loop(fligh
     np.testing.assert_allclose(est["obs"][1:, :2], goal, atol=1e-5)
     np.testing.assert_allclose(est["obs"][1:, 2:4], np.clip((est["velocity"][:, :2] + err_v) / 5.0, -1, 1),
                                atol=1e-5)
-    assert np.abs(err_p).max() > 0.05 and np.abs(err_v).max() > 0.03
-    # The controller tracks the command with the biased velocity: the flight departs.
-    assert np.abs(est["position"][:, :2] - flights["zero"]["position"][:, :2]).max() > 0.05
+    # The slow biases are random processes (std 0.3 m and 0.2 m/s): small draws happen, zero
+    # ones do not.
+    assert np.abs(err_p).max() > 0.005 and np.abs(err_v).max() > 0.003
+    # The controller tracks the command with the biased velocity: the flight departs, by about
+    # the velocity error times the 3 s flown.
+    departure = np.abs(est["position"][:, :2] - flights["zero"]["position"][:, :2]).max()
+    assert departure > 0.5 * np.abs(err_v).max()
 
 
 def test_lidar_noise_and_dropout_statistics():
