@@ -1,7 +1,7 @@
 """Throughput of mjxnav on whatever device JAX finds (`python -m benchmarks.bench`, from the
 repository root).
 
-Five sections, each a function returning a JSON-ready dict, all in one process and one run so
+Six sections, each a function returning a JSON-ready dict, all in one process and one run so
 that their ratios compare like with like (benchmarks/README.md explains every number):
 
 - `env_section` (here): `NavEnv.step` (physics 20 substeps, controller, LiDAR, reward,
@@ -14,6 +14,8 @@ that their ratios compare like with like (benchmarks/README.md explains every nu
 - `training.ppo_section`: `ppo.make_train(config, NavEnv(config.env))` end to end on presets:
   the first `train_chunk` call (compile + run) and steady-state steps/s over the following
   chunks.
+- `training.members_section`: N sweep members of E envs each in one `jax.vmap(Trainer.chunk)`
+  (`mjxnav.sweep`'s program) against one run of N * E envs: what a sweep costs.
 - `training.brax_section`: `brax.training.agents.ppo.train` on the same NavEnv at matched
   settings, timed from its progress callbacks, beside mjxnav's figure for the same preset.
 - `scaling.scaling_section`: the LiDAR scan and the full env step as obstacle slots and beams
@@ -43,7 +45,7 @@ from benchmarks.harness import (SECTIONS, Clock, Settings, default_settings, env
 from benchmarks.report import Report, points_with_status
 from benchmarks.scaling import scaling_section
 from benchmarks.stages import stages_section
-from benchmarks.training import brax_section, ppo_section
+from benchmarks.training import brax_section, members_section, ppo_section
 from mjxnav import checkpoint
 from mjxnav.config import to_dict
 
@@ -92,11 +94,23 @@ def env_section(settings: Settings, clock: Clock, report: Report, key: jax.Array
 # ------------------------------------------------------------------------------------- CLI
 
 SECTION_FUNCTIONS = {"env": env_section, "stages": stages_section, "ppo": ppo_section,
+                     "members": members_section,
                      "brax": brax_section, "scaling": scaling_section}
 
 
 def _int_list(text: str) -> tuple[int, ...]:
     return tuple(int(x) for x in text.split(",") if x.strip())
+
+
+def _splits(text: str) -> tuple[tuple[int, int], ...]:
+    """"4x4096,8x2048" -> ((4, 4096), (8, 2048))."""
+    try:
+        pairs = tuple(tuple(int(v) for v in x.lower().split("x")) for x in text.split(",") if x.strip())
+    except ValueError:
+        pairs = ()
+    if not pairs or any(len(p) != 2 or min(p) < 1 for p in pairs):
+        raise argparse.ArgumentTypeError(f"give NxE pairs of whole numbers >= 1, e.g. 4x4096,8x2048 (got {text!r})")
+    return pairs
 
 
 def _name_list(allowed):
@@ -124,6 +138,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="physics backends to measure (default mjx,rigid)")
     p.add_argument("--presets", type=_name_list(tuple(PRESETS)), default=None,
                    help="training presets of the ppo and brax sections (default gpu,paper)")
+    p.add_argument("--member-splits", type=_splits, default=None,
+                   help="N members x E envs of the members section, e.g. 4x4096,8x2048")
     p.add_argument("--repeats", type=int, default=None, help="timed repeats per measurement")
     p.add_argument("--scan-steps", type=int, default=None, help="env steps per jitted call")
     p.add_argument("--budget-s", type=float, default=None,
@@ -158,7 +174,7 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
         "sweep_num_envs": args.num_envs, "stage_num_envs": args.stage_num_envs,
         "scaling_num_envs": args.scaling_num_envs, "backends": args.backends,
         "presets": args.presets, "repeats": args.repeats, "scan_steps": args.scan_steps,
-        "budget_s": args.budget_s,
+        "budget_s": args.budget_s, "member_splits": args.member_splits,
     }
     return dataclasses.replace(s, **{k: v for k, v in over.items() if v is not None})
 

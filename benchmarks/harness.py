@@ -22,11 +22,11 @@ import jax.numpy as jnp
 from mjxnav.config import ArenaConfig, EnvConfig, LidarConfig
 from mjxnav.env import NavEnv
 
-SECTIONS = ("env", "stages", "ppo", "brax", "scaling")
+SECTIONS = ("env", "stages", "ppo", "members", "brax", "scaling")
 """Section names, in the order a run measures them."""
 
-SECTION_WEIGHTS = {"env": 3.0, "stages": 1.5, "ppo": 2.0, "brax": 2.0, "scaling": 1.0}
-"""Relative share of the time budget of each section (about 2.7, 1.3, 1.8, 1.8, 0.9 min of 9)."""
+SECTION_WEIGHTS = {"env": 3.0, "stages": 1.5, "ppo": 2.0, "members": 1.0, "brax": 2.0, "scaling": 1.0}
+"""Relative share of the time budget of each section (about 2.5, 1.3, 1.7, 0.8, 1.7, 0.8 min of 9)."""
 
 
 # ------------------------------------------------------------------------------- settings
@@ -61,6 +61,8 @@ class Settings:
     """Obstacle slots of the env-step scaling rows (ArenaConfig allows at least 6 + 2)."""
     beams: tuple[int, ...]
     """Beam counts of the scaling rows."""
+    member_splits: tuple[tuple[int, int], ...]
+    """(N members, E envs each) of the members section, each against one run of N * E envs."""
     budget_s: float
     """Wall-time budget of the whole run, shared among the sections by SECTION_WEIGHTS."""
     quick: bool
@@ -76,15 +78,18 @@ def default_settings(platform: str, quick: bool = False) -> Settings:
     if quick:
         return Settings(sweep_num_envs=(16, 32), stage_num_envs=16, scaling_num_envs=16,
                         scan_steps=2, repeats=3, min_repeat_s=0.05, train_chunks=1,
+                        member_splits=((2, 8),),
                         budget_s=1800.0, cpu_scaled=True,
                         **{**common, "lidar_primitives": (0, 8, 32), "env_primitives": (8, 32)})
     if platform == "cpu":
         return Settings(sweep_num_envs=(64, 256, 1024), stage_num_envs=256, scaling_num_envs=256,
                         scan_steps=10, repeats=3, min_repeat_s=0.2, train_chunks=2,
+                        member_splits=((4, 64), (2, 128)),
                         budget_s=3600.0, cpu_scaled=True, **common)
     return Settings(sweep_num_envs=(4096, 16384, 65536, 131072), stage_num_envs=65536,
                     scaling_num_envs=65536, scan_steps=20, repeats=5, min_repeat_s=0.3,
-                    train_chunks=3, budget_s=540.0, cpu_scaled=False, **common)
+                    train_chunks=3, budget_s=540.0, cpu_scaled=False,
+                    member_splits=((4, 4096), (8, 2048), (6, 4096)), **common)
 
 
 # --------------------------------------------------------------------------- run plumbing

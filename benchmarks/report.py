@@ -197,6 +197,19 @@ def render_markdown(data: dict) -> str:
                   _md_table(["preset", "num_envs", "unroll", "backend", "mjxnav steps/s",
                              "mjxnav compile s", "brax steps/s", "brax compile s",
                              "mjxnav / brax", "status", "overrides"], rows), ""]
+    if "members" in sec:
+        m = sec["members"]
+        rows = [[str(p["members"]), str(p["envs_per_member"]), str(p["members"] * p["envs_per_member"]),
+                 fmt_rate(p.get("members_steps_per_s")), _s(p.get("members_compile_s")),
+                 fmt_rate(p.get("single_steps_per_s")), _s(p.get("single_compile_s")),
+                 "-" if p.get("ratio_members_over_single") is None
+                 else f"{p['ratio_members_over_single']:.2f}", _status(p)]
+                for p in m["points"]]
+        parts += [f"## Sweep members: N x E envs in one vmapped program vs one run of N * E envs "
+                  f"(preset {m['preset']})", "",
+                  _md_table(["N members", "E envs each", "N * E", "members steps/s",
+                             "members compile s", "one run steps/s", "one run compile s",
+                             "members / one run", "status"], rows), ""]
     if "scaling" in sec:
         s = sec["scaling"]
         rows = [["lidar.scan", "-", str(r["primitives"]), str(r["beams"]), r.get("slots", "-"),

@@ -1,5 +1,6 @@
-"""The ppo and brax sections: mjxnav's PPO end to end per preset, and brax's PPO on the same
-NavEnv at matched settings beside it."""
+"""The ppo, members and brax sections: mjxnav's PPO end to end per preset; N sweep members of E
+envs each in one vmapped program against one run of N * E envs; brax's PPO on the same NavEnv
+at matched settings beside mjxnav's."""
 
 from __future__ import annotations
 
@@ -113,6 +114,85 @@ def ppo_section(settings: Settings, clock: Clock, report: Report, key: jax.Array
             log(clock, f"{label}: {fmt_rate(record['steps_per_s'])} steps/s, first chunk "
                        f"{record['first_chunk_s']:.1f} s (compile ~{record['compile_s']:.1f} s)"
                        + (f", overrides {overrides}" if overrides else ""))
+        report.save(clock)
+    return out
+
+
+def _timed_chunks(chunk_fn, state, settings: Settings, clock: Clock):
+    """(first call s, steady chunk times s, final state) of a donating chunk function."""
+    t = time.perf_counter()
+    state, _ = jax.block_until_ready(chunk_fn(state))
+    first_s = time.perf_counter() - t
+    chunk_s = []
+    for i in range(settings.train_chunks):
+        if i > 0 and clock.late():
+            break
+        t = time.perf_counter()
+        state, _ = jax.block_until_ready(chunk_fn(state))
+        chunk_s.append(time.perf_counter() - t)
+    return first_s, chunk_s, state
+
+
+def measure_members(cfg: TrainConfig, members: int, envs: int, settings: Settings,
+                    clock: Clock) -> dict:
+    """`members` trainers of `envs` envs each in one `jax.vmap(Trainer.chunk)` (as
+    `mjxnav.sweep` runs them: every member its own seed and Hyperparams), then one trainer of
+    members * envs envs (`train_chunk`); env steps/s over all environments of each."""
+    from mjxnav import ppo
+
+    split = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=envs))
+    trainer = ppo.make_train(split, NavEnv(split.env))
+    keys = jnp.stack([jax.random.PRNGKey(cfg.seed + i) for i in range(members)])
+    hyper = jax.tree.map(lambda *xs: jnp.stack(xs), *[ppo.Hyperparams.create(split.ppo)] * members)
+    state = jax.block_until_ready(jax.jit(jax.vmap(trainer.init))(keys, hyper))
+    vmapped = jax.jit(jax.vmap(trainer.chunk), donate_argnums=0)
+    first_m, chunks_m, state = _timed_chunks(vmapped, state, settings, clock)
+    del state
+    steps_m = trainer.steps_per_iteration * cfg.iterations_per_chunk * members
+
+    whole = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=members * envs))
+    single = ppo.make_train(whole, NavEnv(whole.env))
+    state = jax.block_until_ready(single.init(jax.random.PRNGKey(cfg.seed)))
+    first_s, chunks_s, state = _timed_chunks(single.train_chunk, state, settings, clock)
+    del state
+    steps_s = single.steps_per_iteration * cfg.iterations_per_chunk
+    rate_m = steps_m / statistics.median(chunks_m)
+    rate_s = steps_s / statistics.median(chunks_s)
+    return {
+        "status": "ok", "members": members, "envs_per_member": envs,
+        "members_steps_per_s": rate_m, "members_compile_s": first_m - statistics.median(chunks_m),
+        "members_chunk_s_all": chunks_m,
+        "single_steps_per_s": rate_s, "single_compile_s": first_s - statistics.median(chunks_s),
+        "single_chunk_s_all": chunks_s,
+        "ratio_members_over_single": rate_m / rate_s,
+        "sgd_steps_per_iteration_each": cfg.ppo.num_minibatches * cfg.ppo.num_epochs,
+        "samples_per_minibatch": {"member": envs * cfg.ppo.unroll_length // cfg.ppo.num_minibatches,
+                                  "single": members * envs * cfg.ppo.unroll_length // cfg.ppo.num_minibatches},
+    }
+
+
+def members_section(settings: Settings, clock: Clock, report: Report, key: jax.Array) -> dict:
+    """What N members x E envs (a sweep) cost against one run of N * E envs, on the first
+    preset: both take the same env steps per chunk and the same SGD steps per iteration; the
+    members' minibatches are N times smaller, and each member has its own parameters."""
+    name, cfg, overrides = training_configs(settings)[0]
+    out = {"what": "jax.vmap(Trainer.chunk) over N members of E envs each (mjxnav.sweep's "
+                   "program) vs Trainer.train_chunk of one run of N * E envs; env steps/s over "
+                   "all environments, from the median steady chunk; compile_s = first call - "
+                   "median chunk",
+           "preset": name, "overrides": overrides, "config": to_dict(cfg), "points": []}
+    report.data["sections"]["members"] = out
+    for members, envs in settings.member_splits:
+        label = f"members {members} x {envs}"
+        if clock.late():
+            record = skipped("time budget")
+        else:
+            record = guarded(clock, label, measure_members, cfg, members, envs, settings, clock)
+        out["points"].append({"members": members, "envs_per_member": envs, **record})
+        if record["status"] == "ok":
+            log(clock, f"{label}: {fmt_rate(record['members_steps_per_s'])} steps/s against "
+                       f"{fmt_rate(record['single_steps_per_s'])} for one run of "
+                       f"{members * envs} envs (x{record['ratio_members_over_single']:.2f})")
         report.save(clock)
     return out
 

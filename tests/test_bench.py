@@ -99,6 +99,28 @@ def test_brax_section(tmp_path):
     assert record["ratio_mjxnav_over_brax"] is None  # the ppo section did not run
 
 
+def test_members_section_records(tmp_path):
+    """N members x E envs against one run of N * E envs: both timed, the ratio is theirs, the
+    markdown row shows it."""
+    code, path, data = _run(tmp_path, "--sections", "members", "--member-splits", "2x8")
+    assert code == 0 and data["errors"] == {}
+    m = data["sections"]["members"]
+    assert m["preset"] == "paper" and len(m["points"]) == 1
+    p = m["points"][0]
+    assert p["status"] == "ok" and (p["members"], p["envs_per_member"]) == (2, 8)
+    assert p["members_steps_per_s"] > 0 and p["single_steps_per_s"] > 0
+    assert p["ratio_members_over_single"] == pytest.approx(p["members_steps_per_s"] / p["single_steps_per_s"])
+    assert p["samples_per_minibatch"]["single"] == 2 * p["samples_per_minibatch"]["member"]
+    md = path.with_suffix(".md").read_text()
+    assert "| 2 | 8 | 16 |" in md and f"{p['ratio_members_over_single']:.2f}" in md
+
+
+def test_member_splits_flag_is_checked(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        bench.parse_args(["--member-splits", "4x"])
+    assert e.value.code == 2 and "NxE pairs" in capsys.readouterr().err
+
+
 def test_budget_skips_points_and_keeps_the_shape(tmp_path, capsys):
     code, _, data = _run(tmp_path, "--budget-s", "0.001")
     assert code == 0 and data["status"] == "complete" and data["errors"] == {}
@@ -107,6 +129,7 @@ def test_budget_skips_points_and_keeps_the_shape(tmp_path, capsys):
     statuses |= {r["status"] for r in data["sections"]["stages"]["stages"].values()}
     statuses |= {r["status"] for r in data["sections"]["ppo"]["presets"].values()}
     statuses |= {r["status"] for r in data["sections"]["brax"]["presets"].values()}
+    statuses |= {r["status"] for r in data["sections"]["members"]["points"]}
     statuses |= {r["status"] for r in data["sections"]["scaling"]["lidar"]}
     statuses |= {r["status"] for r in data["sections"]["scaling"]["env_step"]}
     assert statuses <= {"skipped", "not applicable"}
