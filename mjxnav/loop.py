@@ -15,7 +15,11 @@ this order, each with the chunk's `Chunk`:
    the last, and the last with `final_eval`); its return value lands in `chunk.evaluation`
    and its time in `Clock.eval_s` (kept out of the training time);
 3. `log(chunk, clock)`: records, curves, progress;
-4. `checkpoint(chunk, clock)` every `checkpoint_every` chunks and at the last.
+4. `checkpoint(chunk, clock)` every `checkpoint_every` chunks and at the last;
+5. `stop(chunk)`: True ends the run after this chunk (not the last), checkpointed first if
+   step 4 did not just do it. `StopOnSignal` is such a hook: SIGTERM (what `timeout` and batch
+   schedulers send) lets the running chunk finish and stops at its boundary, so a resumed run
+   continues from there.
 
 The caller keeps what is particular to it (a run directory, resume, the members' curves) in its
 hooks; nothing of the loop runs on the device but `chunk_fn`.
@@ -24,6 +28,8 @@ hooks; nothing of the loop runs on the device but `chunk_fn`.
 from __future__ import annotations
 
 import dataclasses
+import signal
+import threading
 import time
 from typing import Any, Callable
 
@@ -119,11 +125,49 @@ class Hooks:
     evaluate: Callable[[Chunk], Any] | None = None
     log: Callable[[Chunk, Clock], None] | None = None
     checkpoint: Callable[[Chunk, Clock], None] | None = None
+    stop: Callable[[Chunk], bool] | None = None
+
+
+class StopOnSignal:
+    """A `Hooks.stop` that is True once SIGTERM arrived, while entered as a context manager.
+
+    The handler only notes the signal, so the chunk, evaluation or file write under way
+    finishes; a second SIGTERM meets the handler from before (by default: the process ends at
+    once). Outside the main thread, where Python cannot set handlers, it never stops."""
+
+    def __init__(self, signals: tuple[int, ...] = (signal.SIGTERM,)):
+        self.signals = signals
+        self.received: int | None = None
+        """The signal that arrived (None before)."""
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> "StopOnSignal":
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {s: signal.signal(s, self._note) for s in self.signals}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s in self._previous:
+            self._restore(s)
+        self._previous = {}
+
+    def _restore(self, signum: int) -> None:
+        previous = self._previous[signum]
+        # None: a handler set outside Python, which cannot be put back; the default is closest.
+        signal.signal(signum, signal.SIG_DFL if previous is None else previous)
+
+    def _note(self, signum: int, frame) -> None:
+        self.received = signum
+        self._restore(signum)
+
+    def __call__(self, chunk: Chunk) -> bool:
+        return self.received is not None
 
 
 def run_chunks(chunk_fn: Callable, state, schedule: Schedule, hooks: Hooks,
                clock: Clock | None = None) -> tuple[Any, Clock]:
-    """Run chunks `first_chunk .. num_chunks - 1` with the hooks; returns (final state, clock)."""
+    """Run chunks `first_chunk .. num_chunks - 1` with the hooks (fewer when `Hooks.stop` ends
+    the run); returns (the state after the last chunk run, clock)."""
     clock = clock or Clock()
     for index in range(schedule.first_chunk, schedule.num_chunks):
         t0 = time.time()
@@ -142,6 +186,11 @@ def run_chunks(chunk_fn: Callable, state, schedule: Schedule, hooks: Hooks,
             clock.eval_s += time.time() - t_eval
         if hooks.log is not None:
             hooks.log(chunk, clock)
-        if hooks.checkpoint is not None and schedule.checkpoints(index):
+        checkpointed = hooks.checkpoint is not None and schedule.checkpoints(index)
+        if checkpointed:
             hooks.checkpoint(chunk, clock)
+        if hooks.stop is not None and not chunk.last and hooks.stop(chunk):
+            if hooks.checkpoint is not None and not checkpointed:
+                hooks.checkpoint(chunk, clock)
+            break
     return state, clock

@@ -1,5 +1,9 @@
 """mjxnav.loop: the host loop's schedule, hook order, timing and stopping (no trainer needed)."""
 
+import dataclasses
+import os
+import signal
+
 import numpy as np
 import pytest
 
@@ -56,3 +60,30 @@ def test_a_check_that_raises_stops_the_loop_before_logging():
     with pytest.raises(FloatingPointError, match="chunk 1"):
         loop.run_chunks(counting_chunk, 0, loop.Schedule(num_chunks=4), hooks)
     assert logged == [0]
+
+
+def test_a_stop_ends_the_loop_after_a_checkpoint_of_that_chunk():
+    calls = []
+    hooks = loop.Hooks(log=lambda ch, clock: calls.append(("log", ch.index)),
+                       checkpoint=lambda ch, clock: calls.append(("checkpoint", ch.index)),
+                       stop=lambda ch: ch.index in (1, 2))
+    state, _ = loop.run_chunks(counting_chunk, 0, loop.Schedule(num_chunks=5, checkpoint_every=3), hooks)
+    assert state == 2 and calls == [("log", 0), ("log", 1), ("checkpoint", 1)]
+    # A stop at a checkpointed chunk writes it once; a stop at the last chunk changes nothing.
+    calls.clear()
+    loop.run_chunks(counting_chunk, 0, loop.Schedule(num_chunks=5, first_chunk=2, checkpoint_every=3), hooks)
+    assert calls == [("log", 2), ("checkpoint", 2)]
+    calls.clear()
+    hooks = dataclasses.replace(hooks, stop=lambda ch: True)
+    loop.run_chunks(counting_chunk, 0, loop.Schedule(num_chunks=5, first_chunk=4, checkpoint_every=3), hooks)
+    assert calls == [("log", 4), ("checkpoint", 4)]
+
+
+def test_sigterm_becomes_a_stop_while_entered():
+    before = signal.getsignal(signal.SIGTERM)
+    with loop.StopOnSignal() as stop:
+        assert not stop(None)
+        os.kill(os.getpid(), signal.SIGTERM)  # noted, not fatal
+        assert stop(None) and stop.received == signal.SIGTERM
+        assert signal.getsignal(signal.SIGTERM) is before  # a second one would end the process
+    assert signal.getsignal(signal.SIGTERM) is before
