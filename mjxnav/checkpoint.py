@@ -184,7 +184,8 @@ _CKPT = re.compile(r"ckpt_(\d+)\.npz$")
 
 
 def save_checkpoint(run_dir: str | Path, state, meta: dict[str, Any], keep: int = 2) -> Path:
-    """Save a TrainState as RUN_DIR/checkpoints/ckpt_<iteration>.npz; keep the newest `keep`."""
+    """Save a TrainState as RUN_DIR/checkpoints/ckpt_<iteration>.npz; keep the newest `keep`.
+    Any pytree with () `iteration` and `env_steps` will do (a sweep's `mjxnav.sweep.SweepState`)."""
     leaves = jax.tree_util.tree_leaves(state)
     iteration = int(state.iteration)
     arrays = {f"leaf_{i:05d}": np.asarray(x) for i, x in enumerate(leaves)}
@@ -403,6 +404,9 @@ def _policy_from_checkpoint(path: Path) -> Policy:
     from mjxnav.networks import make_networks
 
     meta = read_checkpoint_meta(path)
+    if "sweep_members" in meta:
+        raise CheckpointError(f"{path} is a checkpoint of a sweep's {len(meta['sweep_members'])} "
+                              "members: a finished sweep keeps each member's policy in members/<name>/")
     try:
         config = from_dict(TrainConfig, meta["config"])
     except (KeyError, TypeError, ValueError) as e:

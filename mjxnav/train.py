@@ -377,14 +377,14 @@ def _divergence(metrics: dict, limit: float) -> str | None:
     return None
 
 
-def load_resume_state(run_dir: Path, trainer, key, config: dict):
-    """(state, checkpoint meta, path) from the newest checkpoint of run_dir that loads. Damaged
+def load_resume_state(run_dir: Path, template, config: dict):
+    """(state, checkpoint meta, path) from the newest checkpoint of run_dir that loads into
+    `template` (the state's structure, e.g. `jax.eval_shape(trainer.init, key)`). Damaged
     files (truncated, empty, bit-flipped) are reported, moved aside to `<name>.damaged`, and the
     next older one is tried; a checkpoint of another configuration is refused."""
     found = ckpt.list_checkpoints(run_dir)
     if not found:
         raise UsageError(f"--resume: {run_dir} has no checkpoint to resume from")
-    template = jax.eval_shape(trainer.init, key)
     damaged = []
     for path in reversed(found):
         try:
@@ -423,7 +423,8 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
              "eval_s": 0.0, "chunk_time_s": 0.0, "chunk_steps": 0, "segments": 0}
     last_metrics = None
     if resume:
-        state, saved, found = load_resume_state(run_dir, trainer, key, meta["config"])
+        state, saved, found = load_resume_state(run_dir, jax.eval_shape(trainer.init, key),
+                                                 meta["config"])
         state = trainer.to_device(state)
         start_iteration = int(state.iteration)
         prior.update(saved.get("timing", {}))
