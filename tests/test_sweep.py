@@ -1,14 +1,20 @@
 """`mjxnav.sweep`: members vmapped in one program, per-member hyperparameters and reward weights,
-the privileged critic, outputs and bad input (tiny preset, CPU)."""
+the privileged critic, outputs, a sweep stopped by SIGTERM and resumed, and bad input (tiny
+preset, CPU)."""
 
+import contextlib
 import dataclasses
+import io
 import json
+import os
+import signal
 
 import jax
 import numpy as np
 import pytest
 
-from mjxnav import sweep
+from mjxnav import checkpoint as ckpt
+from mjxnav import loop, sweep
 from mjxnav.config import ConfigError, preset
 from mjxnav.env import NavEnv
 from mjxnav.ppo import Hyperparams, make_train
@@ -89,17 +95,66 @@ def test_privileged_critic_reads_the_layout_and_the_policy_loads(tmp_path):
     assert policy.networks.critic_input_size == 430
 
 
-def test_cli_writes_results_and_rejects_bad_input(tmp_path, capsys):
-    out = tmp_path / "sw"
-    assert sweep.main(["--preset", "tiny", "--seeds", "1", "--set", "ppo.entropy_coef=0,0.01",
-                       "--eval-trials", "4", "--out", str(out)]) == 0
+CLI = ["--preset", "tiny", "--seeds", "1", "--set", "ppo.entropy_coef=0,0.01", "--eval-trials", "4",
+       "--ppo.total-timesteps", str(16 * 16 * 8), "--eval-every-chunks", "1",
+       "--checkpoint-every-chunks", "3"]
+"""Two members, 4 chunks of 2 iterations: evaluated after each, checkpointed after the third and
+the last."""
+NAMES = ["entropy_coef=0-seed1", "entropy_coef=0.01-seed1"]
+
+
+@pytest.fixture(scope="module")
+def cli_sweep(tmp_path_factory):
+    """The folder of `python -m mjxnav.sweep CLI` run to its end."""
+    out = tmp_path_factory.mktemp("sweep") / "whole"
+    assert sweep.main([*CLI, "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def stopped_sweep(tmp_path_factory):
+    """The same sweep sent SIGTERM during its second chunk, as `timeout` would: its folder, and
+    what it held just before that chunk and once the sweep returned."""
+    out = tmp_path_factory.mktemp("sweep") / "stopped"
+    seen = {}
+    run_chunks = loop.run_chunks
+
+    def run_chunks_with_sigterm(chunk_fn, state, schedule, hooks, clock=None):
+        calls = []
+
+        def chunk(state):
+            calls.append(None)
+            if len(calls) == 2:
+                seen["curves_before"] = json.loads((out / "curves.json").read_text())
+                seen["checkpoints_before"] = ckpt.list_checkpoints(out)
+                os.kill(os.getpid(), signal.SIGTERM)
+            return chunk_fn(state)
+
+        return run_chunks(chunk, state, schedule, hooks, clock)
+
+    err = io.StringIO()
+    with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stderr(err):
+        mp.setattr(loop, "run_chunks", run_chunks_with_sigterm)
+        seen["code"] = sweep.main([*CLI, "--out", str(out)])
+    seen["stderr"] = err.getvalue()
+    seen["files"] = sorted(str(p.relative_to(out)) for p in out.rglob("*"))
+    seen["curves_after"] = json.loads((out / "curves.json").read_text())
+    return out, seen
+
+
+def test_cli_writes_results_and_rejects_bad_input(cli_sweep, capsys):
+    out = cli_sweep
     doc = json.loads((out / "results.json").read_text())
     assert set(doc["settings"]) == {"entropy_coef=0", "entropy_coef=0.01"}
-    assert len(doc["members"]) == 2
+    assert len(doc["members"]) == 2 and doc["timing"]["segments"] == 1
     curves = json.loads((out / "curves.json").read_text())
+    assert curves["members"] == NAMES and len(curves["eval"]["success"]) == 4
     assert len(curves["eval"]["success"][-1]) == 2
     assert (out / "curves.png").stat().st_size > 1000
     assert (out / "members" / "entropy_coef=0.01-seed1" / "policy.npz").is_file()
+    assert [p.name for p in ckpt.list_checkpoints(out)] == ["ckpt_000000006.npz", "ckpt_000000008.npz"]
+    config = json.loads((out / "config.json").read_text())
+    assert config["grid"] == {"seeds": [1], "sets": [["ppo.entropy_coef", [0.0, 0.01]]]}
     for bad, match in ((["--set", "ppo.num_envs=1,2"], "--set must be"),
                        (["--set", "ppo.gamma=nan"], "distinct finite"),
                        (["--seeds", "0,0"], "--seeds"),
@@ -109,3 +164,73 @@ def test_cli_writes_results_and_rejects_bad_input(tmp_path, capsys):
         assert sweep.main(["--preset", "tiny", *bad]) == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith("error:") and match in err and "\n" not in err, err
+
+
+def test_a_stopped_sweep_leaves_its_curves_and_a_checkpoint(stopped_sweep):
+    out, seen = stopped_sweep
+    # After the first evaluation, before any checkpoint, the curves are on disk.
+    assert seen["checkpoints_before"] == []
+    assert seen["curves_before"]["members"] == NAMES and len(seen["curves_before"]["eval"]["success"]) == 1
+    # SIGTERM during the second chunk: it finishes, is checkpointed, and the sweep stops there.
+    assert seen["code"] == sweep.EXIT_STOPPED == 143
+    last = seen["stderr"].strip().splitlines()[-1]
+    assert last.startswith("stopped by SIGTERM after 1,024 of 2,048") and f"--resume {out}" in last, last
+    assert "checkpoints/ckpt_000000004.npz" in seen["files"] and "config.json" in seen["files"]
+    assert "results.json" not in seen["files"] and "members" not in seen["files"]
+    assert len(seen["curves_after"]["env_steps"]) == len(seen["curves_after"]["eval"]["success"]) == 2
+    with pytest.raises(ckpt.CheckpointError, match="a sweep's 2 members"):
+        ckpt.load_policy(out)
+
+
+def _without_times(curves: dict) -> dict:
+    return {**curves, "wall_s": None, "eval": {**curves["eval"], "wall_s": None}}
+
+
+def test_a_resumed_sweep_matches_the_uninterrupted_one(cli_sweep, stopped_sweep, capsys):
+    out, _ = stopped_sweep
+    # A newer checkpoint cut short is set aside and the one before it used, as train --resume does.
+    (out / "checkpoints" / "ckpt_000000006.npz").write_bytes(b"PK\x03\x04 cut short")
+    capsys.readouterr()
+    assert sweep.main(["--resume", str(out)]) == 0
+    assert "ckpt_000000006.npz is damaged" in capsys.readouterr().err
+    assert (out / "checkpoints" / "ckpt_000000006.npz.damaged").is_file()
+    whole, resumed = (json.loads((d / "results.json").read_text()) for d in (cli_sweep, out))
+    for key in ("members", "settings", "nan_members"):
+        assert resumed[key] == whole[key], key
+    assert resumed["timing"]["segments"] == 2
+    whole, resumed = (json.loads((d / "curves.json").read_text()) for d in (cli_sweep, out))
+    assert len(resumed["env_steps"]) == 4 and _without_times(resumed) == _without_times(whole)
+    for name in NAMES:
+        a, b = (np.load(d / "members" / name / "policy.npz") for d in (cli_sweep, out))
+        assert a.files == b.files
+        for k in a.files:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{name} {k}")
+    # The whole state at the end (Adam moments, environments, keys) too.
+    a, b = (np.load(ckpt.list_checkpoints(d)[-1]) for d in (cli_sweep, out))
+    leaves = [k for k in a.files if k.startswith("leaf_")]
+    assert leaves == [k for k in b.files if k.startswith("leaf_")]
+    for k in leaves:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_resume_refuses_a_finished_sweep_and_other_folders(cli_sweep, tmp_path, capsys):
+    before = {p: p.stat().st_mtime_ns for p in cli_sweep.rglob("*")}
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "run").mkdir()  # a training run's folder
+    (tmp_path / "run" / "config.json").write_text(json.dumps({"config": {}, "preset": "tiny"}))
+    (tmp_path / "damaged").mkdir()
+    (tmp_path / "damaged" / "config.json").write_text('{"config": {"ppo"')
+    for argv, match in ((["--resume", str(cli_sweep)], "holds a finished sweep (results.json)"),
+                        (["--resume", str(tmp_path / "run")], "not a sweep's folder"),
+                        (["--resume", str(tmp_path / "empty")], "no config.json"),
+                        (["--resume", str(tmp_path / "nothing")], "is not a folder"),
+                        (["--resume", str(tmp_path / "damaged")], "is damaged"),
+                        (["--resume", str(cli_sweep), "--seeds", "2"], "nothing else may be given"),
+                        (["--resume"], "needs the folder"),
+                        (["--preset", "tiny", "--out", str(tmp_path / "damaged")],
+                         "already holds a sweep: continue it with --resume")):
+        capsys.readouterr()
+        assert sweep.main(argv) == sweep.EXIT_USAGE, argv
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("error:") and match in err and "\n" not in err, err
+    assert {p: p.stat().st_mtime_ns for p in cli_sweep.rglob("*")} == before
