@@ -28,6 +28,10 @@ Backend = Literal["mjx", "rigid"]
 """Physics backend: `mjx` steps `mujoco.mjx` (the reference); `rigid` is a hand-written free
 rigid body that reproduces MJX's Euler step for this contact-free vehicle, much faster."""
 
+ObsFrame = Literal["world", "heading"]
+"""Frame of the policy's goal offset, velocity and action (`EnvConfig.obs_frame`; the same list
+as `mjxnav.observation.FRAMES`)."""
+
 
 @dataclass(frozen=True)
 class ArenaConfig:
@@ -246,7 +250,8 @@ class RandomizationConfig:
     vehicle with mass * this * wind (docs/sources.md: linear rotor drag)."""
     yaw_offset_deg: tuple[float, float] = (0.0, 0.0)
     """Magnitude of the offset of the start heading from the layout's, deg (the heading then
-    held; the LiDAR turns with it, the goal offset stays in the world frame)."""
+    held; the LiDAR turns with it, the goal offset stays in the world frame unless
+    `EnvConfig.obs_frame` is "heading")."""
     start_speed: tuple[float, float] = (0.0, 0.0)
     """Magnitude of a horizontal start velocity, m/s, in a random direction."""
     pos_noise: tuple[float, float] = (0.0, 0.0)
@@ -316,6 +321,14 @@ class EnvConfig:
     """Observation scale of dx, dy to the goal (clipped to [-1, 1] beyond it)."""
     velocity_scale_mps: float = 5.0
     """Observation scale of vx, vy (clipped to [-1, 1] beyond it)."""
+    obs_frame: ObsFrame = "world"
+    """Frame of the policy's horizontal vectors (`mjxnav.observation`): "world" (the paper's
+    as printed) gives the goal offset, the velocity and the action (velocity command) in the
+    world frame; "heading" gives all three in the vehicle's heading frame (the LiDAR's):
+    observed goal offset and velocity turned by minus the estimated yaw, the action turned by
+    plus the yaw into the world-frame command. Then the scan and the rest of the observation
+    agree whatever the heading: a vehicle off its heading by an angle flies as one on it in
+    the arena turned by minus that angle about it (equivariance). Not in the paper."""
     exact_final_obs: bool = False
     """Rescan the LiDAR for info["final_obs"] on the step an episode ends, instead of reusing
     the previous step's scan (a second scan per step, for exact truncation bootstraps)."""

@@ -5,7 +5,9 @@ Single-environment code (batch it with `jax.vmap`): `reset(key) -> State`,
 
 Action: two numbers, clipped to [-1, 1] (NaN read as 0), times `max_speed_cmd_mps` (3 m/s):
 the horizontal velocity command (vx, vy) in the world frame that the cascaded controller
-tracks for one 0.02 s control period (20 physics substeps of 1 ms).
+tracks for one 0.02 s control period (20 physics substeps of 1 ms). With
+`EnvConfig.obs_frame == "heading"` the action is in the vehicle's heading frame instead, turned
+into the world frame by the vehicle's yaw at the start of the control period (`_command`).
 
 Observation (423 values, each in [-1, 1]), laid out by `mjxnav.observation.layout(config)`
 (`env.obs_layout`), which builds it here and which every consumer decodes it with:
@@ -13,6 +15,9 @@ Observation (423 values, each in [-1, 1]), laid out by `mjxnav.observation.layou
 - `velocity` [2:4]   (vx, vy) / velocity_scale_mps (5 m/s), world frame, clipped;
 - `lidar` [4:421] LiDAR ranges r as 2 r / range_m - 1 (so -1 is contact and +1 is nothing in 5 m);
 - `prev_action` [421:423] the previous action (the clipped policy output, zero after a reset).
+With `obs_frame == "heading"` the goal offset and the velocity are turned by minus the
+vehicle's yaw into its heading frame (the frame of the LiDAR fan and of the action); the
+previous action stays as the policy emitted it (`mjxnav.observation` says which yaw and why).
 
 Episodes end on collision (termination: the footprint of radius
 `ArenaConfig.vehicle_radius_m` touches a wall or cylinder, the vehicle leaves the arena's
@@ -274,7 +279,7 @@ class NavEnv(Env):
 
         action = jnp.clip(jnp.nan_to_num(jnp.asarray(action, jnp.float32), nan=0.0), -1.0, 1.0)
         info, flown = self._delay_action(info, action)
-        command = flown * cfg.max_speed_cmd_mps
+        command = self._command(state.pipeline_state, flown)
         phys, ctrl = self.vehicle.control_period(state.pipeline_state, info["ctrl"], command,
                                                  self.physics_model(layout), self._disturbance(info))
         kin = self.vehicle.kinematics(phys)
@@ -508,6 +513,17 @@ class NavEnv(Env):
         """The LiDAR ranges (m) held in an observation."""
         return self.obs_layout.decode(obs, "lidar")
 
+    def _heading(self, kin):
+        """The vehicle's estimated yaw (rad), the heading frame's: the body's (the attitude
+        estimate is exact; the LiDAR's mounting offset is an error the vehicle does not know)."""
+        return quat_yaw(kin.quat)
+
+    def _command(self, phys, action):
+        """The world-frame velocity command (2,) m/s of an action (2,) in the observation's
+        frame, turned by the yaw at the start of the control period (physics state `phys`)."""
+        heading = self._heading(self.vehicle.kinematics(phys))
+        return self.obs_layout.command_to_world(action, heading, jnp) * self.config.max_speed_cmd_mps
+
     def _observe(self, layout, kin, prev_action, ranges, info):
         """The undelayed observation; with randomization on, of the state estimate."""
         position, velocity = kin.position, kin.velocity
@@ -515,4 +531,5 @@ class NavEnv(Env):
             position, velocity = randomize.estimate(position, velocity, info["processes"])
         return self.obs_layout.encode({"goal": layout.goal - position[:2],
                                        "velocity": velocity[:2], "lidar": ranges,
-                                       "prev_action": prev_action}, jnp)
+                                       "prev_action": prev_action}, jnp,
+                                      heading_rad=self._heading(kin))

@@ -6,16 +6,31 @@ observation, 423 values each in [-1, 1], is
 
 | field | size | encoding of the physical value |
 | --- | --- | --- |
-| `goal` | 2 | (goal - position) / goal_scale_m, world x y |
-| `velocity` | 2 | (vx, vy) / velocity_scale_mps, world |
+| `goal` | 2 | (goal - position) / goal_scale_m, x y of the frame |
+| `velocity` | 2 | (vx, vy) / velocity_scale_mps, of the frame |
 | `lidar` | num_beams (417) | ranges r as 2 r / range_m - 1 (-1 contact, +1 nothing in range) |
 | `prev_action` | 2 | the previous action (the clipped policy output, zero after a reset) |
 
 and the whole vector is clipped to [-1, 1] (NaN read as 0) after encoding.
 
+The frame (`EnvConfig.obs_frame`) is the one of the policy's horizontal vectors, in and out:
+"world" (the paper's as printed) has the goal offset, the velocity and the action (a velocity
+command) in the world frame; "heading" has all three in the vehicle's heading frame (x along
+the heading, y to its left), the frame the LiDAR fan is laid out in, so that a policy's whole
+input and output turn with the vehicle: the scan never disagrees with the goal offset and the
+velocity, and a heading error looks to the policy like the arena turned the other way about
+the vehicle (the flight is that one's, turned back: the policy is equivariant).
+`encode` turns the `planar` fields (goal, velocity) by minus the heading it is given;
+`command_to_world` turns an action by plus the heading; in "world" both leave them untouched.
+The heading is the vehicle's *estimated* yaw (what a real drone rotates by); in this model the
+attitude estimate is exact, so it is the body's yaw, `quat_yaw(quat)`, without the LiDAR's
+mounting offset (`RandomizationConfig.lidar_offset_deg`), a sensor error the vehicle does not
+know (if it did, it would calibrate it out of the scan).
+
     obs_layout = observation.layout(env_config)
     obs = obs_layout.encode({"goal": goal - xy, "velocity": vxy, "lidar": ranges,
-                             "prev_action": a})     # the env's observation (jnp or np)
+                             "prev_action": a}, heading_rad=yaw)  # the env's observation (jnp or np)
+    command = obs_layout.command_to_world(a, yaw) * max_speed_cmd_mps  # m/s, world
     ranges = obs_layout.decode(obs, "lidar")        # m, from any (..., size) observation
     parts = obs_layout.split(obs)                   # name -> obs[..., slice(name)]
     obs_layout.describe()                           # JSON: slices, sizes, meanings, scales
@@ -41,6 +56,17 @@ from typing import Any, Mapping
 
 import numpy as np
 
+FRAMES = ("world", "heading")
+"""The frames the policy's horizontal vectors may be given in (`EnvConfig.obs_frame`)."""
+
+
+def rotate_planar(vectors, angle_rad, xp=None):
+    """Horizontal vectors (..., 2) turned counter-clockwise by angle_rad (...,) rad (NumPy or JAX)."""
+    xp = xp or _namespace(vectors, angle_rad)
+    c, s = xp.cos(angle_rad), xp.sin(angle_rad)
+    x, y = vectors[..., 0], vectors[..., 1]
+    return xp.stack([c * x - s * y, s * x + c * y], axis=-1)
+
 
 @dataclasses.dataclass(frozen=True)
 class Field:
@@ -54,6 +80,8 @@ class Field:
     """What the encoded values are, for people reading a policy's metadata."""
     sensed: bool = True
     """Whether the value is sensed, and so lags under observation latency."""
+    planar: bool = False
+    """Whether the value is a horizontal vector (2,), given in the layout's frame."""
 
     def encode(self, value):
         """The field's observation values from the physical value (..., size)."""
@@ -70,7 +98,7 @@ class Field:
     def describe(self) -> dict:
         """JSON-ready: meaning, size, whether sensed, and the encoding constants."""
         return {"meaning": self.meaning, "size": self.size, "sensed": self.sensed,
-                **self.constants()}
+                "planar": self.planar, **self.constants()}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,8 +141,13 @@ class ObservationLayout:
     """Ordered, named fields of the observation vector (see the module docstring)."""
 
     fields: tuple[Field, ...]
+    frame: str = "world"
+    """The frame of the planar fields and of the action: one of `FRAMES`."""
 
     def __post_init__(self):
+        if self.frame not in FRAMES:
+            raise ValueError(f"the observation frame must be one of {', '.join(FRAMES)} "
+                             f"(got {self.frame!r})")
         names = [f.name for f in self.fields]
         if len(set(names)) != len(names):
             raise ValueError(f"observation fields must have distinct names (got {names})")
@@ -172,12 +205,34 @@ class ObservationLayout:
                                  f"(got shape {tuple(parts[f.name].shape)})")
         return xp.concatenate([parts[name] for name in self.names], axis=-1)
 
-    def encode(self, values: Mapping[str, Any], xp=None):
-        """The observation from each field's physical value: every field encoded, concatenated
-        in layout order, NaN read as 0 and clipped to [-1, 1] (what the env emits)."""
+    def encode(self, values: Mapping[str, Any], xp=None, heading_rad=None):
+        """The observation from each field's physical value (planar ones in the world frame):
+        in the "heading" frame the planar fields turned by -heading_rad (...,) rad (required
+        then, ignored in "world"), every field encoded, concatenated in layout order, NaN read
+        as 0 and clipped to [-1, 1] (what the env emits)."""
         xp = xp or _namespace(*values.values())
+        if self.frame == "heading":
+            if heading_rad is None:
+                raise ValueError("a heading-frame observation needs the heading (heading_rad)")
+            values = {name: rotate_planar(v, -heading_rad, xp) if self.field(name).planar else v
+                      for name, v in values.items()}
         obs = self.build({f.name: f.encode(values[f.name]) for f in self.fields}, xp)
         return xp.clip(xp.nan_to_num(obs), -1.0, 1.0)
+
+    def command_to_world(self, action, heading_rad, xp=None):
+        """The world-frame direction (..., 2) of an action (..., 2) given in the layout's frame:
+        in "heading" turned by +heading_rad (...,) rad, in "world" the action itself."""
+        if self.frame == "world":
+            return action
+        return rotate_planar(action, heading_rad, xp)
+
+    def action_meaning(self, action: str = "action", scale: str = "max_speed_cmd_mps") -> str:
+        """What the action is, for people reading a policy's metadata; `action` and `scale`
+        name the action and the action scale in the formula."""
+        if self.frame == "world":
+            return f"world-frame velocity command (vx, vy) = {action} * {scale}"
+        return (f"heading-frame velocity command (forward, left) = {action} * {scale}, turned "
+                "into the world frame by the vehicle's yaw at the start of each control period")
 
     def decode(self, obs, name: str):
         """Field `name`'s physical value from observations (..., size)."""
@@ -186,7 +241,8 @@ class ObservationLayout:
     def describe(self) -> dict:
         """JSON-ready description: size, field order, and per field its [start, stop) slice,
         size, meaning and constants (for policy.json and the ONNX metadata)."""
-        out: dict = {"size": self.size, "order": list(self.names), "sensed_size": self.sensed_size}
+        out: dict = {"size": self.size, "order": list(self.names), "sensed_size": self.sensed_size,
+                     "frame": self.frame}
         for f in self.fields:
             s = self.slice(f.name)
             out[f.name] = {"slice": [s.start, s.stop], **f.describe()}
@@ -207,14 +263,18 @@ def _namespace(*arrays):
 def layout(env_config) -> ObservationLayout:
     """The observation layout of an `EnvConfig` (cached: configs are frozen)."""
     cfg = env_config
+    frame = cfg.obs_frame
+    heading = "heading frame (x along the vehicle's yaw, y to its left)"
+    goal_axes, velocity_axes = ("world x y", "world") if frame == "world" else (heading, heading)
     return ObservationLayout((
-        Scaled("goal", 2, "(goal - position) / goal_scale_m, world x y, clipped to [-1, 1]",
-               scale=cfg.goal_scale_m, scale_name="goal_scale_m"),
-        Scaled("velocity", 2, "(vx, vy) / velocity_scale_mps, world, clipped to [-1, 1]",
-               scale=cfg.velocity_scale_mps, scale_name="velocity_scale_mps"),
+        Scaled("goal", 2, f"(goal - position) / goal_scale_m, {goal_axes}, clipped to [-1, 1]",
+               planar=True, scale=cfg.goal_scale_m, scale_name="goal_scale_m"),
+        Scaled("velocity", 2, f"(vx, vy) / velocity_scale_mps, {velocity_axes}, clipped to [-1, 1]",
+               planar=True, scale=cfg.velocity_scale_mps, scale_name="velocity_scale_mps"),
         Ranges("lidar", cfg.lidar.num_beams, "ranges r as 2 r / range_m - 1; beam i at "
                "yaw - fov/2 + i fov / (num_beams - 1), counter-clockwise",
                range_m=cfg.lidar.range_m, fov_deg=cfg.lidar.fov_deg),
-        Field("prev_action", 2, "the previous action (the clipped policy output), zero after "
-              "a reset", sensed=False),
-    ))
+        Field("prev_action", 2, "the previous action (the clipped policy output"
+              + ("" if frame == "world" else ", in the heading frame, as the policy emitted it")
+              + "), zero after a reset", sensed=False),
+    ), frame=frame)

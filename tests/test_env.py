@@ -9,9 +9,11 @@ import pytest
 from brax.envs.wrappers.training import EpisodeWrapper, VmapWrapper
 from brax.training import acting
 
-from mjxnav import arena, lidar
-from mjxnav.config import EnvConfig, RewardConfig
+from mjxnav import arena, lidar, randomize
+from mjxnav.checkpoint import load_policy
+from mjxnav.config import EnvConfig, RandomizationConfig, RewardConfig
 from mjxnav.env import EPISODE_METRICS, NavEnv
+from mjxnav.evaluate import run_trials, scenario_layouts
 
 
 @functools.lru_cache(maxsize=None)
@@ -232,3 +234,141 @@ def test_brax_acting_drives_navenv():
 def test_bad_config_names_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field.replace(".", r"\.")):
         NavEnv(EnvConfig(**kwargs))
+
+
+# ------------------------------------------------------------------ the observation frame
+
+
+class WorldFrameAsBefore(NavEnv):
+    """The reference for obs_frame="world": NavEnv's observation and command written as they
+    were before the option existed (world-frame goal offset and velocity, action * scale)."""
+
+    def _observe(self, layout, kin, prev_action, ranges, info):
+        position, velocity = kin.position, kin.velocity
+        if self._randomization is not None:
+            position, velocity = randomize.estimate(position, velocity, info["processes"])
+        return self.obs_layout.encode({"goal": layout.goal - position[:2],
+                                       "velocity": velocity[:2], "lidar": ranges,
+                                       "prev_action": prev_action}, jnp)
+
+    def _command(self, phys, action):
+        return action * self.config.max_speed_cmd_mps
+
+
+def rotation(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s], [s, c]])
+
+
+def quat_yaw_np(q):
+    w, x, y, z = np.asarray(q, np.float64)
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+@pytest.mark.parametrize("randomized", [False, True], ids=["nominal", "randomized"])
+def test_world_frame_is_bit_for_bit_the_old_program(randomized, fresh_seed):
+    """obs_frame="world" (the default) steps exactly as the env did before the option: every
+    observation, reward and physics state of random flights with auto-resets (and, randomized,
+    with estimate noise, latency and start heading offsets) equals the reference's bit for bit."""
+    rz = (RandomizationConfig(pos_noise=(0.0, 0.05), vel_noise=(0.0, 0.1), obs_latency=(0, 2),
+                              action_latency=(0, 1), yaw_offset_deg=(0.0, 30.0))
+          if randomized else RandomizationConfig())
+    cfg = EnvConfig(scenario="random", backend="rigid", episode_steps=15, randomization=rz)
+    assert cfg.obs_frame == "world"
+    n, steps = 6, 40
+    keys = jax.random.split(jax.random.PRNGKey(fresh_seed), n)
+    actions = jax.random.uniform(jax.random.PRNGKey(fresh_seed + 1), (steps, n, 2), minval=-1.2,
+                                 maxval=1.2)
+    runs = []
+    for env in (NavEnv(cfg), WorldFrameAsBefore(cfg)):
+        _, traj = rollout_fn(env)(jax.jit(jax.vmap(env.reset))(keys), actions)
+        runs.append(traj)
+    new, old = runs
+    assert float(new.done.sum()) > 0  # the flights crossed auto-resets
+    for leaf_new, leaf_old in zip(jax.tree_util.tree_leaves((new.obs, new.reward, new.info["final_obs"],
+                                                              new.pipeline_state)),
+                                  jax.tree_util.tree_leaves((old.obs, old.reward, old.info["final_obs"],
+                                                              old.pipeline_state))):
+        np.testing.assert_array_equal(np.asarray(leaf_new), np.asarray(leaf_old))
+
+
+def test_heading_frame_observation_and_command_by_hand(fresh_seed):
+    """obs_frame="heading" at a random heading: the goal and velocity fields are R(-yaw) of the
+    world values, the scan and the previous action unchanged, and the controller receives the
+    world command R(yaw) action max_speed."""
+    rng = np.random.default_rng(fresh_seed)
+    env = make_env(scenario="6x6", backend="rigid", obs_frame="heading")
+    # A start 1.2 m or more from every wall, a goal drawn anywhere in the arena.
+    lay = with_start(arena.scenario("6x6", jax.random.PRNGKey(fresh_seed)), [-1.8, 0.0]).replace(
+        start_yaw=jnp.float32(rng.uniform(-np.pi, np.pi)))
+    state = jax.jit(env.reset_to)(lay, jax.random.PRNGKey(1))
+    step = jax.jit(env.step)
+    direction = rng.uniform(-np.pi, np.pi)
+    for _ in range(int(rng.integers(15, 30))):  # under way, at a heading the controller holds
+        action = jnp.asarray(rng.uniform(0.2, 0.3) * rotation(direction)[:, 0], jnp.float32)
+        state = step(state, action)
+    assert float(state.done) == 0
+    kin = env.vehicle.kinematics(state.pipeline_state)
+    yaw = quat_yaw_np(kin.quat)
+    position, velocity = np.asarray(kin.position, np.float64), np.asarray(kin.velocity, np.float64)
+    assert np.linalg.norm(velocity[:2]) > 0.2
+    obs = np.asarray(state.obs)
+    goal_world = np.asarray(lay.goal, np.float64) - position[:2]
+    np.testing.assert_allclose(obs[0:2], rotation(-yaw) @ goal_world / 15.0, atol=2e-6)
+    np.testing.assert_allclose(obs[2:4], rotation(-yaw) @ velocity[:2] / 5.0, atol=2e-6)
+    scan = lidar.scan(lay, kin.position[:2], jnp.float32(yaw))
+    np.testing.assert_allclose(obs[4:421], 2 * np.asarray(scan) / 5.0 - 1, atol=1e-5)
+    np.testing.assert_array_equal(obs[421:], np.asarray(action))
+
+    action = rng.uniform(-1, 1, 2)
+    command = rotation(yaw) @ action * 3.0
+    want, want_ctrl = jax.jit(env.vehicle.control_period)(
+        state.pipeline_state, state.info["ctrl"], jnp.asarray(command, jnp.float32))
+    stepped = step(state, jnp.asarray(action, jnp.float32))
+    got, got_ctrl = stepped.pipeline_state, stepped.info["ctrl"]
+    # Apart from float32 rounding (two compilations): the acceleration setpoint answers a
+    # command error at 4 m/s^2 per m/s, the velocity at about 0.1 m/s per m/s in one period.
+    np.testing.assert_allclose(got_ctrl.accel_sp, want_ctrl.accel_sp, atol=1e-3)
+    np.testing.assert_allclose(got.velocity, want.velocity, atol=1e-4)
+    np.testing.assert_allclose(got.position, want.position, atol=2e-5)
+
+
+def turned_layout(layout, angle, center):
+    """`layout` turned by `angle` (rad) about `center` (2,), with the start heading turned too;
+    the flight region is opened wide so that it stays out of the way of either layout."""
+    r = jnp.asarray(rotation(angle), jnp.float32)
+    turn = lambda p: center + (p - center) @ r.T  # noqa: E731
+    return layout.replace(
+        wall_center=jnp.where(layout.wall_valid[:, None], turn(layout.wall_center), layout.wall_center),
+        wall_yaw=jnp.where(layout.wall_valid, layout.wall_yaw + angle, layout.wall_yaw),
+        cyl_center=jnp.where(layout.cyl_valid[:, None], turn(layout.cyl_center), layout.cyl_center),
+        goal=turn(layout.goal), start_yaw=layout.start_yaw + jnp.float32(angle),
+        bounds=jnp.array([[-30.0, -30.0], [30.0, 30.0]], jnp.float32))
+
+
+def test_heading_frame_flies_a_turned_arena_as_the_turned_flight(fresh_seed):
+    """Equivariance: the committed policy flown in the heading frame through a 6x6 layout and
+    through the same layout turned about the start by a random angle (start heading turned
+    with it) flies the same path, turned; in the world frame it does not."""
+    rng = np.random.default_rng(fresh_seed)
+    angle = float(rng.choice([-1, 1]) * rng.uniform(np.deg2rad(15), np.deg2rad(60)))
+    policy = load_policy("policies/cpu")
+    base = scenario_layouts("6x6", 16, 0, policy.env_config.arena)
+    base = jax.tree_util.tree_map(lambda x: x[int(rng.integers(16))], base)
+    base = turned_layout(base, 0.0, base.start)
+    pair = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), base,
+                                  turned_layout(base, angle, base.start))
+    gap = {}
+    for frame in ("heading", "world"):
+        cfg = EnvConfig(**{**policy.env_config.__dict__, "obs_frame": frame, "episode_steps": 75})
+        rollout = run_trials(policy, NavEnv(cfg), pair)
+        alive = np.asarray(rollout.alive).all(axis=1)  # both flights still under way
+        xy = np.asarray(rollout.position)[alive, :, :2]
+        start = np.asarray(base.start)
+        expected = start + (xy[:, 0] - start) @ rotation(angle).T
+        gap[frame] = np.linalg.norm(xy[:, 1] - expected, axis=-1).max()
+        if frame == "heading":
+            assert alive.sum() >= 50
+            assert np.linalg.norm(xy[-1, 0] - start) > 0.5  # it went somewhere
+    assert gap["heading"] < 1e-3, gap
+    assert gap["world"] > 0.05, gap

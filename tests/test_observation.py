@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import typing
 
 import jax
 import jax.numpy as jnp
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 from mjxnav import arena, lidar, observation
-from mjxnav.config import EnvConfig, LidarConfig
+from mjxnav.config import ConfigError, EnvConfig, LidarConfig, ObsFrame
 from mjxnav.env import NavEnv
 
 
@@ -106,3 +107,58 @@ def test_the_env_builds_its_observation_with_the_layout_of_its_config():
                                lidar.scan(lay, lay.start, lay.start_yaw, cfg.lidar), atol=1e-5)
     np.testing.assert_array_equal(decoded["prev_action"], 0.0)
     assert dataclasses.replace(cfg, lidar=LidarConfig()).observation_size == 423
+
+
+def _turn(angle, vectors):
+    """R(angle) @ v for each row, written out (the hand computation)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.stack([c * vectors[:, 0] - s * vectors[:, 1], s * vectors[:, 0] + c * vectors[:, 1]], -1)
+
+
+@pytest.mark.parametrize("xp", [np, jnp], ids=["numpy", "jax"])
+def test_heading_frame_turns_goal_and_velocity_and_the_action(xp, fresh_seed):
+    """At fresh random headings: "heading" encodes R(-yaw) of the world goal offset and velocity
+    and leaves the scan and the previous action alone; `command_to_world` is R(yaw) action.
+    "world" ignores the heading: the observation of before, the action itself."""
+    rng = np.random.default_rng(fresh_seed)
+    world = observation.layout(EnvConfig())
+    heading = observation.layout(EnvConfig(obs_frame="heading"))
+    assert (world.frame, heading.frame) == ("world", "heading")
+    n = 64
+    values = _fresh_values(world, rng, n)
+    for name in ("goal", "velocity"):  # inside the scale whichever way they turn
+        values[name] = values[name] / np.sqrt(2)
+    yaw = rng.uniform(-np.pi, np.pi, n)
+    cast = lambda v: xp.asarray(v, xp.float32)  # noqa: E731
+    values32 = {k: cast(v) for k, v in values.items()}
+    obs = np.asarray(heading.encode(values32, heading_rad=cast(yaw)))
+    np.testing.assert_allclose(obs[:, 0:2], _turn(-yaw, values["goal"]) / 15.0, atol=1e-6)
+    np.testing.assert_allclose(obs[:, 2:4], _turn(-yaw, values["velocity"]) / 5.0, atol=1e-6)
+    plain = np.asarray(world.encode(values32))
+    np.testing.assert_array_equal(obs[:, 4:], plain[:, 4:])
+    np.testing.assert_array_equal(np.asarray(world.encode(values32, heading_rad=cast(yaw))), plain)
+
+    action = rng.uniform(-1, 1, (n, 2))
+    np.testing.assert_allclose(np.asarray(heading.command_to_world(cast(action), cast(yaw))),
+                               _turn(yaw, action), atol=1e-6)
+    assert world.command_to_world(action, yaw) is action
+    # Out and back: the observed velocity of a vehicle flying its command is the action.
+    back = heading.decode(heading.encode({**values32, "velocity": heading.command_to_world(
+        cast(action), cast(yaw)) * 2.0}, heading_rad=cast(yaw)), "velocity")
+    np.testing.assert_allclose(np.asarray(back), action * 2.0, atol=1e-5)
+
+
+def test_the_frame_is_named_and_checked():
+    assert observation.FRAMES == typing.get_args(ObsFrame)
+    heading = observation.layout(EnvConfig(obs_frame="heading"))
+    doc = heading.describe()
+    assert doc["frame"] == "heading" and observation.layout(EnvConfig()).describe()["frame"] == "world"
+    assert doc["goal"]["planar"] and doc["velocity"]["planar"] and not doc["lidar"]["planar"]
+    assert "heading frame" in doc["goal"]["meaning"] and "heading" in heading.action_meaning()
+    values = _fresh_values(heading, np.random.default_rng(0), 1)
+    with pytest.raises(ValueError, match="needs the heading"):
+        heading.encode(values)
+    with pytest.raises(ValueError, match="frame must be one of world, heading"):
+        observation.ObservationLayout(heading.fields, frame="body")
+    with pytest.raises(ConfigError, match=r"env\.obs_frame"):
+        EnvConfig(obs_frame="body")
