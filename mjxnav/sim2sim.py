@@ -11,10 +11,12 @@ same held-out layouts (`mjxnav.evaluate.scenario_layouts`):
   are read from the compiled scene's geoms (`SceneObstacles`), not from the Layout. The
   controller is the cascade of `mjxnav.control` (velocity 50 Hz, attitude 250 Hz, rate 1 kHz)
   in NumPy (`mjxnav.control_numpy`), batched over the trials. No JAX runs in the loop (it only
-  draws the layouts and the controller gains beforehand). The episode rules are
-  `mjxnav.env`'s: a collision (footprint touching an obstacle, leaving the flight region or
-  the altitude band) ends a trial, and a trial that lasts `episode_steps` steps succeeds if it
-  ends inside the goal radius.
+  draws the layouts and the controller gains beforehand). Observations and commands are
+  built as `NavEnv` builds them, through the same `mjxnav.observation` layout, in the policy's
+  `EnvConfig.obs_frame` (the "heading" frame's rotations by the vehicle's yaw included). The
+  episode rules are `mjxnav.env`'s: a collision (footprint touching an obstacle, leaving the
+  flight region or the altitude band) ends a trial, and a trial that lasts `episode_steps`
+  steps succeeds if it ends inside the goal radius.
 - **MJX**: `mjxnav.evaluate.run_trials` of the JAX policy in `NavEnv` with the `mjx` backend
   (`--mjx-backend rigid` for the hand-written one).
 
@@ -230,7 +232,7 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
     def observe(i, position, velocity, yaw, action):
         ranges = lidar.scan(models[i], datas[i], position, yaw)
         return obs_layout.encode({"goal": goal[i] - position[:2], "velocity": velocity[:2],
-                                  "lidar": ranges, "prev_action": action}, np)
+                                  "lidar": ranges, "prev_action": action}, np, heading_rad=yaw)
 
     def observe_all(alive_idx):
         yaw = control_numpy.quat_yaw(qpos[:, 3:7])
@@ -259,7 +261,10 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
         action[idx] = np.clip(np.nan_to_num(np.asarray(act(obs.astype(np.float32)), np.float64)),
                               -1.0, 1.0)
         t1 = time.perf_counter()
-        command = action * cfg.max_speed_cmd_mps
+        # As NavEnv._command: the action turned into the world frame by the yaw at the start
+        # of the control period (in the "world" frame it is the command's direction itself).
+        heading = control_numpy.quat_yaw(qpos[:, 3:7])
+        command = obs_layout.command_to_world(action, heading, np) * cfg.max_speed_cmd_mps
         for k in range(cfg.substeps):
             if k % gains.velocity_period == 0:
                 ctrl = control_numpy.velocity_stage(gains, ctrl, qpos[:, :3], qvel[:, :3], command)

@@ -79,6 +79,57 @@ def test_c_mujoco_flights_match_the_jax_ones():
     assert flights.observations.shape == (int(flights.length.sum()), 423)
 
 
+def env_flights(policy, env, layouts, steps):
+    """NavEnv flights of the policy mean: the observations it read (steps, N, obs_size), the
+    positions at the end of each step (steps, N, 3) and the done flags (steps, N)."""
+    n = layouts.start.shape[0]
+
+    def run(layouts):
+        state = jax.vmap(env.reset_to)(layouts, jax.random.split(jax.random.PRNGKey(0), n))
+
+        def body(state, _):
+            action = policy.networks.act(policy.params, state.obs, None, True)
+            after = jax.vmap(env.step)(state, action)
+            return after, (state.obs, after.info["final_position"], after.done)
+
+        return jax.lax.scan(body, state, None, length=steps)[1]
+
+    return [np.asarray(x) for x in jax.jit(run)(layouts)]
+
+
+def test_heading_frame_numpy_path_builds_the_env_observation(fresh_seed):
+    """obs_frame="heading" at fresh random start headings: C MuJoCo's NumPy path (`sim2sim.fly`)
+    builds the env's observation (the same at the start, close along the flights: the goal
+    offset and velocity turned by the yaw, the scan at it), and flies the same flights (the
+    action turned into the world frame alike): same lengths, ends within a millimetre."""
+    rng = np.random.default_rng(fresh_seed)
+    policy = load_policy(POLICY)
+    config = dataclasses.replace(policy.env_config, arena=ArenaConfig(), episode_steps=60,
+                                 obs_frame="heading")
+    n = 3
+    layouts = scenario_layouts("6x6", n, int(rng.integers(1000)), config.arena)
+    layouts = layouts.replace(start_yaw=jnp.asarray(rng.uniform(-0.6, 0.6, n), jnp.float32))
+    flights = sim2sim.fly(NumpyPolicy.from_policy(policy), layouts, config, record_obs=True)
+    obs, position, done = env_flights(policy, NavEnv(config), layouts, config.episode_steps)
+    length = np.where(done.any(axis=0), done.argmax(axis=0) + 1, config.episode_steps)
+    np.testing.assert_array_equal(flights.length, length)
+    end = position[length - 1, np.arange(n)]
+    assert np.max(np.linalg.norm(flights.final_position - end, axis=-1)) < 1e-3
+    # While every trial flies, each step records one observation per trial, in trial order.
+    k = int(length.min())
+    flown = flights.observations[:k * n].reshape(k, n, -1)
+    assert np.max(np.abs(flown[0] - obs[0])) < 1e-4  # the same state: the same observation
+    np.testing.assert_allclose(flown[:, :, :4], obs[:k, :, :4], atol=1e-4)  # goal, velocity
+    assert np.median(np.abs(flown[:, :, 4:421] - obs[:k, :, 4:421])) < 1e-4  # the scan
+    np.testing.assert_allclose(flown[:, :, 421:], obs[:k, :, 421:], atol=1e-4)  # prev. action
+    # In the heading frame indeed: the first goal offsets are the world ones turned by -yaw.
+    world_goal = np.asarray(layouts.goal - layouts.start) / config.goal_scale_m
+    yaw = np.asarray(layouts.start_yaw, np.float64)
+    turned = np.stack([np.cos(yaw) * world_goal[:, 0] + np.sin(yaw) * world_goal[:, 1],
+                       -np.sin(yaw) * world_goal[:, 0] + np.cos(yaw) * world_goal[:, 1]], -1)
+    np.testing.assert_allclose(flown[0, :, :2], np.clip(turned, -1, 1), atol=1e-5)
+
+
 def test_cli_writes_the_comparison(tmp_path):
     out = tmp_path / "s2s"
     result = subprocess.run(
