@@ -11,8 +11,9 @@ Policy (`RUN_DIR/policy.npz` + `RUN_DIR/policy.json`): what a deployment needs a
 else. `policy.npz` holds plain float32 arrays named `actor/<layer>/kernel|bias`,
 `critic/<layer>/kernel|bias` and `log_std`; `policy.json` says how to run them: an MLP with
 LeakyReLU (slope 0.01) after each hidden layer, the observation layout (`mjxnav.observation`:
-slices, meanings, scales), the action
-scale in m/s, and the full environment config. `load_policy` rebuilds the flax networks; on a
+slices, meanings, scales, and the frame of the goal offset, velocity and action: `obs_frame`),
+the action scale in m/s, and the full environment config (a file written before `obs_frame`
+existed loads as the "world" frame it was trained in). `load_policy` rebuilds the flax networks; on a
 robot, `numpy` alone can evaluate `actor` from these two files.
 
 Every file is written to a temporary name in the same folder and renamed into place, so an
@@ -279,9 +280,8 @@ def save_policy(out_dir: str | Path, params, config: TrainConfig, extra: dict | 
             "velocity_scale_mps": env.velocity_scale_mps,
             "lidar": to_dict(env.lidar),
         },
-        "action": {"size": 2, "meaning": "world-frame velocity command (vx, vy) = "
-                   "clip(actor mean, -1, 1) * max_speed_cmd_mps",
-                   "max_speed_cmd_mps": env.max_speed_cmd_mps},
+        "action": {"size": 2, "meaning": obs_layout.action_meaning("clip(actor mean, -1, 1)"),
+                   "frame": obs_layout.frame, "max_speed_cmd_mps": env.max_speed_cmd_mps},
         "env_config": to_dict(env),
         "ppo_config": to_dict(config.ppo),
         "versions": versions(),

@@ -3,12 +3,13 @@
 `python -m mjxnav.export --policy RUN_DIR [--out policy.onnx]` writes the actor's mean as one
 ONNX graph: input `obs` [B, observation_size] float32 (423 values, the layout of
 `mjxnav.observation`), output `action` [B, 2] float32 = clip(actor mean, -1, 1), which the vehicle
-multiplies by the action scale (3 m/s) to get its world-frame velocity command. B is symbolic;
+multiplies by the action scale (3 m/s) to get its velocity command (world frame, or the
+heading frame for `EnvConfig.obs_frame == "heading"`: `action_meaning` says which). B is symbolic;
 there is no sampling and no PRNG in the graph. The graph is built from the saved weights with
 onnx's helper API (MatMul, Add, LeakyRelu(0.01) after each hidden layer, Clip), and its
 metadata (`metadata_props`) holds the observation layout (`ObservationLayout.describe()`), the
-action scale (m/s), the control period (s) and the mjxnav version, as strings (JSON for the
-layout).
+frame of the goal offset, velocity and action (`obs_frame`: "world" or "heading"), the action
+scale (m/s), the control period (s) and the mjxnav version, as strings (JSON for the layout).
 
 `NumpyPolicy` runs the same actor from `policy.npz` with NumPy alone (what a robot without
 JAX or onnxruntime runs). Both are tested against the JAX policy (`tests/test_export.py`).
@@ -58,10 +59,12 @@ def observation_layout(env_config) -> dict:
 def metadata(policy: Policy) -> dict[str, str]:
     """The graph's metadata_props: every value a string."""
     env = policy.env_config
+    obs_layout = observation.layout(env)
     return {
         "observation_layout": json.dumps(observation_layout(env)),
+        "obs_frame": obs_layout.frame,
         "action_scale_mps": repr(float(env.max_speed_cmd_mps)),
-        "action_meaning": "world-frame velocity command (vx, vy) = action * action_scale_mps",
+        "action_meaning": obs_layout.action_meaning(scale="action_scale_mps"),
         "control_period_s": repr(float(env.control_period_s)),
         "mjxnav_version": __version__,
         "source_policy": policy.source,

@@ -5,6 +5,7 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -16,8 +17,8 @@ pytest.importorskip("onnxruntime")
 import onnx  # noqa: E402
 
 from mjxnav import export, sim2sim  # noqa: E402
-from mjxnav.checkpoint import load_policy  # noqa: E402
-from mjxnav.config import ArenaConfig  # noqa: E402
+from mjxnav.checkpoint import load_policy, save_policy  # noqa: E402
+from mjxnav.config import ArenaConfig, TrainConfig  # noqa: E402
 from mjxnav.evaluate import scenario_layouts  # noqa: E402
 
 POLICY = "policies/cpu"
@@ -84,6 +85,26 @@ def test_graph_has_a_symbolic_batch_no_randomness_and_metadata(policy, onnx_path
         obs = np.full((batch, 423), 0.3, np.float32)
         actions = session.run(None, {"obs": obs})[0]
         assert actions.shape == (batch, 2) and np.all(actions == actions[:1])
+
+
+def test_the_frame_is_in_the_metadata_and_policy_json(policy, tmp_path):
+    """The committed policy predates `obs_frame` and loads as "world"; a heading-frame policy
+    says so in the ONNX metadata and its policy.json, and loads back as one."""
+    assert "obs_frame" not in json.loads(Path(POLICY, "policy.json").read_text())["env_config"]
+    assert policy.env_config.obs_frame == "world"
+    meta = export.metadata(policy)
+    assert meta["obs_frame"] == "world" and json.loads(meta["observation_layout"])["frame"] == "world"
+    assert meta["action_meaning"] == "world-frame velocity command (vx, vy) = action * action_scale_mps"
+    heading = dataclasses.replace(policy, env_config=dataclasses.replace(policy.env_config,
+                                                                         obs_frame="heading"))
+    meta = export.metadata(heading)
+    assert meta["obs_frame"] == "heading" and json.loads(meta["observation_layout"])["frame"] == "heading"
+    assert meta["action_meaning"].startswith("heading-frame velocity command")
+    save_policy(tmp_path, heading.params, TrainConfig(env=heading.env_config, ppo=heading.ppo_config))
+    doc = json.loads((tmp_path / "policy.json").read_text())
+    assert doc["env_config"]["obs_frame"] == "heading" and doc["action"]["frame"] == "heading"
+    assert doc["observation"]["fields"]["frame"] == "heading"
+    assert load_policy(tmp_path).env_config.obs_frame == "heading"
 
 
 def run_cli(*args):
