@@ -19,6 +19,9 @@ All points of a program structure (the latency pipelines' length and the ground-
 fixed at build time) fly in batches of `--batch` environments of one compiled rollout
 (`mjxnav.evaluate.run_trials` with explicit per-trial `perturbations`).
 
+`--obs-frame world|heading` flies the policy with that `EnvConfig.obs_frame` instead of its
+own (the heading frame: goal offset, velocity and action turned with the vehicle's yaw).
+
 Writes results.json (every point's `mjxnav.evaluate.summarize` figures, the command, versions,
 machine, timing), results.md (the tables) and success.png (success vs magnitude per perturbation,
 95 % Wilson intervals, nominal as the dashed band).
@@ -140,8 +143,9 @@ def fly_points(policy, env_config, layouts, pts, seed: int, batch: int, progress
 
 def run(policy_path: str, scenario: str = "6x6", trials: int = 100, seed: int = 0,
         out_dir: str | Path | None = None, batch: int = 500, sweep=SWEEP, figures: bool = True,
-        argv=None) -> dict:
-    """Fly the sweep (see the module docstring) and write its outputs; returns results.json."""
+        argv=None, obs_frame: str | None = None) -> dict:
+    """Fly the sweep (see the module docstring) and write its outputs; returns results.json.
+    `obs_frame` overrides the policy's `EnvConfig.obs_frame`."""
     import jax
 
     from mjxnav import evaluate
@@ -152,9 +156,11 @@ def run(policy_path: str, scenario: str = "6x6", trials: int = 100, seed: int = 
     t_start = time.time()
     policy = load_policy(policy_path)
     env_config = policy.env_config
+    if obs_frame is not None:
+        env_config = dataclasses.replace(env_config, obs_frame=obs_frame)
     out = Path(out_dir) if out_dir else common.RESULTS_DIR / NAME
     layouts = evaluate.scenario_layouts(scenario, trials, seed, env_config.arena)
-    common.log(f"{policy_path}: {scenario}, {trials} trials per point")
+    common.log(f"{policy_path}: {scenario}, {trials} trials per point, {env_config.obs_frame} frame")
     nominal_env = NavEnv(dataclasses.replace(env_config, randomization=point_config(None)))
     nominal = evaluate.run_trials(policy, nominal_env, layouts, seed).outcome
     summaries = {"nominal": evaluate.summarize({k: np.asarray(v) for k, v in nominal.items()})}
@@ -170,6 +176,7 @@ def run(policy_path: str, scenario: str = "6x6", trials: int = 100, seed: int = 
         "trials_per_point": trials,
         "seed": seed,
         "deterministic": True,
+        "obs_frame": env_config.obs_frame,
         "command": "python -m experiments.robustness " + " ".join(sys.argv[1:] if argv is None else argv),
         "sweep": {k: list(v) for k, v in sweep.items()},
         "units": UNITS,
@@ -198,8 +205,10 @@ def markdown(doc: dict) -> str:
     """The tables of results.md."""
     s = doc["summaries"]
     n = doc["trials_per_point"]
-    lines = [f"Policy `{doc['policy']}`, scenario `{doc['scenario']}`, {n} trials per point (the "
-             f"same held-out layouts at every point, seed {doc['seed']}), policy mean. Rates with "
+    frame = doc.get("obs_frame", "world")
+    lines = [f"Policy `{doc['policy']}` ({frame} frame), scenario `{doc['scenario']}`, {n} "
+             f"trials per point (the same held-out layouts at every point, seed {doc['seed']}), "
+             "policy mean. Rates with "
              "95 % Wilson intervals.", "", f"Command: `{doc['command']}`", "",
              "| condition | success | collision | timeout |", "| --- | --- | --- | --- |"]
     mod = ", ".join(f"{k} {v[0]:g}" if v[0] == v[1] else f"{k} {v[0]:g}..{v[1]:g}"
@@ -263,6 +272,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None, help=f"output folder (default experiments/results/{NAME})")
     p.add_argument("--batch", type=int, default=500, help="environments per compiled rollout")
     p.add_argument("--only", default=None, help="comma-separated perturbations to sweep (default all)")
+    p.add_argument("--obs-frame", choices=("world", "heading"), default=None,
+                   help="fly with this EnvConfig.obs_frame (default: the policy's own)")
     p.add_argument("--no-figures", action="store_true", help="skip success.png")
     try:
         args = p.parse_args(argv)
@@ -289,7 +300,7 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     run(args.policy, args.scenario, args.trials, args.seed, args.out, args.batch, sweep,
-        not args.no_figures, argv)
+        not args.no_figures, argv, args.obs_frame)
     return 0
 
 

@@ -31,6 +31,11 @@ obs_latency=2 --perturb mass=0.15 --perturb gust=1.0`; `NAME=LOW:HIGH` draws eac
 from the range instead. They replace the ranges a policy was trained with (`--preset gpu-dr`),
 under which it flies otherwise; `--perturb off` flies it nominally. `python -m
 experiments.robustness` sweeps the magnitudes.
+
+`--obs-frame world|heading` flies a policy with the other frame of `EnvConfig.obs_frame` than
+its own (goal offset, velocity and action in the world or the vehicle's heading frame): a
+world-frame policy flown in the heading frame sees and does the same at yaw 0, and becomes
+indifferent to a heading offset (`--perturb yaw_offset_deg=20`).
 """
 
 from __future__ import annotations
@@ -57,6 +62,7 @@ from mjxnav.checkpoint import (CheckpointError, Policy, atomic_write, atomic_wri
                                load_policy, probe_writable, versions)
 from mjxnav.config import (RANDOMIZATION_LIMITS, ArenaConfig, EnvConfig,
                            RandomizationConfig, check_randomization_range, to_dict)
+from mjxnav.observation import FRAMES
 
 
 
@@ -512,6 +518,9 @@ def _parse(argv):
                    "lidar_noise=0.05 obs_latency=2 mass=0.15 gust=1.0 (see mjxnav.randomize); "
                    "they replace the ranges a policy was trained with, which apply otherwise "
                    "(--perturb off: none)")
+    p.add_argument("--obs-frame", choices=FRAMES, default=None,
+                   help="frame of the goal offset, velocity and action (EnvConfig.obs_frame; "
+                   "default: the policy's own, world for a planner)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     args = p.parse_args(argv)
     scenarios = parse_scenarios(args.scenarios)
@@ -583,7 +592,8 @@ def main(argv=None) -> int:
             from mjxnav import planners
 
             policy = planners.make(args.planner, EnvConfig(backend=args.backend or "mjx",
-                                                           randomization=args.randomization))
+                                                           randomization=args.randomization,
+                                                           obs_frame=args.obs_frame or "world"))
             out = Path(args.out or f"eval-{args.planner}")
         else:
             policy = load_policy(args.policy)
@@ -595,6 +605,9 @@ def main(argv=None) -> int:
             if args.perturb:
                 policy = dataclasses.replace(policy, env_config=dataclasses.replace(
                     policy.env_config, randomization=args.randomization))
+            if args.obs_frame:
+                policy = dataclasses.replace(policy, env_config=dataclasses.replace(
+                    policy.env_config, obs_frame=args.obs_frame))
             source = Path(args.policy)
             out = Path(args.out) if args.out else _default_out(source if source.is_dir() else source.parent)
         _check_writable(out)
@@ -606,6 +619,7 @@ def main(argv=None) -> int:
     deterministic = not args.stochastic
     summaries, rollouts = evaluate(policy, scenarios, args.trials, args.seed, deterministic, args.jitter_m)
     extra = {"jitter_m": args.jitter_m, "backend": policy.env_config.backend,
+             "obs_frame": policy.env_config.obs_frame,
              "perturbation": to_dict(args.randomization)}
     if args.planner:
         extra["planner"] = policy.describe()

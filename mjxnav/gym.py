@@ -9,8 +9,9 @@
     envs = NavVectorEnv(num_envs=64)             # a gymnasium.vector.VectorEnv, one jitted batch
 
 Spaces are the true bounds: observation Box(-1, 1, (423,), float32) (`mjxnav.env` clips every
-component; the layout is in its docstring), action Box(-1, 1, (2,), float32), the world-frame
-velocity command over `max_speed_cmd_mps` (3 m/s). Rewards are NavEnv's; `terminated` is a
+component; the layout is in its docstring), action Box(-1, 1, (2,), float32), the velocity
+command over `max_speed_cmd_mps` (3 m/s), in the world frame (the heading frame with
+`EnvConfig.obs_frame="heading"`: NavEnv turns it). Rewards are NavEnv's; `terminated` is a
 collision, `truncated` the time limit (`episode_steps`). When either is set, `info` holds
 `is_success` and `episode_metrics` (NavEnv's `episode/*`).
 

@@ -1,8 +1,12 @@
 """Two reference planners, flown by the same `NavEnv` + controller and scored by the same
 `mjxnav.evaluate` harness as a learned policy (they implement its `Actor` interface).
 
-Both output the policy's action: a normalized world-frame velocity command in [-1, 1]^2 that
-the env multiplies by `max_speed_cmd_mps` (3 m/s) and hands to the cascaded controller.
+Both output the policy's action: a normalized velocity command in [-1, 1]^2 that the env
+multiplies by `max_speed_cmd_mps` (3 m/s) and hands to the cascaded controller, in the frame of
+`EnvConfig.obs_frame`. The LiDAR planner flies either frame (in "heading" its scan, goal offset,
+velocity and action all lie in the heading frame, and `heading_rad` is not used); the
+privileged planner plans and steers in the world frame of the map and knows no heading, so it
+takes "world" only.
 
 - `PrivilegedPlanner` (an upper bound: it knows the map). At reset it rasterizes the layout
   onto a `grid_cells` x `grid_cells` grid over the flight region, blocks every cell whose
@@ -198,6 +202,11 @@ class PrivilegedPlanner:
     """Candidate headings on the pursuit circle."""
     max_sweeps: int = 2048
 
+    def __post_init__(self):
+        if self.env_config.obs_frame != "world":
+            raise ValueError("the privileged planner commands world-frame velocities: it needs "
+                             f"env.obs_frame 'world' (got {self.env_config.obs_frame!r})")
+
     @property
     def source(self) -> str:
         return "planner:privileged"
@@ -291,7 +300,8 @@ class LidarPlanner:
     heading_rad: float = 0.0
     """The vehicle's heading, held by the controller (the generated arenas start at yaw 0; a
     real vehicle knows it from its compass). Needed to put the body-frame scan into the
-    world frame of the goal offset; the layout is never read."""
+    world frame of the goal offset; the layout is never read. Unused with obs_frame "heading",
+    where the goal offset already lies in the scan's frame."""
     directions: int = 120
     """Candidate headings (3 degrees apart)."""
     beam_stride: int = 2
@@ -354,8 +364,10 @@ class LidarPlanner:
         goal = obs_layout.decode(obs, "goal")
         velocity = obs_layout.decode(obs, "velocity")
         ranges = obs_layout.decode(obs, "lidar")[::self.beam_stride]
-        beam_world = self.heading_rad + lidar.beam_angles(cfg.lidar)[::self.beam_stride]
-        points = ranges[:, None] * jnp.stack([jnp.cos(beam_world), jnp.sin(beam_world)], -1)
+        # The beams in the frame of the goal offset, the velocity and the action.
+        heading = self.heading_rad if obs_layout.frame == "world" else 0.0
+        beam_angle = heading + lidar.beam_angles(cfg.lidar)[::self.beam_stride]
+        points = ranges[:, None] * jnp.stack([jnp.cos(beam_angle), jnp.sin(beam_angle)], -1)
         hit = ranges < rng * (1 - 1e-6)
 
         angles = jnp.arange(self.directions) * (2 * jnp.pi / self.directions) - jnp.pi
@@ -363,7 +375,7 @@ class LidarPlanner:
         radius = cfg.arena.vehicle_radius_m + self.margin_m
         free = free_distances(points, hit, dirs, radius, rng)
         free_wide = free_distances(points, hit, dirs, self.follow_standoff_m, rng)
-        visible = jnp.abs(_wrap(angles - self.heading_rad)) <= jnp.deg2rad(self.blind_deg)
+        visible = jnp.abs(_wrap(angles - heading)) <= jnp.deg2rad(self.blind_deg)
 
         dist = jnp.linalg.norm(goal)
         goal_dir = jnp.arctan2(goal[1], goal[0])

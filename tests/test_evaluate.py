@@ -122,6 +122,28 @@ def test_cli_bad_input(policy_dir, tmp_path, capsys):
     assert err.count("error:") == 3
 
 
+def test_cli_flies_the_other_frame(policy_dir, tmp_path, capsys):
+    """--obs-frame flies a (world-frame) policy or a planner in the heading frame, and says so;
+    the privileged planner, which steers on the world map, refuses it in one line."""
+    out = tmp_path / "heading"
+    assert evaluate.main(["--policy", str(policy_dir), "--scenarios", "6x6", "--trials", "2",
+                          "--obs-frame", "heading", "--perturb", "yaw_offset_deg=20",
+                          "--out", str(out), "--no-figures"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["obs_frame"] == "heading" and doc["scenarios"]["6x6"]["trials"] == 2
+    assert doc["perturbation"]["yaw_offset_deg"] == [20.0, 20.0]
+    out = tmp_path / "lidar"
+    assert evaluate.main(["--planner", "lidar", "--backend", "rigid", "--scenarios", "env2",
+                          "--trials", "1", "--obs-frame", "heading", "--out", str(out),
+                          "--no-figures"]) == 0
+    assert json.loads((out / "results.json").read_text())["obs_frame"] == "heading"
+    capsys.readouterr()
+    assert evaluate.main(["--planner", "privileged", "--obs-frame", "heading"]) == 2
+    assert evaluate.main(["--policy", str(policy_dir), "--obs-frame", "body"]) == 2
+    err = capsys.readouterr().err
+    assert "error: the privileged planner commands world-frame velocities" in err
+
+
 def test_render_cli(policy_dir, tmp_path, capsys):
     out = tmp_path / "flight.png"
     code = render.main(["--policy", str(policy_dir), "--scenario", "env1", "--out", str(out),
