@@ -130,7 +130,7 @@ def fly_points(policy, env_config, layouts, pts, seed: int, batch: int, progress
             take = lambda x, idx=idx: jnp.asarray(x[idx])  # noqa: E731
             t0 = time.time()
             rollout = evaluate.run_trials(policy, env, jax.tree_util.tree_map(take, tiled), seed,
-                                          True, jax.tree_util.tree_map(take, stacked))
+                                          True, perturbations=jax.tree_util.tree_map(take, stacked))
             n_new = min(size, total - start)
             chunks.append({k: np.asarray(v)[:n_new] for k, v in rollout.outcome.items()})
             progress(f"ground hits {'on' if hits else 'off'}: {start + n_new}/{total} trials "

@@ -387,3 +387,19 @@ def test_robustness_sweep_points_tables_and_figure(tmp_path):
     assert "| mass (relative) | -0.2 | 90 % [80, 95] |" in text and "moderate grid: lidar_noise 0.05" in text
     assert robustness.figure(doc, tmp_path / "success.png").stat().st_size > 5_000
     assert robustness.main(["--policy", CPU_POLICY, "--only", "nonsense"]) == 2
+
+
+def test_robustness_points_fly_with_their_perturbations():
+    """`fly_points` end to end on a few short flights: every point's per-trial outcomes, in
+    batches that wrap round (and the per-trial perturbations reach run_trials as such)."""
+    from experiments import robustness
+    from mjxnav.checkpoint import load_policy
+    from mjxnav.evaluate import scenario_layouts
+
+    policy = load_policy(CPU_POLICY)
+    cfg = dataclasses.replace(policy.env_config, episode_steps=10)
+    layouts = scenario_layouts("6x6", 3, 0, cfg.arena)
+    pts = robustness.points({"yaw_offset_deg": (10.0, 30.0)})
+    out = robustness.fly_points(policy, cfg, layouts, pts, 0, batch=5, progress=lambda s: None)
+    assert list(out) == [p[0] for p in pts]
+    assert all(v["success"].shape == (3,) and np.all(v["length"] > 0) for v in out.values())
