@@ -262,6 +262,26 @@ def scenario(name: str, key: jax.Array | None = None, config: ArenaConfig | None
     return _generator(spec.generate, cfg)(key)
 
 
+def turned(layout: Layout, angle_rad, center) -> Layout:
+    """`layout` turned by `angle_rad` about `center` (2,) m, counter-clockwise: walls (their
+    yaw too), cylinders, start heading and goal; the start is turned too (it stays put when it
+    is the center). The flight region, an axis-aligned box, becomes the box around the turned
+    one. `gap` keeps the unturned description (figures and failure classes read it as
+    axis-aligned). Parked slots stay parked."""
+    angle = jnp.asarray(angle_rad, jnp.float32)
+    center = jnp.asarray(center, jnp.float32)
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    turn = lambda p: center + (p - center) @ jnp.stack([jnp.stack([c, s]), jnp.stack([-s, c])])  # noqa: E731
+    lo, hi = layout.bounds[0], layout.bounds[1]
+    corners = turn(jnp.stack([lo, hi, jnp.stack([lo[0], hi[1]]), jnp.stack([hi[0], lo[1]])]))
+    return layout.replace(
+        wall_center=jnp.where(layout.wall_valid[:, None], turn(layout.wall_center), layout.wall_center),
+        wall_yaw=jnp.where(layout.wall_valid, layout.wall_yaw + angle, layout.wall_yaw),
+        cyl_center=jnp.where(layout.cyl_valid[:, None], turn(layout.cyl_center), layout.cyl_center),
+        start=turn(layout.start), start_yaw=layout.start_yaw + angle, goal=turn(layout.goal),
+        bounds=jnp.stack([corners.min(axis=0), corners.max(axis=0)]))
+
+
 @functools.lru_cache(maxsize=None)
 def _generator(fn, cfg: ArenaConfig):
     """`key -> Layout` for a generated scenario; cached so that eager calls reuse one jit."""

@@ -333,19 +333,6 @@ def test_heading_frame_observation_and_command_by_hand(fresh_seed):
     np.testing.assert_allclose(got.position, want.position, atol=2e-5)
 
 
-def turned_layout(layout, angle, center):
-    """`layout` turned by `angle` (rad) about `center` (2,), with the start heading turned too;
-    the flight region is opened wide so that it stays out of the way of either layout."""
-    r = jnp.asarray(rotation(angle), jnp.float32)
-    turn = lambda p: center + (p - center) @ r.T  # noqa: E731
-    return layout.replace(
-        wall_center=jnp.where(layout.wall_valid[:, None], turn(layout.wall_center), layout.wall_center),
-        wall_yaw=jnp.where(layout.wall_valid, layout.wall_yaw + angle, layout.wall_yaw),
-        cyl_center=jnp.where(layout.cyl_valid[:, None], turn(layout.cyl_center), layout.cyl_center),
-        goal=turn(layout.goal), start_yaw=layout.start_yaw + jnp.float32(angle),
-        bounds=jnp.array([[-30.0, -30.0], [30.0, 30.0]], jnp.float32))
-
-
 def test_heading_frame_flies_a_turned_arena_as_the_turned_flight(fresh_seed):
     """Equivariance: the committed policy flown in the heading frame through a 6x6 layout and
     through the same layout turned about the start by a random angle (start heading turned
@@ -355,9 +342,11 @@ def test_heading_frame_flies_a_turned_arena_as_the_turned_flight(fresh_seed):
     policy = load_policy("policies/cpu")
     base = scenario_layouts("6x6", 16, 0, policy.env_config.arena)
     base = jax.tree_util.tree_map(lambda x: x[int(rng.integers(16))], base)
-    base = turned_layout(base, 0.0, base.start)
-    pair = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), base,
-                                  turned_layout(base, angle, base.start))
+    turned = arena.turned(base, angle, base.start)
+    np.testing.assert_allclose(turned.start, base.start, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(turned.goal - turned.start),
+                               np.linalg.norm(base.goal - base.start), rtol=1e-5)
+    pair = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), base, turned)
     gap = {}
     for frame in ("heading", "world"):
         cfg = EnvConfig(**{**policy.env_config.__dict__, "obs_frame": frame, "episode_steps": 75})

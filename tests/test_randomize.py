@@ -403,3 +403,20 @@ def test_robustness_points_fly_with_their_perturbations():
     out = robustness.fly_points(policy, cfg, layouts, pts, 0, batch=5, progress=lambda s: None)
     assert list(out) == [p[0] for p in pts]
     assert all(v["success"].shape == (3,) and np.all(v["length"] > 0) for v in out.values())
+
+
+def test_heading_frame_experiment_end_to_end(tmp_path):
+    """experiments.heading_frame on one layout: the table, and at offset 0 all three variants
+    are the same flight."""
+    import json
+
+    from experiments import heading_frame
+
+    doc = heading_frame.run(CPU_POLICY, trials=1, out_dir=tmp_path, offsets_deg=(0.0, 20.0), argv=[])
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert list(saved["rows"]) == ["0", "20"] and saved["flights_per_row"] == 2
+    row = doc["rows"]["0"]
+    assert row["same_outcome"] == 2
+    assert len({row[v]["success_rate"] for v in heading_frame.VARIANTS}) == 1
+    assert "| +-20 deg |" in (tmp_path / "results.md").read_text()
+    assert heading_frame.main(["--policy", CPU_POLICY, "--trials", "0"]) == 2
