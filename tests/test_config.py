@@ -69,8 +69,12 @@ def test_committed_policy_written_before_rename_loads():
 def test_committed_run_configs_load(path):
     doc = json.loads((ROOT / path).read_text())
     cfg = from_dict(TrainConfig, doc["config"])
-    assert cfg.env.scenario == doc["config"]["env"]["arena"]
-    assert cfg.eval_scenario == doc["config"]["eval_arena"]
+    env = doc["config"]["env"]
+    if "scenario" in env:  # written after the renames
+        assert cfg.env.scenario == env["scenario"] and cfg.eval_scenario == doc["config"]["eval_scenario"]
+        assert cfg.env.arena == from_dict(ArenaConfig, env["arena"])
+    else:  # before: "arena" was the scenario name, "eval_arena" the evaluation's
+        assert cfg.env.scenario == env["arena"] and cfg.eval_scenario == doc["config"]["eval_arena"]
 
 
 def test_resume_compares_after_renaming():

@@ -49,11 +49,14 @@ def test_all_terms_on_random_inputs(fresh_seed):
     seed = fresh_seed
     rng = np.random.default_rng(seed)
     n = 256
-    prev, now = rng.uniform(0, 10, n), rng.uniform(0, 10, n)
-    vel, prev_vel = rng.normal(0, 3, (n, 2)), rng.normal(0, 3, (n, 2))
+    # float32 inputs, so that the float64 formulas below see exactly the values jax computes
+    # on (R_dis is a difference: float64 inputs rounded to float32 would cost 1e-6 absolute).
+    f32 = lambda a: np.asarray(a, np.float32).astype(np.float64)  # noqa: E731
+    prev, now = f32(rng.uniform(0, 10, n)), f32(rng.uniform(0, 10, n))
+    vel, prev_vel = f32(rng.normal(0, 3, (n, 2))), f32(rng.normal(0, 3, (n, 2)))
     entered, left = rng.random(n) < 0.3, rng.random(n) < 0.3
     collided, timeout = rng.random(n) < 0.3, rng.random(n) < 0.3
-    clearance = rng.uniform(-0.1, 0.6, n)
+    clearance = f32(rng.uniform(-0.1, 0.6, n))
     f = jax.jit(jax.vmap(lambda *a: rewards.reward_terms(
         CFG, prev_dist_m=a[0], dist_m=a[1], velocity_xy=a[2], prev_velocity_xy=a[3],
         entered_first=a[4], left=a[5], collided=a[6], timed_out_unreached=a[7], clearance_m=a[8])))

@@ -14,7 +14,10 @@ def test_draws(fresh_seed):
 
 
 def _run(tmp_path, seed=None):
-    shutil.copy(Path(__file__).with_name("conftest.py"), tmp_path / "conftest.py")
+    here = Path(__file__).parent
+    shutil.copy(here / "conftest.py", tmp_path / "conftest.py")
+    shutil.copytree(here / "helpers", tmp_path / "helpers", dirs_exist_ok=True,
+                    ignore=shutil.ignore_patterns("__pycache__"))
     (tmp_path / "test_draw.py").write_text(FAILING)
     env = {k: v for k, v in os.environ.items() if k != "MJXNAV_TEST_SEED"}
     if seed is not None:
