@@ -398,6 +398,18 @@ class PPOConfig:
     """Normalize advantages per minibatch."""
     hidden_sizes: tuple[int, ...] = (64, 64)
     """Hidden widths of the actor and of the critic (not given by the paper; docs/sources.md)."""
+    lidar_encoder: Literal["mlp", "conv"] = "mlp"
+    """How the actor and the critic read the LiDAR ranges: "mlp" (the paper's) feeds the whole
+    observation to the MLP; "conv" first passes the ranges through a 1-D conv stack
+    (conv_channels, conv_kernels, conv_strides; `mjxnav.networks`), whose features are the
+    same filters at every bearing, and feeds those with the rest of the input. Not in the paper."""
+    conv_channels: tuple[int, ...] = (16, 32)
+    """Output channels of each conv layer of lidar_encoder="conv"."""
+    conv_kernels: tuple[int, ...] = (8, 4)
+    """Kernel widths (beams) of each conv layer of lidar_encoder="conv" (VALID padding: the
+    270-degree fan is not circular)."""
+    conv_strides: tuple[int, ...] = (4, 2)
+    """Strides (beams) of each conv layer of lidar_encoder="conv"."""
     action_std: Literal["fixed", "learned"] = "fixed"
     """"fixed": covariance action_variance * I (Eq. 1); "learned": a state-independent log-std."""
     privileged_critic: bool = False
@@ -448,6 +460,25 @@ class TrainConfig:
 
     def __post_init__(self):
         validate(self)
+
+
+def conv_output_length(num_beams: int, kernels: tuple[int, ...], strides: tuple[int, ...]) -> int:
+    """Output positions left by a VALID-padded 1-D conv stack on `num_beams` inputs (0 when a
+    kernel is wider than what reaches it)."""
+    length = num_beams
+    for kernel, stride in zip(kernels, strides):
+        length = (length - kernel) // stride + 1 if length >= kernel else 0
+    return length
+
+
+def check_lidar_encoder(ppo: PPOConfig, num_beams: int, prefix: str = "ppo.") -> None:
+    """Raise ConfigError unless a conv encoder (lidar_encoder="conv") leaves at least one output
+    position on `num_beams` ranges; the "mlp" encoder fits any scan."""
+    if ppo.lidar_encoder != "conv":
+        return
+    length = conv_output_length(num_beams, ppo.conv_kernels, ppo.conv_strides)
+    _check(length >= 1, f"{prefix}conv_kernels", f"a stack (with conv_strides={ppo.conv_strides}) "
+           f"that leaves >= 1 output position on the {num_beams} LiDAR beams", ppo.conv_kernels)
 
 
 def critic_input_size(env: EnvConfig, ppo: PPOConfig) -> int:
@@ -657,6 +688,14 @@ def validate_ppo(cfg: PPOConfig, prefix: str = "ppo.") -> None:
         _check(v >= 0 and math.isfinite(v), f"{prefix}{name}", ">= 0", v)
     _check(len(cfg.hidden_sizes) >= 1 and all(h >= 1 for h in cfg.hidden_sizes),
            f"{prefix}hidden_sizes", "one or more widths >= 1", cfg.hidden_sizes)
+    for name in ("conv_channels", "conv_kernels", "conv_strides"):
+        v = getattr(cfg, name)
+        _check(len(v) >= 1 and all(isinstance(x, int) and not isinstance(x, bool) and x >= 1
+                                   for x in v), f"{prefix}{name}", "one or more whole numbers >= 1", v)
+    _check(len(cfg.conv_kernels) == len(cfg.conv_channels), f"{prefix}conv_kernels",
+           f"one width per layer of conv_channels ({len(cfg.conv_channels)})", cfg.conv_kernels)
+    _check(len(cfg.conv_strides) == len(cfg.conv_channels), f"{prefix}conv_strides",
+           f"one stride per layer of conv_channels ({len(cfg.conv_channels)})", cfg.conv_strides)
     _literal_fields(cfg, prefix)
 
 
@@ -665,6 +704,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     _finite_fields(cfg, "")
     validate_env(cfg.env)
     validate_ppo(cfg.ppo)
+    check_lidar_encoder(cfg.ppo, cfg.env.lidar.num_beams)
     _check(cfg.divergence_limit > 0, "divergence_limit", "> 0", cfg.divergence_limit)
     chunk = cfg.ppo.num_envs * cfg.ppo.unroll_length * cfg.iterations_per_chunk
     _check(chunk <= MAX_INT, "ppo.num_envs", f"such that a chunk of num_envs * unroll_length * "

@@ -18,8 +18,25 @@ Both modes keep the log-std in `Params.log_std`, so export and evaluation read t
 place; in the fixed mode the policy reads it through `stop_gradient`, its gradient is exactly
 zero and Adam leaves it unchanged.
 
+The LiDAR encoder (`PPOConfig.lidar_encoder`, not in the paper) is "mlp" by default: the MLP
+reads the whole input, as above. With "conv" the ranges (the observation's `lidar` slice,
+`mjxnav.observation.layout`) first pass through a 1-D convolution stack over the beam axis,
+`LidarConv`: one input channel, then per layer `conv_channels[j]` channels of width
+`conv_kernels[j]` beams at stride `conv_strides[j]`, VALID padding (the 270-degree fan has two
+ends, it is not circular) and LeakyReLU after every layer. Its output, (positions, channels),
+is flattened position-major and put in the place of the ranges, so the MLP reads
+
+    [input[:lidar.start], flatten(LidarConv(input[lidar])), input[lidar.stop:]]
+
+The same filters run at every bearing, so an obstacle produces the same features wherever it
+lies in the fan, shifted (what NavRL and Aerial Gym use LiDAR and depth convolutions for),
+with fewer weights per feature than a dense layer over 417 ranges. The critic's input is the
+observation with the privileged features appended (`mjxnav.ppo`), so the convolution reads the
+same slice there and the privileged features reach the MLP after `prev_action`. The encoder
+belongs to each network: the actor and the critic have their own convolutions.
+
 Initialization (the common PPO choice, Andrychowicz et al. 2021, "What matters in on-policy RL"):
-orthogonal hidden kernels with gain sqrt(2) (LeakyReLU's default slope 0.01 makes it almost a
+orthogonal hidden (and convolution) kernels with gain sqrt(2) (LeakyReLU's default slope 0.01 makes it almost a
 ReLU), zero biases, an actor output kernel with gain 0.01 so that the initial mean is close to 0
 and the first policy is close to N(0, std^2 I) whatever the observation, and a critic output
 kernel with gain 1.
@@ -36,7 +53,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from mjxnav.config import EnvConfig, PPOConfig
+from mjxnav.config import ConfigError, EnvConfig, PPOConfig, check_lidar_encoder
+from mjxnav.observation import ObservationLayout
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -62,27 +80,74 @@ class MLP(nn.Module):
                         bias_init=nn.initializers.zeros)(x)
 
 
+@dataclasses.dataclass(frozen=True)
+class ConvEncoder:
+    """Where the ranges lie in a network's input and the conv stack that reads them (static)."""
+
+    lidar: tuple[int, int]
+    """[start, stop) of the LiDAR ranges in the input."""
+    channels: tuple[int, ...]
+    """Output channels of each layer."""
+    kernels: tuple[int, ...]
+    """Kernel width of each layer, beams."""
+    strides: tuple[int, ...]
+    """Stride of each layer, beams."""
+
+
+class LidarConv(nn.Module):
+    """Ranges -> flattened features of a VALID-padded 1-D conv stack, LeakyReLU after each layer."""
+
+    channels: Sequence[int]
+    kernels: Sequence[int]
+    strides: Sequence[int]
+
+    @nn.compact
+    def __call__(self, ranges: jax.Array) -> jax.Array:
+        """(..., num_beams) -> (..., positions * channels[-1]), position-major."""
+        x = ranges[..., None]  # (..., num_beams, 1): beams are the spatial axis, one channel
+        for width, kernel, stride in zip(self.channels, self.kernels, self.strides):
+            x = nn.Conv(width, (kernel,), strides=(stride,), padding="VALID",
+                        kernel_init=nn.initializers.orthogonal(math.sqrt(2.0)),
+                        bias_init=nn.initializers.zeros)(x)
+            x = nn.leaky_relu(x)
+        return x.reshape(*x.shape[:-2], x.shape[-2] * x.shape[-1])
+
+
+def _encode(encoder: ConvEncoder | None, x: jax.Array) -> jax.Array:
+    """The MLP's input: `x` itself, or with the ranges replaced by their conv features (module
+    docstring). Call inside a compact module (it creates that module's `LidarConv_0`)."""
+    if encoder is None:
+        return x
+    start, stop = encoder.lidar
+    features = LidarConv(encoder.channels, encoder.kernels, encoder.strides)(x[..., start:stop])
+    return jnp.concatenate([x[..., :start], features, x[..., stop:]], axis=-1)
+
+
 class Actor(nn.Module):
     """Observation -> mean of the Gaussian policy."""
 
     hidden_sizes: Sequence[int]
     action_size: int
+    encoder: ConvEncoder | None = None
+    """The LiDAR convolution (lidar_encoder="conv"), or None: the MLP reads the observation."""
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
         """(..., obs_size) -> (..., action_size)."""
-        return MLP(self.hidden_sizes, self.action_size, output_gain=0.01)(obs)
+        return MLP(self.hidden_sizes, self.action_size, output_gain=0.01)(_encode(self.encoder, obs))
 
 
 class Critic(nn.Module):
-    """Observation -> state value."""
+    """Observation (and privileged features) -> state value."""
 
     hidden_sizes: Sequence[int]
+    encoder: ConvEncoder | None = None
+    """As `Actor.encoder` (its own weights); the privileged features lie after `lidar`."""
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        """(..., obs_size) -> (...)."""
-        return MLP(self.hidden_sizes, 1, output_gain=1.0)(obs)[..., 0]
+        """(..., critic_input_size) -> (...)."""
+        return MLP(self.hidden_sizes, 1, output_gain=1.0)(_encode(self.encoder, obs))[..., 0]
 
 
 @struct.dataclass
@@ -91,7 +156,9 @@ class Params:
 
     actor: Any
     """Flax variables of `Actor`: {"params": {"MLP_0": {"Dense_<i>": {"kernel": (in, out),
-    "bias": (out,)}}}}, i = 0 .. len(hidden_sizes); the last layer has out = action_size."""
+    "bias": (out,)}}}}, i = 0 .. len(hidden_sizes); the last layer has out = action_size. With
+    the conv encoder also "LidarConv_0": {"Conv_<j>": {"kernel": (width, in, out), "bias":
+    (out,)}}, j = 0 .. len(conv_channels) - 1, in = 1 for j = 0."""
     critic: Any
     """Flax variables of `Critic`, laid out as `actor` with a last layer of width 1."""
     log_std: jax.Array
@@ -170,13 +237,30 @@ class Networks:
 
 
 def make_networks(observation_size: int, action_size: int, ppo_config: PPOConfig,
-                  critic_input_size: int | None = None) -> Networks:
-    """The actor-critic of `ppo_config` (hidden_sizes, action_std, action_variance); the critic
-    reads `critic_input_size` values (default: the observation)."""
+                  critic_input_size: int | None = None,
+                  obs_layout: ObservationLayout | None = None) -> Networks:
+    """The actor-critic of `ppo_config` (hidden_sizes, action_std, action_variance, the LiDAR
+    encoder); the critic reads `critic_input_size` values (default: the observation).
+
+    `obs_layout` (`mjxnav.observation.layout(env_config)`) says where the ranges lie; the conv
+    encoder needs it (an observation without a LiDAR field has no ranges to convolve) and
+    checks its stack against the beam count. Raises ConfigError with a one-line message."""
     hidden = tuple(ppo_config.hidden_sizes)
+    encoder = None
+    if ppo_config.lidar_encoder == "conv":
+        if obs_layout is None or "lidar" not in obs_layout.names:
+            raise ConfigError('ppo.lidar_encoder="conv" needs an observation with a LiDAR field '
+                              "(the env's observation layout); this one has none")
+        if obs_layout.size != observation_size:
+            raise ConfigError(f"the observation layout has {obs_layout.size} values but the "
+                              f"observation {observation_size}")
+        lidar = obs_layout.slice("lidar")
+        check_lidar_encoder(ppo_config, lidar.stop - lidar.start)
+        encoder = ConvEncoder((lidar.start, lidar.stop), tuple(ppo_config.conv_channels),
+                              tuple(ppo_config.conv_kernels), tuple(ppo_config.conv_strides))
     return Networks(
-        actor=Actor(hidden, action_size),
-        critic=Critic(hidden),
+        actor=Actor(hidden, action_size, encoder),
+        critic=Critic(hidden, encoder),
         observation_size=observation_size,
         action_size=action_size,
         critic_input_size=critic_input_size or observation_size,

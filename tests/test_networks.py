@@ -1,4 +1,5 @@
-"""Actor, critic and Gaussian policy: shapes, initialization, a numpy forward pass, closed forms."""
+"""Actor, critic and Gaussian policy: shapes, initialization, a numpy forward pass, closed forms;
+the conv LiDAR encoder against a loop reference, and the "mlp" encoder unchanged."""
 
 import dataclasses
 import math
@@ -9,9 +10,12 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from mjxnav.config import PPOConfig
+import flax.linen as nn
+
+from mjxnav import observation
+from mjxnav.config import ConfigError, EnvConfig, LidarConfig, PPOConfig
 from mjxnav.networks import (
-    Params, gaussian_entropy, gaussian_log_prob, gaussian_sample, make_networks,
+    MLP, Params, gaussian_entropy, gaussian_log_prob, gaussian_sample, make_networks,
 )
 from helpers.np_reference import np_mlp
 
@@ -126,3 +130,118 @@ def test_hidden_sizes_from_config():
     layers = params.critic["params"]["MLP_0"]
     assert [layers[f"Dense_{i}"]["kernel"].shape for i in range(4)] == [
         (10, 32), (32, 16), (16, 8), (8, 1)]
+
+
+# ------------------------------------------------------------------------- the LiDAR encoder
+
+PRIVILEGED = 7
+
+
+def loop_conv_network(variables, x, lidar: slice, strides):
+    """Independent reference of a conv network (float64): every output position of every conv
+    layer computed by its own window sum, LeakyReLU(0.01), the last layer's (position, channel)
+    features flattened position-major in the place of the ranges, then the MLP."""
+    convs = variables["params"]["LidarConv_0"]
+    x = np.asarray(x, np.float64)
+    y = x[:, lidar][:, :, None]  # (B, beams, 1)
+    for j, stride in enumerate(strides):
+        kernel = np.asarray(convs[f"Conv_{j}"]["kernel"], np.float64)  # (width, in, out)
+        bias = np.asarray(convs[f"Conv_{j}"]["bias"], np.float64)
+        width = kernel.shape[0]
+        positions = (y.shape[1] - width) // stride + 1
+        out = np.empty((y.shape[0], positions, kernel.shape[2]))
+        for p in range(positions):
+            window = y[:, p * stride:p * stride + width, :]  # (B, width, in)
+            out[:, p, :] = bias + sum(window[:, k, :] @ kernel[k] for k in range(width))
+        y = np.where(out > 0, out, 0.01 * out)
+    features = np.stack([y[:, p, c] for p in range(y.shape[1]) for c in range(y.shape[2])], axis=1)
+    return np_mlp(variables, np.concatenate([x[:, :lidar.start], features, x[:, lidar.stop:]], 1))
+
+
+@pytest.mark.parametrize("beams, channels, kernels, strides", [
+    (417, (16, 32), (8, 4), (4, 2)),  # the defaults
+    (53, (3, 4, 5), (5, 3, 2), (2, 1, 3)),
+])
+def test_conv_networks_match_a_loop_reference(beams, channels, kernels, strides, fresh_seed):
+    """The conv actor's mean and the privileged critic's value, on random weights and inputs."""
+    env = EnvConfig(lidar=LidarConfig(num_beams=beams))
+    layout = observation.layout(env)
+    cfg = PPOConfig(lidar_encoder="conv", conv_channels=channels, conv_kernels=kernels,
+                    conv_strides=strides, hidden_sizes=(24, 16))
+    nets = make_networks(layout.size, ACT, cfg, layout.size + PRIVILEGED, layout)
+    rng = np.random.default_rng(fresh_seed)
+    params = randomized(nets.init(jax.random.PRNGKey(fresh_seed)), rng)
+    obs = rng.uniform(-1, 1, (6, layout.size)).astype(np.float32)
+    critic_in = np.concatenate([obs, rng.uniform(-1, 1, (6, PRIVILEGED)).astype(np.float32)], 1)
+    lidar = layout.slice("lidar")
+    mean, _ = nets.policy(params, obs)
+    np.testing.assert_allclose(mean, loop_conv_network(params.actor, obs, lidar, strides),
+                               rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(nets.value(params, critic_in),
+                               loop_conv_network(params.critic, critic_in, lidar, strides)[:, 0],
+                               rtol=1e-4, atol=1e-4)
+    # The ranges alone go through the convolution: the MLP reads the other 6 values (and the
+    # critic the 7 privileged ones) beside the features.
+    positions = beams
+    for k, s in zip(kernels, strides):
+        positions = (positions - k) // s + 1
+    assert params.actor["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == positions * channels[-1] + 6
+    assert params.critic["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == (
+        positions * channels[-1] + 6 + PRIVILEGED)
+
+
+def test_conv_initialization():
+    """Orthogonal conv kernels of gain sqrt(2) over (width * in, out), zero biases, a mean
+    close to 0 at first."""
+    layout = observation.layout(EnvConfig())
+    nets = make_networks(layout.size, ACT, PPOConfig(lidar_encoder="conv"), obs_layout=layout)
+    params = nets.init(jax.random.PRNGKey(0))
+    for variables in (params.actor, params.critic):
+        convs = variables["params"]["LidarConv_0"]
+        assert [convs[f"Conv_{j}"]["kernel"].shape for j in range(2)] == [(8, 1, 16), (4, 16, 32)]
+        for j in range(2):
+            k = np.asarray(convs[f"Conv_{j}"]["kernel"]).reshape(-1, convs[f"Conv_{j}"]["kernel"].shape[2])
+            gram = k @ k.T if k.shape[0] < k.shape[1] else k.T @ k
+            np.testing.assert_allclose(gram, 2.0 * np.eye(len(gram)), atol=1e-4)
+            assert not np.any(np.asarray(convs[f"Conv_{j}"]["bias"]))
+    obs = jax.random.uniform(jax.random.PRNGKey(1), (5, layout.size), minval=-1, maxval=1)
+    assert float(jnp.max(jnp.abs(nets.policy(params, obs)[0]))) < 0.1
+
+
+def test_mlp_encoder_is_the_network_of_before(fresh_seed):
+    """lidar_encoder="mlp" (whatever the conv settings, with or without a layout) has the same
+    parameter tree and values, and gives the same actions, as the plain MLPs it always built."""
+
+    class BeforeActor(nn.Module):  # the actor as it was: one MLP over the observation
+        @nn.compact
+        def __call__(self, obs):
+            return MLP((64, 64), ACT, output_gain=0.01)(obs)
+
+    layout = observation.layout(EnvConfig())
+    key = jax.random.PRNGKey(fresh_seed)
+    obs = jax.random.uniform(jax.random.fold_in(key, 1), (7, OBS), minval=-1, maxval=1)
+    before = BeforeActor().init(jax.random.split(key)[0], jnp.zeros((1, OBS)))
+    for cfg, obs_layout in ((PPOConfig(), None), (PPOConfig(), layout),
+                            (PPOConfig(conv_channels=(3,), conv_kernels=(500,), conv_strides=(1,)),
+                             layout)):
+        nets = make_networks(OBS, ACT, cfg, obs_layout=obs_layout)
+        params = nets.init(key)
+        assert nets.actor.encoder is None and nets.critic.encoder is None
+        assert jax.tree_util.tree_structure(params.actor) == jax.tree_util.tree_structure(before)
+        for a, b in zip(jax.tree.leaves(params.actor), jax.tree.leaves(before)):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(nets.policy(params, obs)[0], BeforeActor().apply(before, obs))
+        assert set(params.critic["params"]) == {"MLP_0"}
+
+
+def test_conv_encoder_needs_a_lidar_that_fits_the_stack():
+    cfg = PPOConfig(lidar_encoder="conv")
+    with pytest.raises(ConfigError, match='ppo.lidar_encoder="conv" needs an observation with a LiDAR'):
+        make_networks(6, ACT, cfg)
+    layout = observation.layout(EnvConfig(lidar=LidarConfig(num_beams=10)))
+    with pytest.raises(ConfigError, match="ppo.conv_kernels must be a stack .* on the 10 LiDAR beams"):
+        make_networks(layout.size, ACT, cfg, obs_layout=layout)  # 10 beams -> 1 -> none
+    with pytest.raises(ConfigError, match="layout has 16 values but the observation 17"):
+        make_networks(17, ACT, cfg, obs_layout=layout)
+    fits = observation.layout(EnvConfig(lidar=LidarConfig(num_beams=20)))  # 20 -> 4 -> 1
+    make_networks(fits.size, ACT, cfg, obs_layout=fits)
