@@ -9,8 +9,11 @@ it continues bit for bit: nothing of the state lives outside the file.
 
 Policy (`RUN_DIR/policy.npz` + `RUN_DIR/policy.json`): what a deployment needs and nothing
 else. `policy.npz` holds plain float32 arrays named `actor/<layer>/kernel|bias`,
-`critic/<layer>/kernel|bias` and `log_std`; `policy.json` says how to run them: an MLP with
-LeakyReLU (slope 0.01) after each hidden layer, the observation layout (`mjxnav.observation`:
+`critic/<layer>/kernel|bias` and `log_std`; `policy.json` says how to run them (`network`): an
+MLP with LeakyReLU (slope 0.01) after each hidden layer, with `lidar_encoder="conv"` a 1-D
+convolution of the ranges before it (`network.conv`: its strides, where the ranges lie and how
+its features join the MLP's input; `mjxnav.networks`; a file without `lidar_encoder` is an
+MLP's), the observation layout (`mjxnav.observation`:
 slices, meanings, scales, and the frame of the goal offset, velocity and action: `obs_frame`),
 the action scale in m/s, and the full environment config (a file written before `obs_frame`
 existed loads as the "world" frame it was trained in). `load_policy` rebuilds the flax networks; on a
@@ -257,6 +260,32 @@ def _flat(tree, prefix: str) -> dict[str, np.ndarray]:
     return {f"{prefix}/{k}": np.asarray(v, np.float32) for k, v in flat.items()}
 
 
+def network_doc(ppo: PPOConfig, obs_layout: observation.ObservationLayout) -> dict:
+    """policy.json's "network": how to run the actor's arrays of policy.npz (JSON-ready)."""
+    doc = {
+        "hidden_sizes": list(ppo.hidden_sizes),
+        "activation": "leaky_relu(negative_slope=0.01) after every hidden layer; linear output",
+        "layers": "actor/MLP_0/Dense_<i>: y = x @ kernel + bias, i = 0..len(hidden_sizes)",
+        "action_std": ppo.action_std,
+        "lidar_encoder": ppo.lidar_encoder,
+    }
+    if ppo.lidar_encoder == "conv":
+        lidar = obs_layout.slice("lidar")
+        doc["conv"] = {
+            "lidar_slice": [lidar.start, lidar.stop],
+            "channels": list(ppo.conv_channels),
+            "kernels": list(ppo.conv_kernels),
+            "strides": list(ppo.conv_strides),
+            "layers": "actor/LidarConv_0/Conv_<j>: kernel (width, in, out), bias (out,); "
+                      "y[p, o] = bias[o] + sum_{k, c} x[p * stride + k, c] kernel[k, c, o], "
+                      "VALID padding, leaky_relu(0.01) after every layer; x = obs[lidar_slice] "
+                      "as (num_beams, 1)",
+            "mlp_input": "concat(obs[:lidar_slice[0]], y of the last layer flattened "
+                         "position-major (p * channels[-1] + o), obs[lidar_slice[1]:])",
+        }
+    return doc
+
+
 def save_policy(out_dir: str | Path, params, config: TrainConfig, extra: dict | None = None) -> Path:
     """Write policy.npz and policy.json (see the module docstring) into out_dir."""
     out_dir = Path(out_dir)
@@ -266,12 +295,7 @@ def save_policy(out_dir: str | Path, params, config: TrainConfig, extra: dict | 
     obs_layout = observation.layout(env)
     doc = {
         "format": FORMAT,
-        "network": {
-            "hidden_sizes": list(config.ppo.hidden_sizes),
-            "activation": "leaky_relu(negative_slope=0.01) after every hidden layer; linear output",
-            "layers": "actor/MLP_0/Dense_<i>: y = x @ kernel + bias, i = 0..len(hidden_sizes)",
-            "action_std": config.ppo.action_std,
-        },
+        "network": network_doc(config.ppo, obs_layout),
         "observation": {
             "size": obs_layout.size,
             "layout": [f"{f.name} [{obs_layout.slice(f.name).start}:{obs_layout.slice(f.name).stop}]"
@@ -381,8 +405,12 @@ def load_policy(path: str | Path) -> Policy:
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{json_path}: its configuration does not load ({e})") from None
     arrays = _read_npz(npz_path)
-    networks = make_networks(env_config.observation_size, 2, ppo_config,
-                             critic_input_size(env_config, ppo_config))
+    try:
+        networks = make_networks(env_config.observation_size, 2, ppo_config,
+                                 critic_input_size(env_config, ppo_config),
+                                 observation.layout(env_config))
+    except ValueError as e:
+        raise CheckpointError(f"{json_path}: its configuration does not load ({e})") from None
 
     def tree(prefix):
         flat = {k[len(prefix) + 1:]: jax.numpy.asarray(v) for k, v in arrays.items()
@@ -412,7 +440,8 @@ def _policy_from_checkpoint(path: Path) -> Policy:
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: its configuration does not load ({e})") from None
     networks = make_networks(config.env.observation_size, 2, config.ppo,
-                             critic_input_size(config.env, config.ppo))
+                             critic_input_size(config.env, config.ppo),
+                             observation.layout(config.env))
     template = jax.eval_shape(networks.init, jax.random.PRNGKey(0))
     n_params = len(jax.tree_util.tree_leaves(template))
     arrays = _read_npz(path)
