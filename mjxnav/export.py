@@ -6,13 +6,17 @@ ONNX graph: input `obs` [B, observation_size] float32 (423 values, the layout of
 multiplies by the action scale (3 m/s) to get its velocity command (world frame, or the
 heading frame for `EnvConfig.obs_frame == "heading"`: `action_meaning` says which). B is symbolic;
 there is no sampling and no PRNG in the graph. The graph is built from the saved weights with
-onnx's helper API (MatMul, Add, LeakyRelu(0.01) after each hidden layer, Clip), and its
-metadata (`metadata_props`) holds the observation layout (`ObservationLayout.describe()`), the
+onnx's helper API (MatMul, Add, LeakyRelu(0.01) after each hidden layer, Clip; for the conv
+LiDAR encoder, `PPOConfig.lidar_encoder="conv"`, first Slice the ranges out of `obs`, Unsqueeze
+them to [B, 1, num_beams], run Conv + LeakyRelu per layer to [B, channels, positions], Transpose
+and Flatten to the position-major features of `mjxnav.networks`, and Concat them between the
+observation's parts before and after the ranges), and its metadata (`metadata_props`) holds the observation layout (`ObservationLayout.describe()`), the
 frame of the goal offset, velocity and action (`obs_frame`: "world" or "heading"), the action
 scale (m/s), the control period (s) and the mjxnav version, as strings (JSON for the layout).
 
 `NumpyPolicy` runs the same actor from `policy.npz` with NumPy alone (what a robot without
-JAX or onnxruntime runs). Both are tested against the JAX policy (`tests/test_export.py`).
+JAX or onnxruntime runs); a conv actor also reads the strides and the ranges' slice from the
+`network.conv` entry of the policy.json beside it. Both are tested against the JAX policy (`tests/test_export.py`).
 
 onnx and onnxruntime come with the `export` extra: `pip install -e ".[export]"`.
 """
@@ -20,6 +24,7 @@ onnx and onnxruntime come with the `export` extra: `pip install -e ".[export]"`.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -27,7 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from mjxnav import __version__, observation
-from mjxnav.checkpoint import CheckpointError, Policy, atomic_write, load_policy, probe_writable
+from mjxnav.checkpoint import (POLICY_JSON, CheckpointError, Policy, atomic_write, load_policy,
+                               probe_writable)
+from mjxnav.config import conv_output_length
 
 OPSET = 17
 """ONNX opset of the exported graph (onnxruntime has run it since 1.11)."""
@@ -43,11 +50,57 @@ class ExportError(ValueError):
     """A policy that cannot be exported, or an output that cannot be written."""
 
 
-def _dense_layers(params_actor) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(kernel (in, out), bias (out,)) of each actor layer, input first, as float32."""
-    layers = params_actor["params"]["MLP_0"]
-    return [(np.asarray(layers[f"Dense_{i}"]["kernel"], np.float32),
-             np.asarray(layers[f"Dense_{i}"]["bias"], np.float32)) for i in range(len(layers))]
+@dataclasses.dataclass(frozen=True)
+class ActorWeights:
+    """The deterministic actor as float32 NumPy arrays, what the ONNX graph and `NumpyPolicy`
+    run: an optional conv stack over obs[lidar[0]:lidar[1]], then the dense layers."""
+
+    dense: list[tuple[np.ndarray, np.ndarray]]
+    """(kernel (in, out), bias (out,)) of each dense layer, input first."""
+    conv: list[tuple[np.ndarray, np.ndarray, int]] = dataclasses.field(default_factory=list)
+    """(kernel (width, in, out), bias (out,), stride) of each conv layer; empty for an MLP."""
+    lidar: tuple[int, int] | None = None
+    """[start, stop) of the ranges the convolution reads; None for an MLP."""
+
+    def mlp_input_size(self, obs_size: int) -> int:
+        """What the first dense layer must read for observations of `obs_size` values."""
+        if not self.conv:
+            return obs_size
+        start, stop = self.lidar
+        positions = conv_output_length(stop - start, tuple(k.shape[0] for k, _, _ in self.conv),
+                                       tuple(s for _, _, s in self.conv))
+        return obs_size - (stop - start) + positions * self.conv[-1][0].shape[2]
+
+
+def _actor_weights(params_actor, lidar: tuple[int, int] | None = None,
+                   strides: tuple[int, ...] | None = None) -> ActorWeights:
+    """The `ActorWeights` of flax actor variables; a conv actor (a "LidarConv_0" entry) needs
+    the ranges' slice and its strides, which the arrays do not hold."""
+    tree = params_actor["params"]
+
+    def pairs(layers, name):
+        return [(np.asarray(layers[f"{name}_{i}"]["kernel"], np.float32),
+                 np.asarray(layers[f"{name}_{i}"]["bias"], np.float32)) for i in range(len(layers))]
+
+    dense = pairs(tree["MLP_0"], "Dense")
+    if "LidarConv_0" not in tree:
+        if lidar is not None:
+            raise ExportError("the policy's config has a conv LiDAR encoder but its actor has "
+                              "no conv layers (LidarConv_0)")
+        return ActorWeights(dense)
+    conv = pairs(tree["LidarConv_0"], "Conv")
+    if lidar is None or strides is None or len(strides) != len(conv):
+        raise ExportError(f"the actor has {len(conv)} LiDAR conv layers but no matching strides "
+                          f"and LiDAR slice to run them (got strides {strides}, slice {lidar})")
+    return ActorWeights(dense, [(k, b, int(s)) for (k, b), s in zip(conv, strides)],
+                        (int(lidar[0]), int(lidar[1])))
+
+
+def _policy_weights(policy: Policy) -> ActorWeights:
+    encoder = policy.networks.actor.encoder
+    if encoder is None:
+        return _actor_weights(policy.params.actor)
+    return _actor_weights(policy.params.actor, encoder.lidar, encoder.strides)
 
 
 def observation_layout(env_config) -> dict:
@@ -76,13 +129,16 @@ def to_onnx(policy: Policy):
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
-    layers = _dense_layers(policy.params.actor)
+    weights = _policy_weights(policy)
+    layers = weights.dense
     obs_size = policy.env_config.observation_size
-    if layers[0][0].shape[0] != obs_size:
-        raise ExportError(f"the actor reads {layers[0][0].shape[0]} values but the policy's "
-                          f"observation has {obs_size}")
+    if layers[0][0].shape[0] != weights.mlp_input_size(obs_size):
+        raise ExportError(f"the actor's MLP reads {layers[0][0].shape[0]} values but the policy's "
+                          f"observation gives it {weights.mlp_input_size(obs_size)}")
     initializers, nodes = [], []
     x = INPUT_NAME
+    if weights.conv:
+        x = _conv_nodes(weights, obs_size, initializers, nodes)
     for i, (kernel, bias) in enumerate(layers):
         initializers += [numpy_helper.from_array(kernel, f"dense{i}_kernel"),
                          numpy_helper.from_array(bias, f"dense{i}_bias")]
@@ -109,6 +165,49 @@ def to_onnx(policy: Policy):
     return model
 
 
+def _conv_nodes(weights: ActorWeights, obs_size: int, initializers: list, nodes: list) -> str:
+    """Append the conv encoder's nodes (module docstring) reading `obs`; return the name of the
+    MLP's input [B, mlp_input_size]."""
+    from onnx import helper, numpy_helper
+
+    def constant(name, values):
+        initializers.append(numpy_helper.from_array(np.asarray(values, np.int64), name))
+        return name
+
+    def obs_slice(name, start, stop):
+        nodes.append(helper.make_node(
+            "Slice", [INPUT_NAME, constant(f"{name}_starts", [start]),
+                      constant(f"{name}_ends", [stop]), constant(f"{name}_axes", [1])], [name]))
+        return name
+
+    start, stop = weights.lidar
+    nodes.append(helper.make_node("Unsqueeze", [obs_slice("lidar", start, stop),
+                                                constant("channel_axis", [1])], ["conv_input"]))
+    x = "conv_input"  # [B, 1, num_beams]
+    for j, (kernel, bias, stride) in enumerate(weights.conv):
+        # flax's kernel is (width, in, out); ONNX's is (out, in, width).
+        initializers += [numpy_helper.from_array(np.ascontiguousarray(kernel.transpose(2, 1, 0)),
+                                                 f"conv{j}_kernel"),
+                         numpy_helper.from_array(bias, f"conv{j}_bias")]
+        nodes += [helper.make_node("Conv", [x, f"conv{j}_kernel", f"conv{j}_bias"], [f"conv{j}"],
+                                   kernel_shape=[kernel.shape[0]], strides=[stride], pads=[0, 0]),
+                  helper.make_node("LeakyRelu", [f"conv{j}"], [f"conv{j}_act"], alpha=LEAKY_SLOPE)]
+        x = f"conv{j}_act"  # [B, channels, positions]
+    nodes += [helper.make_node("Transpose", [x], ["conv_positions"], perm=[0, 2, 1]),
+              helper.make_node("Flatten", ["conv_positions"], ["conv_features"], axis=1)]
+    parts = ([obs_slice("obs_before_lidar", 0, start)] if start > 0 else []) + ["conv_features"]
+    parts += [obs_slice("obs_after_lidar", stop, obs_size)] if stop < obs_size else []
+    nodes.append(helper.make_node("Concat", parts, ["mlp_input"], axis=1))
+    return "mlp_input"
+
+
+def _numpy_conv1d(x: np.ndarray, kernel: np.ndarray, bias: np.ndarray, stride: int) -> np.ndarray:
+    """VALID 1-D convolution (cross-correlation, as flax and ONNX): x (..., L, in), kernel
+    (width, in, out) -> (..., (L - width) // stride + 1, out)."""
+    windows = np.lib.stride_tricks.sliding_window_view(x, kernel.shape[0], axis=-2)[..., ::stride, :, :]
+    return np.einsum("...pck,kco->...po", windows, kernel, optimize=True) + bias
+
+
 def onnx_session(path: str | Path, threads: int = 1):
     """An onnxruntime InferenceSession of an exported policy on the CPU with `threads` threads
     (one core by default: a robot's companion computer runs other work beside it)."""
@@ -124,25 +223,57 @@ def onnx_session(path: str | Path, threads: int = 1):
 class NumpyPolicy:
     """The deterministic actor run with NumPy alone, from `policy.npz`'s `actor/...` arrays."""
 
-    def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]]):
+    def __init__(self, weights: ActorWeights):
         self.layers = [(np.ascontiguousarray(k, np.float32), np.asarray(b, np.float32))
-                       for k, b in layers]
+                       for k, b in weights.dense]
+        self.conv = [(np.asarray(k, np.float32), np.asarray(b, np.float32), s)
+                     for k, b, s in weights.conv]
+        self.lidar = weights.lidar
 
     @classmethod
     def from_policy(cls, policy: Policy) -> NumpyPolicy:
-        return cls(_dense_layers(policy.params.actor))
+        return cls(_policy_weights(policy))
 
     @classmethod
     def from_npz(cls, path: str | Path) -> NumpyPolicy:
-        """From a policy.npz alone (no JAX, no flax)."""
+        """From a policy.npz (no JAX, no flax); a conv actor's strides and LiDAR slice come from
+        the `network.conv` entry of the policy.json beside it."""
+        path = Path(path)
         with np.load(path, allow_pickle=False) as z:
-            count = len([k for k in z.files if k.startswith("actor/MLP_0/") and k.endswith("/kernel")])
-            return cls([(z[f"actor/MLP_0/Dense_{i}/kernel"], z[f"actor/MLP_0/Dense_{i}/bias"])
-                        for i in range(count)])
+            tree: dict = {}
+            for key in z.files:
+                if key.startswith("actor/"):
+                    *names, leaf = key.split("/")[1:]
+                    node = tree
+                    for name in names:
+                        node = node.setdefault(name, {})
+                    node[leaf] = z[key]
+        if "MLP_0" not in tree:
+            raise ExportError(f"{path} holds no actor/MLP_0 arrays: not a policy.npz (a "
+                              "checkpoint is read with mjxnav.checkpoint.load_policy)")
+        if "LidarConv_0" not in tree:
+            return cls(_actor_weights({"params": tree}))
+        json_path = path.with_name(POLICY_JSON)
+        try:
+            conv = json.loads(json_path.read_text())["network"]["conv"]
+            lidar, strides = tuple(conv["lidar_slice"]), tuple(conv["strides"])
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ExportError(f"{path} holds a conv LiDAR encoder, whose strides and LiDAR slice "
+                              f"are in {json_path}'s network.conv: cannot read it "
+                              f"({type(e).__name__}: {e})") from None
+        return cls(_actor_weights({"params": tree}, lidar, strides))
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions (..., 2) in [-1, 1] for observations (..., observation_size)."""
         x = np.asarray(obs, np.float32)
+        if self.conv:
+            start, stop = self.lidar
+            y = x[..., start:stop, None]  # (..., num_beams, 1)
+            for kernel, bias, stride in self.conv:
+                y = _numpy_conv1d(y, kernel, bias, stride)
+                y = np.where(y > 0, y, np.float32(LEAKY_SLOPE) * y)
+            features = y.reshape(*y.shape[:-2], -1)  # position-major, as the flax actor
+            x = np.concatenate([x[..., :start], features, x[..., stop:]], axis=-1)
         for i, (kernel, bias) in enumerate(self.layers):
             x = x @ kernel + bias
             if i < len(self.layers) - 1:

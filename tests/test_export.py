@@ -1,4 +1,5 @@
-"""The ONNX export and the NumPy runner against the JAX policy, and the export CLI's errors."""
+"""The ONNX export and the NumPy runner against the JAX policy (the committed MLP policy and a
+conv-encoder policy on random weights), and the export CLI's errors."""
 
 import dataclasses
 import json
@@ -7,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -18,8 +20,10 @@ import onnx  # noqa: E402
 
 from mjxnav import export, sim2sim  # noqa: E402
 from mjxnav.checkpoint import load_policy, save_policy  # noqa: E402
-from mjxnav.config import ArenaConfig, TrainConfig  # noqa: E402
+from mjxnav.config import ArenaConfig, TrainConfig, preset  # noqa: E402
 from mjxnav.evaluate import scenario_layouts  # noqa: E402
+from mjxnav.networks import Policy, make_networks  # noqa: E402
+from mjxnav.observation import layout  # noqa: E402
 
 POLICY = "policies/cpu"
 TOLERANCE = 1e-5
@@ -143,3 +147,74 @@ def test_cli_bad_input_gets_one_line(tmp_path, case):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
     assert "Traceback" not in result.stderr and not (tmp_path / "policy.onnx").is_file()
+
+
+# ------------------------------------------------------------------------- a conv-encoder actor
+
+
+def conv_policy(folder: Path, seed: int, privileged: bool = False) -> Policy:
+    """A conv-encoder policy of the tiny preset on random weights (random biases, output layer
+    scaled so that most actions are not clipped), saved to `folder` and loaded back."""
+    cfg = preset("tiny")
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(
+        cfg.ppo, lidar_encoder="conv", conv_channels=(6, 8, 5), conv_kernels=(7, 5, 3),
+        conv_strides=(3, 2, 1), privileged_critic=privileged))
+    obs_layout = layout(cfg.env)
+    nets = make_networks(obs_layout.size, 2, cfg.ppo, obs_layout.size + 7 * privileged, obs_layout)
+    params = nets.init(jax.random.PRNGKey(seed))
+    rng = np.random.default_rng(seed)
+
+    def perturb(path, x):
+        name = jax.tree_util.keystr(path)
+        if name.endswith("['bias']"):
+            return x + 0.1 * jnp.asarray(rng.standard_normal(x.shape), x.dtype)
+        return 30.0 * x if "Dense_2" in name else x
+
+    params = params.replace(actor=jax.tree_util.tree_map_with_path(perturb, params.actor))
+    save_policy(folder, params, cfg)
+    return load_policy(folder)
+
+
+@pytest.mark.parametrize("privileged", [False, True])
+def test_conv_policy_onnx_and_numpy_match_jax(tmp_path, fresh_seed, privileged):
+    policy = conv_policy(tmp_path, fresh_seed, privileged)
+    assert "LidarConv_0" in policy.params.actor["params"]
+    doc = json.loads((tmp_path / "policy.json").read_text())
+    assert doc["network"]["lidar_encoder"] == "conv"
+    assert doc["network"]["conv"]["lidar_slice"] == [4, 421]
+    assert doc["network"]["conv"]["strides"] == [3, 2, 1]
+    model = export.to_onnx(policy)  # checked with full_check inside
+    onnx.checker.check_model(model, full_check=True)
+    assert {"Conv", "Slice", "Concat", "Flatten"} <= {n.op_type for n in model.graph.node}
+    assert {p.key for p in model.metadata_props} == set(export.metadata(policy))
+    path = tmp_path / "policy.onnx"
+    path.write_bytes(model.SerializeToString())
+    session = export.onnx_session(path)
+    runners = {"onnxruntime": lambda obs: session.run(None, {"obs": obs})[0],
+               "numpy_npz": export.NumpyPolicy.from_npz(tmp_path / "policy.npz"),
+               "numpy_policy": export.NumpyPolicy.from_policy(policy)}
+    rng = np.random.default_rng(fresh_seed)
+    obs = rng.uniform(-1.0, 1.0, (500, 423)).astype(np.float32)
+    want = jax_actions(policy, obs)
+    assert np.mean(np.abs(want) < 1.0) > 0.2, "the actions are nearly all clipped"
+    for name, run in runners.items():
+        got = run(obs)
+        assert got.shape == (500, 2) and got.dtype == np.float32, name
+        np.testing.assert_allclose(got, want, atol=TOLERANCE, err_msg=name)
+    # One observation without a batch axis, as a robot's loop calls it.
+    np.testing.assert_allclose(runners["numpy_npz"](obs[0]), want[0], atol=TOLERANCE)
+
+
+def test_conv_policy_npz_without_its_json_is_refused(tmp_path, fresh_seed):
+    conv_policy(tmp_path, fresh_seed)
+    (tmp_path / "policy.json").unlink()
+    with pytest.raises(export.ExportError, match="holds a conv LiDAR encoder") as e:
+        export.NumpyPolicy.from_npz(tmp_path / "policy.npz")
+    assert len(str(e.value).splitlines()) == 1
+
+
+def test_conv_policy_cli_export(tmp_path, fresh_seed):
+    conv_policy(tmp_path, fresh_seed)
+    result = run_cli("--policy", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    onnx.checker.check_model(onnx.load(tmp_path / "policy.onnx"), full_check=True)
