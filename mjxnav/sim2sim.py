@@ -29,8 +29,9 @@ whether the two rates agree (each lies inside the other's 95 % interval). It als
 the policy's inference latency per action (batch 1) on one CPU core, onnxruntime and NumPy, in
 a child process pinned to that core with one thread.
 
-Writes DIR/results.json, DIR/results.md and DIR/policy.onnx. `onnxruntime` comes with the
-`export` extra.
+Writes DIR/results.json, DIR/results.md and DIR/policy.onnx (and, for a policy read from a
+checkpoint, DIR/policy.npz and DIR/policy.json, the files the NumPy latency reads).
+`onnxruntime` comes with the `export` extra.
 """
 
 from __future__ import annotations
@@ -48,10 +49,10 @@ from pathlib import Path
 import numpy as np
 
 from mjxnav import arena, control_numpy, observation
-from mjxnav.checkpoint import (CheckpointError, Policy, atomic_write, atomic_write_json,
-                               device_info, load_policy, versions)
+from mjxnav.checkpoint import (POLICY_ARRAYS, CheckpointError, Policy, atomic_write,
+                               atomic_write_json, device_info, load_policy, save_policy, versions)
 from mjxnav import scenarios as registry
-from mjxnav.config import ArenaConfig, EnvConfig
+from mjxnav.config import ArenaConfig, EnvConfig, TrainConfig
 from mjxnav.evaluate import parse_scenarios, run_trials, scenario_layouts, wilson_interval
 from mjxnav.export import ExportError, NumpyPolicy, export, onnx_session
 
@@ -525,10 +526,13 @@ def main(argv=None) -> int:
         source = Path(args.policy)
         out = Path(args.out) if args.out else (source if source.is_dir() else source.parent) / "sim2sim"
         onnx_path = export(policy, out / "policy.onnx")
+        npz_path = Path(policy.source)
+        if npz_path.name != POLICY_ARRAYS:  # a checkpoint: the latency child reads policy files
+            npz_path = save_policy(out, policy.params, TrainConfig(env=policy.env_config,
+                                                                   ppo=policy.ppo_config))
     except (CheckpointError, ExportError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    npz_path = Path(policy.source)
     if args.runtime == "onnxruntime":
         session = onnx_session(onnx_path, threads=1)
         act = lambda obs: session.run(None, {"obs": obs})[0]  # noqa: E731

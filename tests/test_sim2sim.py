@@ -152,3 +152,28 @@ def test_cli_bad_input_gets_one_line(tmp_path):
                              str(tmp_path / "none")], capture_output=True, text=True, timeout=120)
     assert result.returncode == 2
     assert result.stderr.strip().startswith("error: ") and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_cli_flies_a_conv_policy_from_a_checkpoint(tmp_path):
+    """A conv-encoder run that has only checkpoints: sim2sim exports and flies its conv actor
+    and times the NumPy runner on policy files it writes (a checkpoint holds no actor/ arrays)."""
+    from mjxnav import checkpoint, train
+
+    run = tmp_path / "conv"
+    assert train.main(["--preset", "tiny", "--run-dir", str(run), "--ppo.lidar-encoder", "conv",
+                       "--ppo.conv-channels", "4", "--ppo.conv-kernels", "9",
+                       "--ppo.conv-strides", "5"]) == 0
+    (run / "policy.json").unlink()
+    (run / "policy.npz").unlink()
+    assert checkpoint.load_policy(run).networks.actor.encoder is not None
+    out = tmp_path / "s2s"
+    result = subprocess.run(
+        [sys.executable, "-m", "mjxnav.sim2sim", "--policy", str(run), "--out", str(out),
+         "--scenarios", "env2", "--trials", "1", "--mjx-backend", "rigid", "--runtime", "numpy",
+         "--latency-repeats", "20"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["scenarios"]["env2"]["trials"] == 1
+    for runtime in ("onnxruntime", "numpy"):
+        assert 0 < doc["latency_per_action"][runtime]["median_s"] < 1e-2
+    assert json.loads((out / "policy.json").read_text())["network"]["lidar_encoder"] == "conv"
