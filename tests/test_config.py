@@ -112,6 +112,16 @@ def test_arena_flag_is_a_deprecated_alias(capsys):
     (lambda: PPOConfig(lr_schedule="cosine"), "ppo.lr_schedule must be one of constant, linear"),
     (lambda: PPOConfig(num_envs=6, unroll_length=5, num_minibatches=4), "ppo.num_minibatches must be a divisor"),
     (lambda: TrainConfig(eval_scenario="moon"), "eval_scenario must be one of random"),
+    (lambda: PPOConfig(lidar_encoder="cnn"), "ppo.lidar_encoder must be one of mlp, conv"),
+    (lambda: PPOConfig(conv_kernels=(8,)), "ppo.conv_kernels must be one width per layer of conv_channels (2)"),
+    (lambda: PPOConfig(conv_strides=(4, 2, 1)), "ppo.conv_strides must be one stride per layer"),
+    (lambda: PPOConfig(conv_strides=(4, 0)), "ppo.conv_strides must be one or more whole numbers >= 1"),
+    (lambda: PPOConfig(conv_channels=(), conv_kernels=(), conv_strides=()),
+     "ppo.conv_channels must be one or more whole numbers >= 1"),
+    (lambda: TrainConfig(ppo=PPOConfig(lidar_encoder="conv", conv_channels=(4, 4, 4, 4),
+                                       conv_kernels=(8, 8, 8, 8), conv_strides=(4, 4, 4, 4))),
+     "ppo.conv_kernels must be a stack (with conv_strides=(4, 4, 4, 4)) that leaves >= 1 output "
+     "position on the 417 LiDAR beams (got (8, 8, 8, 8))"),  # 417 -> 103 -> 24 -> 5 -> none
 ])
 def test_a_bad_value_cannot_be_built(build, message):
     """Every config validates itself on construction (and on dataclasses.replace), naming the
@@ -130,6 +140,44 @@ def test_replace_checks_too():
 def test_presets_round_trip_through_json(name):
     cfg = preset(name)
     assert from_dict(TrainConfig, json.loads(json.dumps(to_dict(cfg)))) == cfg
+
+
+def test_conv_stack_depth_is_checked_only_for_the_conv_encoder():
+    """A stack too deep for the scan is no error while the MLP reads the ranges; with the conv
+    encoder it is, against the env's own beam count."""
+    deep = dict(conv_channels=(4, 4, 4), conv_kernels=(8, 8, 8), conv_strides=(4, 4, 4))
+    TrainConfig(ppo=PPOConfig(**deep))  # 417 -> 103 -> 24 -> 5
+    TrainConfig(ppo=PPOConfig(lidar_encoder="conv", **deep))
+    with pytest.raises(ConfigError, match="on the 90 LiDAR beams"):  # 90 -> 21 -> 4 -> none
+        TrainConfig(env=EnvConfig(lidar=LidarConfig(num_beams=90)),
+                    ppo=PPOConfig(lidar_encoder="conv", **deep))
+
+
+def test_conv_encoder_round_trips_and_old_files_load_as_mlp(tmp_path):
+    cfg = dataclasses.replace(preset("tiny"), ppo=dataclasses.replace(
+        preset("tiny").ppo, lidar_encoder="conv", conv_channels=(8, 8, 4), conv_kernels=(5, 3, 3),
+        conv_strides=(2, 2, 1)))
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps({"config": to_dict(cfg)}))
+    again = from_dict(TrainConfig, json.loads(path.read_text())["config"])
+    assert again == cfg and again.ppo.conv_kernels == (5, 3, 3)
+    old = to_dict(preset("gpu"))
+    for name in ("lidar_encoder", "conv_channels", "conv_kernels", "conv_strides"):
+        del old["ppo"][name]
+    assert from_dict(TrainConfig, old) == preset("gpu") and preset("gpu").ppo.lidar_encoder == "mlp"
+
+
+def test_conv_encoder_on_the_command_lines():
+    from mjxnav import sweep
+
+    args = ["--preset", "tiny", "--ppo.lidar-encoder", "conv", "--ppo.conv-channels", "8", "16",
+            "--ppo.conv-kernels", "6", "3", "--ppo.conv-strides", "3", "1"]
+    cfg, _, _ = train.parse_args(args)
+    assert (cfg.ppo.lidar_encoder, cfg.ppo.conv_channels, cfg.ppo.conv_kernels,
+            cfg.ppo.conv_strides) == ("conv", (8, 16), (6, 3), (3, 1))
+    swept, members, _ = sweep.parse_args([*args, "--seeds", "0,1"])
+    assert swept.ppo == cfg.ppo and len(members) == 2
+    assert train.parse_args(["--preset", "tiny"])[0].ppo.lidar_encoder == "mlp"
 
 
 def test_override_replaces_dotted_fields_and_checks_them():

@@ -415,3 +415,32 @@ def test_linear_lr_schedule_decays_to_zero_over_the_run(fresh_seed):
 
     with pytest.raises(ConfigError, match="ppo.lr_schedule"):
         validate_ppo(PPOConfig(lr_schedule="cosine"))
+
+
+def test_privileged_critic_with_the_conv_encoder_runs_an_iteration():
+    """The conv LiDAR encoder with a privileged critic on NavEnv (tiny preset): the critic
+    convolves the ranges of its observation part and feeds the privileged features to its MLP;
+    one PPO iteration changes both networks and stays finite. A toy env without a LiDAR is
+    refused in one line."""
+    from mjxnav.config import ConfigError, preset
+    from mjxnav.env import NavEnv
+
+    cfg = preset("tiny")
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(
+        cfg.ppo, lidar_encoder="conv", privileged_critic=True, num_envs=8, unroll_length=8))
+    env = NavEnv(cfg.env)
+    trainer = make_train(cfg, env)
+    assert trainer.networks.critic_input_size == 423 + env.privileged_size
+    state = trainer.init(jax.random.PRNGKey(0))
+    critic = state.params.critic["params"]
+    assert critic["LidarConv_0"]["Conv_0"]["kernel"].shape == (8, 1, 16)
+    assert critic["MLP_0"]["Dense_0"]["kernel"].shape == (50 * 32 + 6 + env.privileged_size, 32)
+    before = jax.tree.map(np.asarray, state.params)
+    state, metrics = jax.jit(trainer.iteration)(state)
+    assert float(metrics["nan"]) == 0.0 and np.isfinite(float(metrics["ppo/loss"]))
+    for name in ("actor", "critic"):
+        conv = getattr(state.params, name)["params"]["LidarConv_0"]["Conv_0"]["kernel"]
+        assert not np.array_equal(conv, getattr(before, name)["params"]["LidarConv_0"]["Conv_0"]["kernel"])
+    with pytest.raises(ConfigError, match='lidar_encoder="conv" needs an observation with a LiDAR'):
+        make_train(dataclasses.replace(CONFIG, ppo=dataclasses.replace(CONFIG.ppo, lidar_encoder="conv")),
+                   ToyEnv())

@@ -111,6 +111,11 @@ def test_resume_of_run_written_before_rename(full_run, tmp_path):
     (["--preset", "tiny", "--scenario", "7x7"], "env.scenario"),
     (["--preset", "tiny", "--ppo.num-envs", "0"], "ppo.num_envs must be >= 1"),
     (["--preset", "tiny", "--env.lidar.fov-deg", "400"], "env.lidar.fov_deg must be in (0, 360]"),
+    (["--preset", "tiny", "--ppo.lidar-encoder", "conv", "--ppo.conv-kernels", "8", "4", "4",
+      "--ppo.conv-strides", "4", "2", "1"], "ppo.conv_kernels must be one width per layer"),
+    (["--preset", "tiny", "--ppo.lidar-encoder", "conv", "--env.lidar.num-beams", "10"],
+     "ppo.conv_kernels must be a stack"),
+    (["--preset", "tiny", "--ppo.lidar-encoder", "cnn"], "lidar-encoder"),
     (["--preset", "tiny", "--env.arena.random-num-cylinders", "9"], "random_num_cylinders"),
     (["--preset", "tiny", "--run-dir", "/proc/mjxnav-run"], "is not writable"),
     (["--resume", "/nonexistent/run"], "not a run directory"),
@@ -139,6 +144,33 @@ def test_existing_run_and_incompatible_checkpoint(full_run, tmp_path, capsys):
         ckpt.load_checkpoint(path, [np.zeros(1)] * (n - 1))
     with pytest.raises(ckpt.CheckpointError, match="array 0 is"):
         ckpt.load_checkpoint(path, [np.zeros((7, 7), np.float32)] * n)
+
+
+def test_conv_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
+    """`--ppo.lidar-encoder conv` (smaller convolutions than the defaults): the run finishes,
+    and its policy.json and last checkpoint load the conv actor, which flies an evaluation."""
+    from mjxnav import evaluate
+    from mjxnav.export import NumpyPolicy
+
+    code, run_dir = _run(tmp_path, "conv", "--ppo.lidar-encoder", "conv", "--ppo.conv-channels",
+                         "4", "8", "--ppo.conv-kernels", "9", "5", "--ppo.conv-strides", "5", "3")
+    assert code == 0
+    config = json.loads((run_dir / "config.json").read_text())["config"]["ppo"]
+    assert (config["lidar_encoder"], config["conv_channels"]) == ("conv", [4, 8])
+    policy = ckpt.load_policy(run_dir)
+    from_ckpt = ckpt.load_policy(ckpt.list_checkpoints(run_dir)[-1])
+    assert policy.networks.actor.encoder.strides == (5, 3)
+    assert set(policy.params.actor["params"]) == {"LidarConv_0", "MLP_0"}
+    obs = jax.random.uniform(jax.random.PRNGKey(0), (5, policy.env_config.observation_size), minval=-1)
+    a = policy.networks.act(policy.params, obs, deterministic=True)
+    np.testing.assert_allclose(from_ckpt.networks.act(from_ckpt.params, obs, deterministic=True), a,
+                               atol=1e-6)
+    np.testing.assert_allclose(NumpyPolicy.from_npz(run_dir / "policy.npz")(np.asarray(obs)), a,
+                               atol=1e-5)
+    summaries, _ = evaluate.evaluate(policy, ("6x6",), trials=4, seed=1)
+    assert summaries["6x6"]["trials"] == 4 and 0.0 <= summaries["6x6"]["success_rate"] <= 1.0
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["env_steps"] == TINY_STEPS and summary["eval"]["trials"] == 8
 
 
 def test_cli_process_has_no_traceback(tmp_path):
