@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from benchmarks.brax_compat import brax_wrap_env_fn, device_put_replicated_shim
 from benchmarks.harness import Clock, Settings, fmt_rate, guarded, log, skipped
 from benchmarks.report import Report
-from mjxnav.config import TrainConfig, preset, to_dict
+from mjxnav.config import ConfigError, TrainConfig, preset, to_dict
 from mjxnav.config import validate as validate_config
 from mjxnav.env import NavEnv
 
@@ -207,6 +207,9 @@ def brax_train_kwargs(cfg: TrainConfig, epochs: int) -> dict:
     from brax.training.agents.ppo import networks as brax_networks
 
     ppo = cfg.ppo
+    if ppo.lidar_encoder != "mlp":
+        raise ConfigError(f"ppo.lidar_encoder must be mlp for brax's matched run: brax's "
+                          f"make_ppo_networks has MLPs only (got {ppo.lidar_encoder!r})")
     steps_per_epoch = ppo.num_envs * ppo.unroll_length * cfg.iterations_per_chunk
     return {
         "num_timesteps": epochs * steps_per_epoch,

@@ -4,6 +4,7 @@ No timing assertions: only that the numbers exist, are finite and positive, and 
 harness threads its carry through every call it times.
 """
 
+import dataclasses
 import json
 import math
 import re
@@ -15,6 +16,7 @@ import pytest
 
 from benchmarks import bench, brax_compat, harness, report, training
 from mjxnav import checkpoint as ckpt
+from mjxnav.config import ConfigError
 
 
 def _positive(x) -> bool:
@@ -179,6 +181,9 @@ def test_training_configs_and_brax_kwargs_match():
     assert kwargs["num_updates_per_batch"] == cfg.ppo.num_epochs
     assert kwargs["num_timesteps"] == 3 * cfg.ppo.num_envs * cfg.ppo.unroll_length
     assert kwargs["num_evals"] == 4 and kwargs["run_evals"] is False
+    conv = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, lidar_encoder="conv"))
+    with pytest.raises(ConfigError, match="ppo.lidar_encoder must be mlp for brax's matched run"):
+        training.brax_train_kwargs(conv, epochs=3)
     full = {name: cfg for name, cfg, _ in training.training_configs(
         harness.default_settings("gpu"))}
     assert full["gpu"].ppo.num_envs == 16384  # no override on an accelerator
