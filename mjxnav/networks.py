@@ -33,13 +33,16 @@ lies in the fan, shifted (what NavRL and Aerial Gym use LiDAR and depth convolut
 with fewer weights per feature than a dense layer over 417 ranges. The critic's input is the
 observation with the privileged features appended (`mjxnav.ppo`), so the convolution reads the
 same slice there and the privileged features reach the MLP after `prev_action`. The encoder
-belongs to each network: the actor and the critic have their own convolutions.
+belongs to each network: the actor and the critic have their own convolutions. Each layer
+is a `BeamConv`, a convolution written as strided slices and one matrix product (its docstring
+says why not `nn.Conv`).
 
 Initialization (the common PPO choice, Andrychowicz et al. 2021, "What matters in on-policy RL"):
-orthogonal hidden (and convolution) kernels with gain sqrt(2) (LeakyReLU's default slope 0.01 makes it almost a
-ReLU), zero biases, an actor output kernel with gain 0.01 so that the initial mean is close to 0
-and the first policy is close to N(0, std^2 I) whatever the observation, and a critic output
-kernel with gain 1.
+orthogonal hidden and convolution kernels with gain sqrt(2) (LeakyReLU's default slope 0.01
+makes it almost a ReLU; a convolution kernel (width, in, out) is orthogonal as a
+(width * in, out) matrix, as flax's `nn.Conv` initializes it), zero biases, an actor output
+kernel with gain 0.01 so that the initial mean is close to 0 and the first policy is close to
+N(0, std^2 I) whatever the observation, and a critic output kernel with gain 1.
 """
 
 from __future__ import annotations
@@ -94,6 +97,31 @@ class ConvEncoder:
     """Stride of each layer, beams."""
 
 
+class BeamConv(nn.Module):
+    """One VALID 1-D convolution (cross-correlation) over the beam axis, as a windowed matrix
+    product: `nn.Conv`'s arithmetic, parameters and initialization, but not its lowering.
+    XLA:CPU runs a convolution inside a loop body (the trainer's `lax.scan`s) some 25 times
+    slower than outside one (jax-ml/jax#12868), its gradient included; the `width` strided
+    slices and one dot product here run at matrix-product speed on every backend."""
+
+    features: int
+    width: int
+    """Kernel width, beams."""
+    stride: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        """(..., length, in) -> (..., (length - width) // stride + 1, features)."""
+        kernel = self.param("kernel", nn.initializers.orthogonal(math.sqrt(2.0)),
+                            (self.width, x.shape[-1], self.features))  # (width, in, out)
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        positions = (x.shape[-2] - self.width) // self.stride + 1
+        span = self.stride * (positions - 1) + 1
+        # windows[..., p, k, c] = x[..., p * stride + k, c]
+        windows = jnp.stack([x[..., k:k + span:self.stride, :] for k in range(self.width)], axis=-2)
+        return jnp.einsum("...pkc,kco->...po", windows, kernel) + bias
+
+
 class LidarConv(nn.Module):
     """Ranges -> flattened features of a VALID-padded 1-D conv stack, LeakyReLU after each layer."""
 
@@ -105,11 +133,8 @@ class LidarConv(nn.Module):
     def __call__(self, ranges: jax.Array) -> jax.Array:
         """(..., num_beams) -> (..., positions * channels[-1]), position-major."""
         x = ranges[..., None]  # (..., num_beams, 1): beams are the spatial axis, one channel
-        for width, kernel, stride in zip(self.channels, self.kernels, self.strides):
-            x = nn.Conv(width, (kernel,), strides=(stride,), padding="VALID",
-                        kernel_init=nn.initializers.orthogonal(math.sqrt(2.0)),
-                        bias_init=nn.initializers.zeros)(x)
-            x = nn.leaky_relu(x)
+        for j, (features, width, stride) in enumerate(zip(self.channels, self.kernels, self.strides)):
+            x = nn.leaky_relu(BeamConv(features, width, stride, name=f"Conv_{j}")(x))
         return x.reshape(*x.shape[:-2], x.shape[-2] * x.shape[-1])
 
 
