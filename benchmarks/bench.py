@@ -1,7 +1,7 @@
 """Throughput of mjxnav on whatever device JAX finds (`python -m benchmarks.bench`, from the
 repository root).
 
-Six sections, each a function returning a JSON-ready dict, all in one process and one run so
+Seven sections, each a function returning a JSON-ready dict, all in one process and one run so
 that their ratios compare like with like (benchmarks/README.md explains every number):
 
 - `env_section` (here): `NavEnv.step` (physics 20 substeps, controller, LiDAR, reward,
@@ -16,6 +16,7 @@ that their ratios compare like with like (benchmarks/README.md explains every nu
   chunks.
 - `training.members_section`: N sweep members of E envs each in one `jax.vmap(Trainer.chunk)`
   (`mjxnav.sweep`'s program) against one run of N * E envs: what a sweep costs.
+- `training.encoders_section`: the same PPO with the conv LiDAR encoder against the MLP.
 - `training.brax_section`: `brax.training.agents.ppo.train` on the same NavEnv at matched
   settings, timed from its progress callbacks, beside mjxnav's figure for the same preset.
 - `scaling.scaling_section`: the LiDAR scan and the full env step as obstacle slots and beams
@@ -45,7 +46,7 @@ from benchmarks.harness import (SECTIONS, Clock, Settings, default_settings, env
 from benchmarks.report import Report, points_with_status
 from benchmarks.scaling import scaling_section
 from benchmarks.stages import stages_section
-from benchmarks.training import brax_section, members_section, ppo_section
+from benchmarks.training import brax_section, encoders_section, members_section, ppo_section
 from mjxnav import checkpoint
 from mjxnav.config import to_dict
 
@@ -94,7 +95,7 @@ def env_section(settings: Settings, clock: Clock, report: Report, key: jax.Array
 # ------------------------------------------------------------------------------------- CLI
 
 SECTION_FUNCTIONS = {"env": env_section, "stages": stages_section, "ppo": ppo_section,
-                     "members": members_section,
+                     "members": members_section, "encoders": encoders_section,
                      "brax": brax_section, "scaling": scaling_section}
 
 

@@ -1,6 +1,6 @@
-"""The ppo, members and brax sections: mjxnav's PPO end to end per preset; N sweep members of E
-envs each in one vmapped program against one run of N * E envs; brax's PPO on the same NavEnv
-at matched settings beside mjxnav's."""
+"""The ppo, members, encoders and brax sections: mjxnav's PPO end to end per preset; N sweep
+members of E envs each in one vmapped program against one run of N * E envs; the conv LiDAR
+encoder against the MLP; brax's PPO on the same NavEnv at matched settings beside mjxnav's."""
 
 from __future__ import annotations
 
@@ -194,6 +194,39 @@ def members_section(settings: Settings, clock: Clock, report: Report, key: jax.A
                        f"{fmt_rate(record['single_steps_per_s'])} for one run of "
                        f"{members * envs} envs (x{record['ratio_members_over_single']:.2f})")
         report.save(clock)
+    return out
+
+
+ENCODERS = ("mlp", "conv")
+"""`PPOConfig.lidar_encoder` values the encoders section times, the default first."""
+
+
+def encoders_section(settings: Settings, clock: Clock, report: Report, key: jax.Array) -> dict:
+    """What the conv LiDAR encoder (`ppo.lidar_encoder="conv"`, its default stack) costs
+    against the MLP, on the first preset: the same `measure_mjxnav_training` of each, one after
+    the other in this process; ratio = conv steps/s / mlp steps/s."""
+    name, cfg, overrides = training_configs(settings)[0]
+    out = {"what": "ppo.make_train with ppo.lidar_encoder = mlp, then conv (conv_channels, "
+                   "conv_kernels, conv_strides as recorded); steps/s = steps per chunk / median "
+                   "steady chunk time; ratio = conv / mlp",
+           "preset": name, "overrides": overrides, "encoders": {}}
+    report.data["sections"]["encoders"] = out
+    for encoder in ENCODERS:
+        variant = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, lidar_encoder=encoder))
+        label = f"encoder {encoder}"
+        if clock.late():
+            record = skipped("time budget")
+        else:
+            record = guarded(clock, label, measure_mjxnav_training, variant, settings, clock)
+        out["encoders"][encoder] = {"config": to_dict(variant), **record}
+        if record["status"] == "ok":
+            log(clock, f"{label}: {fmt_rate(record['steps_per_s'])} steps/s, compile "
+                       f"~{record['compile_s']:.1f} s")
+        report.save(clock)
+    mlp, conv = (out["encoders"][e] for e in ENCODERS)
+    out["ratio_conv_over_mlp"] = (conv["steps_per_s"] / mlp["steps_per_s"]
+                                  if mlp["status"] == conv["status"] == "ok" else None)
+    report.save(clock)
     return out
 
 

@@ -117,6 +117,21 @@ def test_members_section_records(tmp_path):
     assert "| 2 | 8 | 16 |" in md and f"{p['ratio_members_over_single']:.2f}" in md
 
 
+def test_encoders_section_records(tmp_path):
+    """The conv encoder against the MLP: both timed with their own configs, the ratio is theirs,
+    the markdown shows both rows and the ratio."""
+    code, path, data = _run(tmp_path, "--sections", "encoders")
+    assert code == 0 and data["errors"] == {}
+    e = data["sections"]["encoders"]
+    assert set(e["encoders"]) == {"mlp", "conv"}
+    mlp, conv = e["encoders"]["mlp"], e["encoders"]["conv"]
+    assert mlp["status"] == conv["status"] == "ok"
+    assert mlp["config"]["ppo"]["lidar_encoder"] == "mlp" and conv["config"]["ppo"]["lidar_encoder"] == "conv"
+    assert e["ratio_conv_over_mlp"] == pytest.approx(conv["steps_per_s"] / mlp["steps_per_s"])
+    md = path.with_suffix(".md").read_text()
+    assert "| conv | channels (16, 32)" in md and f"conv / mlp: {e['ratio_conv_over_mlp']:.2f}" in md
+
+
 def test_member_splits_flag_is_checked(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         bench.parse_args(["--member-splits", "4x"])
@@ -132,6 +147,7 @@ def test_budget_skips_points_and_keeps_the_shape(tmp_path, capsys):
     statuses |= {r["status"] for r in data["sections"]["ppo"]["presets"].values()}
     statuses |= {r["status"] for r in data["sections"]["brax"]["presets"].values()}
     statuses |= {r["status"] for r in data["sections"]["members"]["points"]}
+    statuses |= {r["status"] for r in data["sections"]["encoders"]["encoders"].values()}
     statuses |= {r["status"] for r in data["sections"]["scaling"]["lidar"]}
     statuses |= {r["status"] for r in data["sections"]["scaling"]["env_step"]}
     assert statuses <= {"skipped", "not applicable"}
