@@ -11,7 +11,8 @@ LiDAR encoder, `PPOConfig.lidar_encoder="conv"`, first Slice the ranges out of `
 them to [B, 1, num_beams], run Conv + LeakyRelu per layer to [B, channels, positions], Transpose
 and Flatten to the position-major features of `mjxnav.networks`, and Concat them between the
 observation's parts before and after the ranges), and its metadata (`metadata_props`) holds
-the observation layout (`ObservationLayout.describe()`), the frame of the goal offset, velocity and action (`obs_frame`: "world" or "heading"), the action
+the observation layout (`ObservationLayout.describe()`), the frame of the goal offset,
+velocity and action (`obs_frame`: "world" or "heading"), the action
 scale (m/s), the control period (s) and the mjxnav version, as strings (JSON for the layout).
 
 `NumpyPolicy` runs the same actor from `policy.npz` with NumPy alone (what a robot without
