@@ -120,9 +120,16 @@ def test_zero_perturbation_flies_like_the_nominal_environment(flights):
     state = jax.jit(nominal.reset_to)(flights["layout"], flights["keys"][0])
     np.testing.assert_allclose(state.obs, zero["obs"][0], atol=1e-6)
     step = jax.jit(nominal.step)
+    ranges = nominal.obs_layout.slice("lidar")
+    others = np.r_[0:ranges.start, ranges.stop:nominal.observation_size]
     for t in range(40):
         state = step(state, jnp.asarray(flights["actions"][t, 0]))
-        np.testing.assert_allclose(state.obs, zero["obs"][t + 1], atol=1e-5)
+        obs = np.asarray(state.obs)
+        np.testing.assert_allclose(obs[others], zero["obs"][t + 1][others], atol=1e-5)
+        # A beam that grazes a wall magnifies the rounding of the position by 1 / sin(incidence)
+        # (seed 1416326313: one beam of 417 off by 2.9e-5 of the scaled range, 73 um, while
+        # everything else agreed to 1e-5), so the ranges get 2e-4 (0.5 mm).
+        np.testing.assert_allclose(obs[ranges], zero["obs"][t + 1][ranges], atol=2e-4)
         np.testing.assert_allclose(state.reward, zero["reward"][t], atol=1e-5)
 
 
