@@ -63,20 +63,15 @@ def load_members(folder: Path, member: str | None) -> list[dict]:
             for n in names]
 
 
-def wilson(successes: int, n: int) -> tuple[float, float]:
-    """95 % Wilson score interval of a binomial rate (as `mjxnav.evaluate.wilson_interval`)."""
-    from mjxnav.evaluate import wilson_interval
-
-    return wilson_interval(successes, n)
-
-
 def summarize(variants: dict[str, list[dict]]) -> dict:
     """Per variant: pooled success and interval, per-member rates, mean failure classes."""
+    from mjxnav.evaluate import wilson_interval
+
     out = {}
     for variant, members in variants.items():
         trials = [m["result"]["distinct_trials"] for m in members]
         wins = [round(m["result"]["success_rate"] * t) for m, t in zip(members, trials)]
-        lo, hi = wilson(sum(wins), sum(trials))
+        lo, hi = wilson_interval(sum(wins), sum(trials))
         mean = lambda key: float(np.mean([m["result"].get(key, np.nan) for m in members]))  # noqa: E731
         classes = sorted({k for m in members for k in m["result"]
                           if k.startswith("failure/") and k.endswith("_rate")})
