@@ -13,7 +13,8 @@ and Flatten to the position-major features of `mjxnav.networks`, and Concat them
 observation's parts before and after the ranges), and its metadata (`metadata_props`) holds
 the observation layout (`ObservationLayout.describe()`), the frame of the goal offset,
 velocity and action (`obs_frame`: "world" or "heading"), the action
-scale (m/s), the control period (s) and the mjxnav version, as strings (JSON for the layout).
+scale (m/s), the control period (s), the LiDAR encoder ("mlp" or "conv") with policy.json's
+`network` entry, and the mjxnav version, as strings (JSON for the layout and the network).
 
 `NumpyPolicy` runs the same actor from `policy.npz` with NumPy alone (what a robot without
 JAX or onnxruntime runs); a conv actor also reads the strides and the ranges' slice from the
@@ -35,7 +36,7 @@ import numpy as np
 
 from mjxnav import __version__, observation
 from mjxnav.checkpoint import (POLICY_JSON, CheckpointError, Policy, atomic_write, load_policy,
-                               probe_writable)
+                               network_doc, probe_writable)
 from mjxnav.config import conv_output_length
 
 OPSET = 17
@@ -121,6 +122,8 @@ def metadata(policy: Policy) -> dict[str, str]:
         "action_scale_mps": repr(float(env.max_speed_cmd_mps)),
         "action_meaning": obs_layout.action_meaning(scale="action_scale_mps"),
         "control_period_s": repr(float(env.control_period_s)),
+        "lidar_encoder": policy.ppo_config.lidar_encoder,
+        "network": json.dumps(network_doc(policy.ppo_config, obs_layout)),
         "mjxnav_version": __version__,
         "source_policy": policy.source,
     }

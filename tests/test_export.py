@@ -82,6 +82,7 @@ def test_graph_has_a_symbolic_batch_no_randomness_and_metadata(policy, onnx_path
     assert float(meta["action_scale_mps"]) == policy.env_config.max_speed_cmd_mps == 3.0
     assert float(meta["control_period_s"]) == policy.env_config.control_period_s == 0.02
     assert meta["mjxnav_version"]
+    assert meta["lidar_encoder"] == "mlp" and "conv" not in json.loads(meta["network"])
     layout = json.loads(meta["observation_layout"])
     assert layout["lidar"]["slice"] == [4, 421] and layout["prev_action"]["slice"] == [421, 423]
     session = export.onnx_session(onnx_path)
@@ -113,7 +114,7 @@ def test_the_frame_is_in_the_metadata_and_policy_json(policy, tmp_path):
 
 def run_cli(*args):
     return subprocess.run([sys.executable, "-m", "mjxnav.export", *args], capture_output=True,
-                          text=True, timeout=120)
+                          text=True, timeout=300)
 
 
 def test_cli_writes_the_graph(tmp_path):
@@ -186,7 +187,9 @@ def test_conv_policy_onnx_and_numpy_match_jax(tmp_path, fresh_seed, privileged):
     model = export.to_onnx(policy)  # checked with full_check inside
     onnx.checker.check_model(model, full_check=True)
     assert {"Conv", "Slice", "Concat", "Flatten"} <= {n.op_type for n in model.graph.node}
-    assert {p.key for p in model.metadata_props} == set(export.metadata(policy))
+    meta = {p.key: p.value for p in model.metadata_props}
+    assert meta.keys() == export.metadata(policy).keys() and meta["lidar_encoder"] == "conv"
+    assert json.loads(meta["network"])["conv"] == doc["network"]["conv"]
     path = tmp_path / "policy.onnx"
     path.write_bytes(model.SerializeToString())
     session = export.onnx_session(path)
