@@ -104,6 +104,15 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+def check_scenario(name: str, flag: str = "--scenario") -> str:
+    """`name` if it names a registered scenario; else a ValueError naming the flag and the choices."""
+    from mjxnav import scenarios as registry
+
+    if not registry.is_registered(name):
+        raise ValueError(f"{flag} must be one of {', '.join(registry.names())} (got {name!r})")
+    return name
+
+
 def experiment_parser(name: str, doc: str, seeds: str = "0,1,2",
                       seeds_help: str = "comma-separated training seeds") -> argparse.ArgumentParser:
     """The command line every experiment shares: --budget, --seeds, --out, --runs, --trials."""

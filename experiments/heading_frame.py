@@ -145,13 +145,10 @@ def main(argv=None) -> int:
         args = p.parse_args(argv)
     except SystemExit as e:
         return int(e.code or 0)
-    from mjxnav import scenarios as registry
     from mjxnav.checkpoint import CheckpointError, load_policy
 
     try:
-        if not registry.is_registered(args.scenario):
-            raise ValueError(f"--scenario must be one of {', '.join(registry.names())} "
-                             f"(got {args.scenario!r})")
+        common.check_scenario(args.scenario)
         if args.trials < 1:
             raise ValueError(f"--trials must be >= 1 (got {args.trials})")
         load_policy(args.policy)

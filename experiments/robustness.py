@@ -280,12 +280,9 @@ def main(argv=None) -> int:
     except SystemExit as e:
         return int(e.code or 0)
     from mjxnav.checkpoint import CheckpointError, load_policy
-    from mjxnav import scenarios as registry
 
     try:
-        if not registry.is_registered(args.scenario):
-            raise ValueError(f"--scenario must be one of {', '.join(registry.names())} "
-                             f"(got {args.scenario!r})")
+        common.check_scenario(args.scenario)
         if args.trials < 1 or args.batch < 1:
             raise ValueError(f"--trials and --batch must be >= 1 (got {args.trials}, {args.batch})")
         sweep = SWEEP

@@ -403,6 +403,17 @@ def test_robustness_sweep_points_tables_and_figure(tmp_path):
     assert robustness.main(["--policy", CPU_POLICY, "--only", "nonsense"]) == 2
 
 
+@pytest.mark.parametrize("module", ["robustness", "heading_frame"])
+def test_experiment_clis_name_a_bad_scenario(module, capsys):
+    import importlib
+
+    main = importlib.import_module(f"experiments.{module}").main
+    assert main(["--policy", CPU_POLICY, "--scenario", "7x7"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --scenario must be one of ") and "6x6" in err and "'7x7'" in err
+    assert "\n" not in err
+
+
 def test_robustness_points_fly_with_their_perturbations():
     """`fly_points` end to end on a few short flights: every point's per-trial outcomes, in
     batches that wrap round (and the per-trial perturbations reach run_trials as such)."""
