@@ -23,13 +23,14 @@ from mjxnav.config import validate as validate_config
 from mjxnav.env import NavEnv
 
 
-def training_configs(settings: Settings) -> list[tuple[str, TrainConfig, dict]]:
+def training_configs(settings: Settings, brax_matched: bool = False) -> list[tuple[str, TrainConfig, dict]]:
     """(preset, TrainConfig, overrides) of the ppo and brax sections.
 
     Overrides: --quick shrinks every preset (16 envs, unroll 8, 2 epochs, up to 2 minibatches,
     1 iteration per chunk); without an accelerator num_envs is capped at 256 and
-    iterations_per_chunk at 2; a backend not in settings.backends becomes the first listed.
-    Each override is recorded by its dotted field name.
+    iterations_per_chunk at 2; a backend not in settings.backends becomes the first listed;
+    with `brax_matched`, a privileged critic is turned off (brax's PPO gives its value network
+    the policy's observation). Each override is recorded by its dotted field name.
     """
     configs = []
     for name in settings.presets:
@@ -45,6 +46,8 @@ def training_configs(settings: Settings) -> list[tuple[str, TrainConfig, dict]]:
                 ppo_over["num_envs"] = 256
             if cfg.iterations_per_chunk > 2:
                 top_over["iterations_per_chunk"] = 2
+        if brax_matched and cfg.ppo.privileged_critic:
+            ppo_over["privileged_critic"] = False
         env = cfg.env
         env_over = {}
         if env.backend not in settings.backends:
@@ -240,6 +243,9 @@ def brax_train_kwargs(cfg: TrainConfig, epochs: int) -> dict:
     from brax.training.agents.ppo import networks as brax_networks
 
     ppo = cfg.ppo
+    if ppo.privileged_critic:
+        raise ConfigError("ppo.privileged_critic must be false for brax's matched run: brax's "
+                          "value network reads the policy's observation")
     if ppo.lidar_encoder != "mlp":
         raise ConfigError(f"ppo.lidar_encoder must be mlp for brax's matched run: brax's "
                           f"make_ppo_networks has MLPs only (got {ppo.lidar_encoder!r})")
@@ -345,13 +351,19 @@ def brax_section(settings: Settings, clock: Clock, report: Report, key: jax.Arra
            "presets": {}}
     report.data["sections"]["brax"] = out
     ours = report.data["sections"].get("ppo", {}).get("presets", {})
-    for name, cfg, overrides in training_configs(settings):
+    for name, cfg, overrides in training_configs(settings, brax_matched=True):
         label = f"brax {name}"
         if clock.late():
             record = skipped("time budget")
         else:
             record = guarded(clock, label, measure_brax_training, cfg, settings)
         mine = ours.get(name, {})
+        if mine.get("overrides", overrides) != overrides and record["status"] == "ok":
+            # The ppo section ran the preset as it is (a privileged critic); time mjxnav on
+            # brax's matched config as well, so that the ratio compares the same networks.
+            mine = guarded(clock, f"ppo {name} (brax-matched)", measure_mjxnav_training, cfg,
+                           settings, clock)
+            record["mjxnav_matched"] = mine
         mine_sps = mine.get("steps_per_s") if mine.get("status") == "ok" else None
         brax_sps = record.get("steps_per_s")
         record["mjxnav_steps_per_s"] = mine_sps

@@ -1,5 +1,7 @@
 """Side-by-side comparison of training recipes for the randomized environment (issue: a policy
-that navigates). Each variant is a set of config overrides on the `gpu` preset; each is trained
+that navigates). Each variant is a set of config overrides on a base: the `gpu` preset with its
+recipe's levers off (the straight-line signed distance, a critic that reads the observation, the
+15 m goal scale, no R_clear), as the variants below were first compared; each is trained
 as one `mjxnav.sweep` (all its seeds in one vmapped program) and evaluated on the same held-out
 random layouts, so the variants differ in nothing but their overrides.
 
@@ -19,7 +21,8 @@ import sys
 from pathlib import Path
 
 VARIANTS: dict[str, dict] = {
-    # The gpu preset with the settings that did best in the first H100 runs (4096 envs, lr 1e-3).
+    # The gpu preset's levers off (BASE_OFF), with the settings that did best in the first H100
+    # runs (4096 envs, lr 1e-3).
     "base": {},
     # R_dis on the shortest path through the gap instead of the straight line.
     "path": {"env.reward.distance_mode": "path"},
@@ -34,11 +37,16 @@ VARIANTS: dict[str, dict] = {
 }
 """Variant name -> overrides ("section.field" -> value) of the base config."""
 
+BASE_OFF: dict = {"env.reward.distance_mode": "signed", "env.reward.k_clear": 0.0,
+                  "env.goal_scale_m": 15.0, "ppo.privileged_critic": False}
+"""What `base_config` turns off in the `gpu` preset: the levers its recipe added
+(`experiments/results/recipe/`), so that every variant here is measured against the same base."""
+
 
 def base_config(backend: str, num_envs: int, steps: int, eval_every: int, trials: int):
     from mjxnav.config import preset
 
-    cfg = preset("gpu")
+    cfg = apply(preset("gpu"), BASE_OFF)
     return dataclasses.replace(
         cfg, env=dataclasses.replace(cfg.env, backend=backend),
         ppo=dataclasses.replace(cfg.ppo, num_envs=num_envs, learning_rate=1e-3, total_timesteps=steps),

@@ -748,19 +748,32 @@ def _paper() -> TrainConfig:
 
 
 def _gpu() -> TrainConfig:
-    """Thousands of MJX environments on one accelerator, the randomized environment, 2e8 steps."""
+    """Thousands of MJX environments on one accelerator, the randomized environment, 2e8 steps.
+
+    The recipe of `experiments/results/recipe/`, chosen on the rigid backend on a 2-core CPU
+    (30 M-step screens over two seeds, then a 2e8-step run) and not yet run with MJX on a GPU:
+    4,096 environments and lr 1e-3 (four times the PPO iterations of the first version's
+    16,384, at three times its lr 3e-4), R_dis on the shortest path through the gap
+    (`RewardConfig.distance_mode="path"`), a critic that also reads the layout
+    (`PPOConfig.privileged_critic`), the goal offset scaled by 5 m instead of 15 m, and R_clear
+    at -0.1. Only the reward and the critic read the layout; the actor reads the paper's
+    observation.
+    """
     return TrainConfig(
-        env=EnvConfig(scenario="random", backend="mjx", reward=RewardConfig(distance_mode="signed")),
+        env=EnvConfig(scenario="random", backend="mjx", goal_scale_m=5.0,
+                      reward=RewardConfig(distance_mode="path", k_clear=-0.1)),
         ppo=PPOConfig(
-            num_envs=16384,
+            num_envs=4096,
             num_minibatches=8,
+            learning_rate=1e-3,
             lr_schedule="linear",
             action_std="learned",
             action_variance=0.25,
+            privileged_critic=True,
             total_timesteps=200_000_000,
         ),
-        checkpoint_every_chunks=10,
-        eval_every_chunks=4,
+        checkpoint_every_chunks=40,
+        eval_every_chunks=16,
         eval_scenario="random",
         eval_trials=1000,
     )

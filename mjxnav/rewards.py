@@ -13,7 +13,8 @@ Choices where the paper is silent:
   never charges a retreat, so flying out of the goal radius and back in earns
   k_dis * excursion + k_leave, positive beyond 1.2 m: a policy that maximizes it leaves the
   goal again and again (and before the goal, zig-zagging farms it). "signed" charges retreats
-  too, which makes hovering at the goal optimal; the `cpu` and `gpu` presets use it, the
+  too, which makes hovering at the goal optimal; the `cpu` preset uses it, the `gpu` preset
+  its "path" form (the signed change of the shortest path's length through the gap), the
   `paper` preset keeps Eq. 3.
 - R_ng pays k_obs on collision and k_step on the episode's last step if the goal was never
   reached; a collision on the last step counts as a collision only.

@@ -88,17 +88,22 @@ def test_markdown_matches_json(quick_run):
 
 @pytest.mark.slow
 def test_brax_section(tmp_path):
-    code, _, data = _run(tmp_path, "--sections", "brax")
+    """brax's PPO beside mjxnav's on the `gpu` preset, whose privileged critic brax lacks: both
+    run the matched config (critic off, recorded), so the ratio compares the same networks."""
+    code, _, data = _run(tmp_path, "--presets", "gpu", "--sections", "ppo,brax")
     assert code == 0, data["errors"]
-    record = data["sections"]["brax"]["presets"]["paper"]
-    assert record["status"] == "ok"
+    assert data["sections"]["ppo"]["presets"]["gpu"]["config"]["ppo"]["privileged_critic"] is True
+    record = data["sections"]["brax"]["presets"]["gpu"]
+    assert record["status"] == "ok" and record["overrides"]["ppo.privileged_critic"] is False
     for key in ("steps_per_s", "steps_per_s_host", "first_epoch_s", "epoch_s_median"):
         assert _positive(record[key]), key
     assert record["env_steps_done"] == 3 * record["steps_per_epoch"]
     settings = record["matched_settings"]
     assert settings["batch_size"] * settings["num_minibatches"] == settings["num_envs"] == 16
     assert settings["run_evals"] is False and settings["save_checkpoint_path"] is None
-    assert record["ratio_mjxnav_over_brax"] is None  # the ppo section did not run
+    matched = record["mjxnav_matched"]
+    assert matched["status"] == "ok" and record["mjxnav_steps_per_s"] == matched["steps_per_s"]
+    assert record["ratio_mjxnav_over_brax"] == pytest.approx(matched["steps_per_s"] / record["steps_per_s"])
 
 
 def test_members_section_records(tmp_path):
@@ -188,7 +193,8 @@ def test_device_put_replicated_shim():
 
 def test_training_configs_and_brax_kwargs_match():
     settings = harness.default_settings("cpu", quick=True)
-    configs = {name: (cfg, over) for name, cfg, over in training.training_configs(settings)}
+    configs = {name: (cfg, over) for name, cfg, over in training.training_configs(
+        settings, brax_matched=True)}
     assert set(configs) == {"gpu", "paper"}
     cfg, over = configs["gpu"]
     assert cfg.ppo.num_envs == 16 and over["ppo.num_envs"] == 16 and "env.backend" not in over
@@ -202,7 +208,16 @@ def test_training_configs_and_brax_kwargs_match():
         training.brax_train_kwargs(conv, epochs=3)
     full = {name: cfg for name, cfg, _ in training.training_configs(
         harness.default_settings("gpu"))}
-    assert full["gpu"].ppo.num_envs == 16384  # no override on an accelerator
+    assert full["gpu"].ppo.num_envs == 4096  # no override on an accelerator
+    assert full["gpu"].ppo.privileged_critic  # the preset as it is
+    with pytest.raises(ConfigError, match="ppo.privileged_critic must be false"):
+        training.brax_train_kwargs(full["gpu"], epochs=3)
+    matched = {name: (cfg, over) for name, cfg, over in training.training_configs(
+        harness.default_settings("gpu"), brax_matched=True)}
+    cfg, over = matched["gpu"]
+    assert over == {"ppo.privileged_critic": False} and not cfg.ppo.privileged_critic
+    assert matched["paper"][1] == {}
+    assert training.brax_train_kwargs(cfg, epochs=3)["num_envs"] == 4096
 
 
 def test_helpers():

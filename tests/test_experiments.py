@@ -146,3 +146,23 @@ def test_cli_bad_input(capsys):
     assert lidar_utilization.main(["--policies", "/nonexistent"]) == 2
     assert randomized_policy.main(["--seeds", "x"]) == 2
     assert capsys.readouterr().err.count("error:") == 4
+
+
+def test_recipe_variants_build_on_the_base_with_the_levers_off(capsys):
+    """experiments.recipe compares against the gpu preset with its recipe's levers off, so its
+    `base` stays what the committed comparisons measured; each variant adds only its overrides."""
+    from experiments import recipe
+    from mjxnav.config import preset, validate
+
+    base = recipe.base_config("rigid", 64, 1_000_000, 4, 10)
+    gpu = preset("gpu")
+    assert gpu.env.reward.distance_mode == "path" and gpu.ppo.privileged_critic
+    assert (base.env.reward.distance_mode, base.env.reward.k_clear, base.env.goal_scale_m,
+            base.ppo.privileged_critic) == ("signed", 0.0, 15.0, False)
+    assert (base.env.backend, base.ppo.num_envs, base.ppo.learning_rate, base.eval_trials) == (
+        "rigid", 64, 1e-3, 10)
+    path_priv = validate(recipe.apply(base, recipe.VARIANTS["path_priv"]))
+    assert path_priv.env.reward.distance_mode == "path" and path_priv.ppo.privileged_critic
+    assert path_priv.env.goal_scale_m == 15.0 and path_priv.env.reward.k_clear == 0.0
+    assert recipe.main(["--variants", "base,nonsense", "--out", "x"]) == 2
+    assert "--variants must name some of base," in capsys.readouterr().err
