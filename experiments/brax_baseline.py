@@ -4,8 +4,8 @@
 
 The baseline of the learning issue: what a user gets by handing `NavEnv` (the `gpu` preset's
 environment: random layouts, the path-distance shaping, R_clear and the 5 m goal scale; brax's
-value network reads the policy's observation, as it has no privileged critic) to `brax.training.agents.ppo.train` with
-the settings MuJoCo Playground tunes for its locomotion tasks
+value network reads the policy's observation, as it has no privileged critic) to
+`brax.training.agents.ppo.train` with the settings MuJoCo Playground tunes for its locomotion tasks
 (`mujoco_playground/config/locomotion_params.py`, `brax_ppo_config`, `PLAYGROUND` below):
 8192 envs, unroll 20, 32 minibatches of 256 sequences, 4 updates per batch, discount 0.97,
 lr 3e-4, entropy 1e-2, gradient clip 1, normalized observations, a 128x4 policy and a 256x5
