@@ -488,9 +488,7 @@ def write_outputs(out: Path, config: TrainConfig, result: SweepResult, argv) -> 
 
 
 def parse_args(argv):
-    import tyro
-
-    from mjxnav.train import default_preset
+    from mjxnav.train import _cli, default_preset
 
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--preset", default=None)
@@ -503,7 +501,7 @@ def parse_args(argv):
         print("options: --preset NAME  --seeds LIST  --set FIELD=V1,V2  --out DIR  "
               "and any --section.field of mjxnav.train\n")
     name = known.preset or default_preset()
-    config = tyro.cli(TrainConfig, default=preset(name), args=rest, prog="python -m mjxnav.sweep")
+    config = _cli(preset(name), rest, prog="python -m mjxnav.sweep")
     config = validate(dataclasses.replace(config, progress=False))
     seeds = parse_seeds(known.seeds)
     sets: dict[str, list[float]] = {}
@@ -585,7 +583,7 @@ def main(argv=None) -> int:
             ckpt.probe_writable(out / ckpt.CHECKPOINT_DIR)
         except OSError as e:
             raise ConfigError(f"--out {out} is not writable: {e.strerror or e}") from None
-    except ConfigError as e:
+    except (ConfigError, UsageError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
     log = lambda msg: print(f"[{datetime.datetime.now():%H:%M:%S}] {msg}", file=sys.stderr, flush=True)  # noqa: E731

@@ -64,7 +64,7 @@ def default_preset() -> str:
     return "cpu" if jax.default_backend() == "cpu" else "gpu"
 
 
-def _cli(base: TrainConfig, args: list[str]) -> TrainConfig:
+def _cli(base: TrainConfig, args: list[str], prog: str = "python -m mjxnav.train") -> TrainConfig:
     """tyro's parse of the field options, its boxed error message turned into one line."""
     import contextlib
     import io
@@ -75,7 +75,7 @@ def _cli(base: TrainConfig, args: list[str]) -> TrainConfig:
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
-            return tyro.cli(TrainConfig, default=base, args=args, prog="python -m mjxnav.train")
+            return tyro.cli(TrainConfig, default=base, args=args, prog=prog)
     except SystemExit as e:
         if not e.code:  # --help
             raise

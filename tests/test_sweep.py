@@ -159,6 +159,8 @@ def test_cli_writes_results_and_rejects_bad_input(cli_sweep, capsys):
                        (["--set", "ppo.gamma=nan"], "distinct finite"),
                        (["--seeds", "0,0"], "--seeds"),
                        (["--set", "ppo.gamma=2"], "ppo.gamma"),
+                       (["--ppo.total-timesteps", "0"], "ppo.total_timesteps must be >= 1"),
+                       (["--ppo.num-envs", "many"], "--ppo.num-envs"),
                        (["--out", str(out)], "already holds")):
         capsys.readouterr()
         assert sweep.main(["--preset", "tiny", *bad]) == 2
