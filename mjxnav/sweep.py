@@ -488,7 +488,7 @@ def write_outputs(out: Path, config: TrainConfig, result: SweepResult, argv) -> 
 
 
 def parse_args(argv):
-    from mjxnav.train import _cli, default_preset
+    from mjxnav.train import default_preset, parse_config_options
 
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--preset", default=None)
@@ -501,7 +501,7 @@ def parse_args(argv):
         print("options: --preset NAME  --seeds LIST  --set FIELD=V1,V2  --out DIR  "
               "and any --section.field of mjxnav.train\n")
     name = known.preset or default_preset()
-    config = _cli(preset(name), rest, prog="python -m mjxnav.sweep")
+    config = parse_config_options(preset(name), rest, prog="python -m mjxnav.sweep")
     config = validate(dataclasses.replace(config, progress=False))
     seeds = parse_seeds(known.seeds)
     sets: dict[str, list[float]] = {}

@@ -64,8 +64,10 @@ def default_preset() -> str:
     return "cpu" if jax.default_backend() == "cpu" else "gpu"
 
 
-def _cli(base: TrainConfig, args: list[str], prog: str = "python -m mjxnav.train") -> TrainConfig:
-    """tyro's parse of the field options, its boxed error message turned into one line."""
+def parse_config_options(base: TrainConfig, args: list[str],
+                         prog: str = "python -m mjxnav.train") -> TrainConfig:
+    """tyro's parse of the `--section.field` options over `base`, its boxed error message turned
+    into one line (a UsageError); `mjxnav.sweep` parses its options with it too."""
     import contextlib
     import io
     import re
@@ -128,14 +130,14 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, str, Path | None]:
         except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
             raise UsageError(f"--resume: {config_path} is damaged and cannot be read "
                              f"({type(e).__name__}: {str(e)[:120]})") from None
-        cfg = _cli(base, rest)
+        cfg = parse_config_options(base, rest)
         return validate(check_model_timestep(cfg)), saved.get("preset", "?"), run_dir
     _peek_physics_dt(rest)
     name = known.preset or default_preset()
     base = preset(name)
     if known.scenario is not None:
         base = dataclasses.replace(base, env=dataclasses.replace(base.env, scenario=known.scenario))
-    cfg = _cli(base, rest)
+    cfg = parse_config_options(base, rest)
     return validate(check_model_timestep(cfg)), name, None
 
 
