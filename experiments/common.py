@@ -279,6 +279,8 @@ def stack_trials(rollouts: Sequence) -> object:
         alive=cat(1)(*[r.alive for r in rollouts]),
         ranges=np.asarray(first.ranges),
         outcome={k: cat(0)(*[r.outcome[k] for r in rollouts]) for k in first.outcome},
+        yaw=(None if any(r.yaw is None for r in rollouts)
+             else cat(1)(*[r.yaw for r in rollouts])),
     )
 
 

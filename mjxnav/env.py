@@ -30,7 +30,8 @@ is then the new episode's first observation, and
 `info["final_obs"]` the last observation of the episode that ended (its LiDAR part is the
 scan of the step before, which saves a second scan per step; set `EnvConfig.exact_final_obs`
 to rescan). On other steps `final_obs` equals `obs`. Likewise `info["final_position"]` and
-`info["final_velocity"]` (3,) hold the vehicle's state at the end of the step, before any reset.
+`info["final_velocity"]` (3,) and `info["final_yaw"]` (rad, the heading) hold the vehicle's state
+at the end of the step, before any reset.
 Keys that a wrapper adds to `info` or `metrics` pass through `step` unchanged.
 
 Privileged information (never in `obs`): `info["privileged"]` (`PRIVILEGED_FEATURES`) of the
@@ -345,6 +346,7 @@ class NavEnv(Env):
             done, self._privileged(layout, kin, step), next_info["privileged"])
         next_info["final_position"] = jnp.nan_to_num(kin.position)
         next_info["final_velocity"] = jnp.nan_to_num(kin.velocity)
+        next_info["final_yaw"] = jnp.nan_to_num(self._heading(kin))
 
         steps_f = step.astype(jnp.float32)
         # Metrics a wrapper added (brax's EvalWrapper: "reward") keep their place in the
@@ -423,6 +425,7 @@ class NavEnv(Env):
             "final_obs": jnp.zeros(self.observation_size, jnp.float32),
             "final_position": kin.position,
             "final_velocity": kin.velocity,
+            "final_yaw": self._heading(kin),
         }
         if rz is not None:
             info["perturbation"] = p

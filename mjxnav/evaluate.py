@@ -14,7 +14,11 @@ share of beams returning under the maximum range, averaged over the flights).
 
 Every failed trial also gets exactly one failure class (`FAILURE_CLASSES`, computed from the
 recorded positions and the layout by `failure_classes`), reported as `failure/<class>_rate`
-(a share of all trials, so the classes sum to 1 - success rate) with Wilson intervals.
+(a share of all trials, so the classes sum to 1 - success rate) with Wilson intervals. Across
+the classes, `collision_unseen_rate` counts the collisions whose contact point lay outside the
+LiDAR's 270-degree fan at contact (the rear blind sector): the obstacle hit was not in the scan,
+which separates a policy that ignores what it sees from one that backs or slides into what it
+can no longer see (its observation has no memory).
 
 Anything with the `Actor` interface flies the same harness: a trained `Policy` (wrapped in
 `PolicyActor`) or one of the reference planners of `mjxnav.planners`.
@@ -77,6 +81,8 @@ class Rollout:
     ranges: jax.Array  # (T, B) m, LiDAR of trial 0 at the start of each step
     outcome: dict  # name -> (N,) per trial: the env's episode/* figures of its (first) episode,
     # plus max_speed_mps and ended (1.0 if the episode ended within episode_steps)
+    yaw: Any = None  # (T, N) rad, the vehicle's heading at the end of each step; None (a
+    # hand-built Rollout) reads as the layout's start heading throughout
 
 
 def layout_keys(scenario: str, trials: int, seed: int) -> jax.Array:
@@ -146,7 +152,7 @@ def _rollout_fn(env, actor):
 
         def record(step: rollout_lib.Step):
             info = step.next_state.info
-            return (info["final_position"], info["final_velocity"], step.alive,
+            return (info["final_position"], info["final_velocity"], info["final_yaw"], step.alive,
                     env.obs_layout.decode(step.state.obs[0], "lidar"))
 
         def outcome(acc, step: rollout_lib.Step):
@@ -162,13 +168,13 @@ def _rollout_fn(env, actor):
         unroll = rollout_lib.rollout(jax.vmap(env.step), policy, state, k_act, steps,
                                      carry=actor.init(params, layouts, state.obs), record=record,
                                      fold=(({k: zeros for k in names}, zeros), outcome))
-        pos, vel, alive, ranges = unroll.records
+        pos, vel, yaw, alive, ranges = unroll.records
         result, max_speed = unroll.fold
         outcome = {k.removeprefix("episode/"): v for k, v in result.items()}
         outcome["max_speed_mps"] = max_speed
         outcome["ended"] = unroll.ended.astype(jnp.float32)
         return Rollout(layouts=layouts, position=pos, velocity=vel, alive=alive, ranges=ranges,
-                       outcome=outcome)
+                       outcome=outcome, yaw=yaw)
 
     return jax.jit(run)
 
@@ -187,12 +193,13 @@ def run_trials(policy, env, layouts, seed: int = 0, deterministic: bool = True,
     foreign trainer's weights, so that one compiled rollout serves every set).
     `perturbations` (a `randomize.Perturbation`, leaves (N, ...)) fixes each trial's
     perturbation (the env's randomization must be on; without them it draws its own).
-    Rollout.outcome also gets `failure_class` (see `failure_classes`)."""
+    Rollout.outcome also gets `failure_class` and `collision_unseen` (see `classify`)."""
     actor, own = as_actor(policy, deterministic)
     params = own if params is None else params
     rollout = _rollout_fn(env, actor)(params, layouts, jax.random.PRNGKey(seed), perturbations)
-    classes = failure_classes(rollout, env.config)
-    return rollout.replace(outcome={**rollout.outcome, "failure_class": classes})
+    classes, unseen = classify(rollout, env.config)
+    return rollout.replace(outcome={**rollout.outcome, "failure_class": classes,
+                                    "collision_unseen": unseen.astype(jnp.float32)})
 
 
 # ------------------------------------------------------------------------ failure classes
@@ -222,6 +229,9 @@ FAILURE_CLASSES = (
 - reached_then_left: the goal radius was reached but the vehicle was outside it at the end
   (a timeout, whatever the gap).
 """
+
+UNSEEN_NOTE = ("A collision is *unseen* when the obstacle's contact point lay outside the "
+               "LiDAR's field of view at contact (in the rear blind sector), whatever its class.")
 
 SUCCESS_CLASS = -1
 """The class index `failure_classes` gives a trial that succeeded."""
@@ -266,9 +276,11 @@ def _nearest_box_point(p, center, half, yaw):
     return center + jnp.stack([c * q[0] - s * q[1], s * q[0] + c * q[1]])
 
 
-def _classify_one(layout, position, alive, success, collision, reached, env_config: EnvConfig,
-                  gap_end_m: float):
-    """Class index of one trial: position (T, 3), alive (T,), the rest scalars."""
+def _classify_one(layout, position, yaw, alive, success, collision, reached,
+                  env_config: EnvConfig, gap_end_m: float):
+    """(class index, unseen) of one trial: position (T, 3), yaw (T,), alive (T,), the rest
+    scalars; unseen says the trial collided with the contact point outside the LiDAR's field of
+    view (the bearing from the heading beyond fov / 2)."""
     cfg = env_config
     idx = {name: i for i, name in enumerate(FAILURE_CLASSES)}
     last = jnp.maximum(jnp.sum(alive) - 1, 0)
@@ -288,6 +300,15 @@ def _classify_one(layout, position, alive, success, collision, reached, env_conf
     enclosure = jnp.isin(slot, jnp.array(arena.ENCLOSURE_WALL_SLOTS))
     contact = _nearest_box_point(xy, layout.wall_center[slot], layout.wall_half[slot],
                                  layout.wall_yaw[slot])
+    # The direction of the contact from the vehicle: toward the nearest cylinder's center, or the
+    # nearest wall point (its center when the vehicle overlaps the wall, where that point is xy).
+    c = jnp.argmin(d_cyl)
+    to_wall = jnp.where(jnp.linalg.norm(contact - xy) > 1e-6, contact - xy,
+                        layout.wall_center[slot] - xy)
+    toward = jnp.where(cylinder, layout.cyl_center[c] - xy, to_wall)
+    bearing = jnp.arctan2(toward[1], toward[0]) - yaw[last]
+    bearing = jnp.arctan2(jnp.sin(bearing), jnp.cos(bearing))
+    unseen = collision & ~bounds & (jnp.abs(bearing) > jnp.deg2rad(cfg.lidar.fov_deg) / 2)
     ends = jnp.stack([jnp.stack([layout.gap[0], layout.gap[1]]),
                       jnp.stack([layout.gap[0], layout.gap[2]])])
     near_end = layout.has_gap & (jnp.min(jnp.linalg.norm(contact - ends, axis=-1)) <= gap_end_m)
@@ -297,7 +318,8 @@ def _classify_one(layout, position, alive, success, collision, reached, env_conf
     passed = jnp.any(beyond & alive)
     # Scans are taken where the previous step ended (the start for the first one).
     scan_xy = jnp.concatenate([layout.start[None], position[:-1, :2]], axis=0)
-    seen = jax.vmap(lambda p: gap_seen(layout, p, layout.start_yaw, cfg.lidar))(scan_xy)
+    scan_yaw = jnp.concatenate([yaw[:1], yaw[:-1]])
+    seen = jax.vmap(lambda p, h: gap_seen(layout, p, h, cfg.lidar))(scan_xy, scan_yaw)
     seen = jnp.any(seen & alive)
 
     collision_class = jnp.select(
@@ -308,27 +330,39 @@ def _classify_one(layout, position, alive, success, collision, reached, env_conf
         [reached, ~layout.has_gap, passed, seen],
         [idx["reached_then_left"], idx["timeout_no_gap"], idx["timeout_after_gap"],
          idx["timeout_before_gap"]], idx["timeout_gap_unseen"])
-    return jnp.where(success, SUCCESS_CLASS,
-                     jnp.where(collision, collision_class, timeout_class)).astype(jnp.int32)
+    cls = jnp.where(success, SUCCESS_CLASS, jnp.where(collision, collision_class, timeout_class))
+    return cls.astype(jnp.int32), unseen & ~success
 
 
 @functools.partial(jax.jit, static_argnames=("env_config", "gap_end_m"))
-def _classify(layouts, position, alive, success, collision, reached, env_config, gap_end_m):
-    return jax.vmap(_classify_one, in_axes=(0, 1, 1, 0, 0, 0, None, None))(
-        layouts, position, alive, success, collision, reached, env_config, gap_end_m)
+def _classify(layouts, position, yaw, alive, success, collision, reached, env_config, gap_end_m):
+    return jax.vmap(_classify_one, in_axes=(0, 1, 1, 1, 0, 0, 0, None, None))(
+        layouts, position, yaw, alive, success, collision, reached, env_config, gap_end_m)
+
+
+def classify(rollout: Rollout, env_config: EnvConfig | None = None,
+             gap_end_m: float = GAP_END_M) -> tuple[jax.Array, jax.Array]:
+    """(classes, unseen), each (N,): each trial's index into `FAILURE_CLASSES` (int32,
+    `SUCCESS_CLASS` = -1 if it succeeded), and whether it collided with the contact point
+    outside the LiDAR's field of view (bool; `UNSEEN_NOTE`). Jitted and vmapped over trials;
+    reads the rollout's layouts, positions (the collision point is the last position of the
+    trial's episode), headings (`Rollout.yaw`: the scans' for `gap_seen`, the last one for the
+    contact's bearing; the layout's start heading when the Rollout has none), alive mask and
+    outcome (success, collision, reached)."""
+    o = rollout.outcome
+    position = jnp.asarray(rollout.position)
+    yaw = (jnp.broadcast_to(jnp.asarray(rollout.layouts.start_yaw, jnp.float32), position.shape[:2])
+           if rollout.yaw is None else jnp.asarray(rollout.yaw, jnp.float32))
+    return _classify(rollout.layouts, position, yaw, jnp.asarray(rollout.alive),
+                     jnp.asarray(o["success"]) > 0, jnp.asarray(o["collision"]) > 0,
+                     jnp.asarray(o["reached"]) > 0, env_config or EnvConfig(), float(gap_end_m))
 
 
 def failure_classes(rollout: Rollout, env_config: EnvConfig | None = None,
                     gap_end_m: float = GAP_END_M) -> jax.Array:
     """(N,) int32: each trial's index into `FAILURE_CLASSES`, `SUCCESS_CLASS` (-1) if it
-    succeeded. Jitted and vmapped over trials; reads the rollout's layouts, positions (the
-    collision point is the last position of the trial's episode), alive mask and outcome
-    (success, collision, reached). The heading for `gap_seen` is the layout's start heading,
-    which the controller holds (the Rollout does not record attitude)."""
-    o = rollout.outcome
-    return _classify(rollout.layouts, jnp.asarray(rollout.position), jnp.asarray(rollout.alive),
-                     jnp.asarray(o["success"]) > 0, jnp.asarray(o["collision"]) > 0,
-                     jnp.asarray(o["reached"]) > 0, env_config or EnvConfig(), float(gap_end_m))
+    succeeded (the first half of `classify`)."""
+    return classify(rollout, env_config, gap_end_m)[0]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -377,6 +411,13 @@ def summarize(outcome: dict, identical: bool = False) -> dict:
             out[f"failure/{name}_rate"] = k / n
             out[f"failure/{name}_ci95"] = list(wilson_interval(int(hit[0]), 1) if identical
                                                else wilson_interval(k, n))
+    if "collision_unseen" in o:
+        # A share of all trials too; those collisions' share of all collisions beside it.
+        unseen = o["collision_unseen"] > 0
+        k = int(unseen.sum())
+        out["collision_unseen_rate"] = k / n
+        out["collision_unseen_ci95"] = list(wilson_interval(int(unseen[0]), 1) if identical
+                                            else wilson_interval(k, n))
     return out
 
 
@@ -459,7 +500,17 @@ def failure_table(summaries: dict) -> str:
     absent = [c for c in FAILURE_CLASSES if c not in present]
     note = (f"\n\nFailure classes as shares of all trials; none in any scenario: "
             f"{', '.join(absent)}." if absent else "\n\nFailure classes as shares of all trials.")
+    unseen = [f"{name} {100 * s['collision_unseen_rate']:.1f} % "
+              f"[{100 * s['collision_unseen_ci95'][0]:.1f}, {100 * s['collision_unseen_ci95'][1]:.1f}]"
+              f" of all trials ({_share(s['collision_unseen_rate'], s['collision_rate'])} of its "
+              f"collisions)" for name, s in with_classes.items() if "collision_unseen_rate" in s]
+    if unseen:
+        note += f" Unseen collisions: {'; '.join(unseen)}. {UNSEEN_NOTE}"
     return "\n".join(rows) + note
+
+
+def _share(part: float, whole: float) -> str:
+    return f"{100 * part / whole:.0f} %" if whole > 0 else "none"
 
 
 def write_results(out_dir: str | Path, summaries: dict, policy, trials: int, seed: int,

@@ -222,6 +222,29 @@ def test_failure_classes_of_hand_built_flights():
     assert [evaluate.FAILURE_CLASSES[c] for c in got] == ["timeout_gap_unseen", "timeout_before_gap"]
 
 
+def test_unseen_collisions_by_the_bearing_of_the_contact():
+    """A collision is unseen when the contact point lies in the LiDAR's rear blind sector (more
+    than 135 degrees off the heading), by the recorded heading when the Rollout has one."""
+    env1 = _layout("env1")  # cylinders r 0.3 at (0.25, 0), (0.25, 0.6); start heading 0 (+x)
+    cases = [
+        (env1, [[-2.0, 0.0], [-0.27, 0.0]], ("collision",)),  # the contact due +x of the vehicle
+        (env1, [[2.0, 0.0], [0.77, 0.0]], ("collision",)),  # backing into it: the contact due -x
+        (env1, [[2.0, 0.0], [1.5, -1.5]], ("timeout",)),  # no collision, never unseen
+    ]
+    rollout = _hand_built(cases)
+    assert np.asarray(evaluate.classify(rollout)[1]).tolist() == [False, True, False]
+    # Fresh random headings, recorded: unseen iff the contact's bearing off the heading > 135 deg.
+    for heading in np.random.default_rng().uniform(-np.pi, np.pi, 8):
+        turned = rollout.replace(yaw=np.full(rollout.alive.shape, heading, np.float32))
+        off = np.abs(np.angle(np.exp(1j * (np.array([0.0, np.pi]) - heading))))
+        want = (off > np.deg2rad(135.0)).tolist() + [False]
+        assert np.asarray(evaluate.classify(turned)[1]).tolist() == want, np.rad2deg(heading)
+    # Either side of the fan's edge for the backing case (its contact at 180 deg): 44 / 46 deg.
+    for deg, want in ((44.0, True), (46.0, False)):
+        turned = rollout.replace(yaw=np.full(rollout.alive.shape, np.deg2rad(deg), np.float32))
+        assert bool(np.asarray(evaluate.classify(turned)[1])[1]) is want
+
+
 def test_failure_shares_in_summaries():
     rollout = _hand_built([(_layout("env2"), [[-1.5, -1.0], [0.17, 1.2]], ("collision",))] * 3
                           + [(_layout("env2"), [[-1.5, -1.0], [-1.2, -0.9]], ("timeout",))])
@@ -229,12 +252,16 @@ def test_failure_shares_in_summaries():
     for k in ("return", "length", "time_to_goal_s", "path_length_m", "mean_speed_mps",
               "max_speed_mps", "min_clearance_m", "lidar_utilization"):
         outcome[k] = np.zeros(4)
+    outcome["collision_unseen"] = np.array([1.0, 0.0, 0.0, 0.0])
     s = evaluate.summarize(outcome)
     assert s["failure/collision_gap_end_rate"] == 0.75 and s["failure/timeout_before_gap_rate"] == 0.25
+    assert s["collision_unseen_rate"] == 0.25
+    assert s["collision_unseen_ci95"] == pytest.approx(evaluate.wilson_interval(1, 4))
     lo, hi = s["failure/collision_gap_end_ci95"]
     assert (lo, hi) == pytest.approx(evaluate.wilson_interval(3, 4))
     table = evaluate.markdown_table({"env2": s})
     assert "| scenario | failed | collision gap end | timeout before gap |" in table
+    assert "Unseen collisions: env2 25.0 % [" in table and "(33 % of its collisions)" in table
 
 
 def test_actor_params_are_a_jit_argument(policy_dir):
