@@ -7,7 +7,7 @@ exact `TrainConfig`, recorded whole in every result file):
 | --- | --- | --- | --- | --- | --- | --- | --- | --- |
 | tiny  | tiny | rigid | 16     | 16 | 2 x 2 | 1e-3 | 512   | 8 (100-step episodes, 32-32 MLP; tests and CI) |
 | small | cpu  | rigid | 256    | 32 | 4 x 4 | 1e-3, linear decay | 4.0 M | 100 |
-| full  | gpu  | mjx   | 4,096  | 32 | 8 x 4 | 1e-3, linear decay | 200 M | 100 |
+| full  | gpu  | mjx   | 4,096  | 32 | 8 x 4 | 3e-3, linear decay | 200 M | 100 |
 
 Everything else comes from the preset (`mjxnav.config`): `cpu` and `gpu` use a learned log-std
 starting at variance 0.25, GAE lambda 0.95, 800-step episodes, 64-64 MLPs and a linear

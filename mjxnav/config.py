@@ -751,9 +751,10 @@ def _gpu() -> TrainConfig:
     """Thousands of MJX environments on one accelerator, the randomized environment, 2e8 steps.
 
     The recipe of `experiments/results/recipe/`, chosen on the rigid backend on a 2-core CPU
-    (30 M-step screens over two seeds, then a 2e8-step run) and not yet run with MJX on a GPU:
-    4,096 environments and lr 1e-3 (four times the PPO iterations of the first version's
-    16,384, at three times its lr 3e-4), R_dis on the shortest path through the gap
+    (30 M-step screens over two seeds, then 2e8-step runs of one seed each) and not yet run
+    with MJX on a GPU: 4,096 environments (four times the PPO iterations of the first version's
+    16,384) and lr 3e-3 (Table 1's; 1e-3 gave 79 % where 3e-3 gave 83 % on the same 1000
+    held-out layouts at 2e8 steps, and 58 % against 67 % at 30 M), R_dis on the shortest path through the gap
     (`RewardConfig.distance_mode="path"`), a critic that also reads the layout
     (`PPOConfig.privileged_critic`), the goal offset scaled by 5 m instead of 15 m, and R_clear
     at -0.1. Only the reward and the critic read the layout; the actor reads the paper's
@@ -765,7 +766,7 @@ def _gpu() -> TrainConfig:
         ppo=PPOConfig(
             num_envs=4096,
             num_minibatches=8,
-            learning_rate=1e-3,
+            learning_rate=3e-3,
             lr_schedule="linear",
             action_std="learned",
             action_variance=0.25,
