@@ -331,7 +331,7 @@ def _classify_one(layout, position, yaw, alive, success, collision, reached,
         [idx["reached_then_left"], idx["timeout_no_gap"], idx["timeout_after_gap"],
          idx["timeout_before_gap"]], idx["timeout_gap_unseen"])
     cls = jnp.where(success, SUCCESS_CLASS, jnp.where(collision, collision_class, timeout_class))
-    return cls.astype(jnp.int32), unseen & ~success
+    return cls.astype(jnp.int32), unseen
 
 
 @functools.partial(jax.jit, static_argnames=("env_config", "gap_end_m"))
@@ -412,7 +412,8 @@ def summarize(outcome: dict, identical: bool = False) -> dict:
             out[f"failure/{name}_ci95"] = list(wilson_interval(int(hit[0]), 1) if identical
                                                else wilson_interval(k, n))
     if "collision_unseen" in o:
-        # A share of all trials too; those collisions' share of all collisions beside it.
+        # A share of all trials, as the classes are (the failure table adds its share of the
+        # collisions).
         unseen = o["collision_unseen"] > 0
         k = int(unseen.sum())
         out["collision_unseen_rate"] = k / n
