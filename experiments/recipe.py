@@ -54,15 +54,10 @@ def base_config(backend: str, num_envs: int, steps: int, eval_every: int, trials
 
 
 def apply(cfg, overrides: dict):
-    """cfg with "section.field" (or "env.reward.field") overrides applied."""
-    for path, value in overrides.items():
-        parts = path.split(".")
-        def set_in(obj, names):
-            if len(names) == 1:
-                return dataclasses.replace(obj, **{names[0]: value})
-            return dataclasses.replace(obj, **{names[0]: set_in(getattr(obj, names[0]), names[1:])})
-        cfg = set_in(cfg, parts)
-    return cfg
+    """cfg with "section.field" (or "env.reward.field") overrides applied (`mjxnav.config.override`)."""
+    from mjxnav.config import override
+
+    return override(cfg, overrides)
 
 
 def main(argv=None) -> int:
