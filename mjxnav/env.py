@@ -36,8 +36,8 @@ Keys that a wrapper adds to `info` or `metrics` pass through `step` unchanged.
 
 Privileged information (never in `obs`): `info["privileged"]` (`PRIVILEGED_FEATURES`) of the
 state `obs` describes, `info["final_privileged"]` of the one `final_obs` describes. The reward
-weights live in `info["reward_weights"]` (keyed by `rewards.WEIGHTS`, set from the config at
-`reset` and kept across auto-resets), so a sweep can give each member its own.
+weights and thresholds live in `info["reward_weights"]` (keyed by `rewards.WEIGHTS`, set from
+the config at `reset` and kept across auto-resets), so a sweep can give each member its own.
 
 Metrics: `reward/<term>` for the five terms of Eq. 2 and R_clear every step; `episode/done` marks the step
 an episode ended, and on that step `episode/*` describe it: return, length, success (the goal

@@ -34,12 +34,14 @@ from mjxnav.config import RewardConfig
 TERMS = ("dis", "v", "a", "goal", "ng", "clear")
 """Names of the terms, logged as reward/<name>."""
 
-WEIGHTS = ("k_dis", "k_v", "k_a", "k_goal", "k_leave", "k_obs", "k_step", "k_clear")
-"""The weights of `RewardConfig` that may be arrays (per environment, or per sweep member)."""
+WEIGHTS = ("k_dis", "k_v", "k_a", "k_goal", "k_leave", "k_obs", "k_step", "k_clear",
+           "speed_max_mps", "clear_margin_m")
+"""The fields of `RewardConfig` that may be arrays (per environment, or per sweep member): the
+weights, and the two thresholds R_v and R_clear read (speed_max_mps, clear_margin_m)."""
 
 
 def weights_of(cfg: RewardConfig) -> dict[str, jax.Array]:
-    """The weights of `cfg` as float32 scalars, keyed by `WEIGHTS`."""
+    """The `WEIGHTS` fields of `cfg` as float32 scalars, keyed by name."""
     return {k: jnp.asarray(getattr(cfg, k), jnp.float32) for k in WEIGHTS}
 
 
@@ -86,8 +88,7 @@ def reward_terms(cfg: RewardConfig, *, prev_dist_m, dist_m, velocity_xy, prev_ve
 
     `clearance_m` is the footprint's distance to the nearest obstacle
     (`mjxnav.env.footprint_clearance`). `weights` (keyed by `WEIGHTS`, scalars or arrays)
-    replaces cfg's weights when given; cfg still sets speed_max_mps, clear_margin_m and
-    distance_mode. With distance_mode "path" the distances passed in are path lengths
+    replaces cfg's weights and thresholds when given; cfg still sets distance_mode. With distance_mode "path" the distances passed in are path lengths
     (`mjxnav.arena.path_distance`), and R_dis is signed. R_clear comes last in `TERMS`, so with
     k_clear = 0 the summed reward is bit for bit Eq. 2's.
     """
@@ -96,9 +97,9 @@ def reward_terms(cfg: RewardConfig, *, prev_dist_m, dist_m, velocity_xy, prev_ve
     signed = cfg.distance_mode in ("signed", "path")
     return {
         "dis": distance_reward(w["k_dis"], prev_dist_m, dist_m, signed),
-        "v": speed_reward(w["k_v"], speed, cfg.speed_max_mps),
+        "v": speed_reward(w["k_v"], speed, w["speed_max_mps"]),
         "a": acceleration_reward(w["k_a"], velocity_xy, prev_velocity_xy),
         "goal": goal_reward(w["k_goal"], w["k_leave"], entered_first, left),
         "ng": failure_reward(w["k_obs"], w["k_step"], collided, timed_out_unreached),
-        "clear": clearance_reward(w["k_clear"], clearance_m, cfg.clear_margin_m),
+        "clear": clearance_reward(w["k_clear"], clearance_m, w["clear_margin_m"]),
     }

@@ -113,6 +113,32 @@ def test_clearance_term_on_random_inputs(fresh_seed):
     assert "k_clear" in rewards.WEIGHTS
 
 
+def test_thresholds_may_differ_per_element(fresh_seed):
+    """speed_max_mps and clear_margin_m passed through `weights` as arrays (one per environment
+    or sweep member) replace the config's scalars element by element, as the weights do."""
+    rng = np.random.default_rng(fresh_seed)
+    n = 256
+    f32 = lambda a: np.asarray(a, np.float32).astype(np.float64)  # noqa: E731
+    vel = f32(rng.normal(0, 3, (n, 2)))
+    clearance = f32(rng.uniform(-0.2, 1.5, n))
+    w = {k: f32(np.full(n, v)) for k, v in rewards.weights_of(RewardConfig(k_clear=-0.2)).items()}
+    w["speed_max_mps"] = f32(rng.uniform(0.5, 4.0, n))
+    w["clear_margin_m"] = f32(rng.uniform(0.1, 1.2, n))
+    z = np.zeros(n)
+    f = jax.jit(jax.vmap(lambda v, c, ww: rewards.reward_terms(
+        CFG, prev_dist_m=3.0, dist_m=3.0, velocity_xy=v, prev_velocity_xy=v, entered_first=False,
+        left=False, collided=False, timed_out_unreached=False, clearance_m=c, weights=ww)))
+    got = f(jnp.asarray(vel), jnp.asarray(clearance), {k: jnp.asarray(v) for k, v in w.items()})
+    speed = np.linalg.norm(vel, axis=-1)
+    np.testing.assert_allclose(got["v"], np.where(speed > w["speed_max_mps"],
+                                                  -0.1 * (speed - w["speed_max_mps"]), z),
+                               rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got["clear"], -0.2 * np.clip(1 - clearance / w["clear_margin_m"], 0, 1),
+                               rtol=1e-5, atol=1e-6)
+    assert (got["v"] < 0).any() and (got["v"] == 0).any()
+    assert (got["clear"] < 0).any() and (got["clear"] == 0).any()
+
+
 @pytest.mark.parametrize("field,value", [("k_clear", 0.1), ("clear_margin_m", 0.0)])
 def test_clearance_settings_are_checked(field, value):
     with pytest.raises(ValueError, match=f"env.reward.{field}"):

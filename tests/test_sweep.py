@@ -54,11 +54,13 @@ def test_a_member_trains_what_the_plain_trainer_trains(two_seeds):
 def test_set_values_reach_each_member():
     """A member with --set values trains what a config with those values trains."""
     members = sweep.make_members([3], {"ppo.learning_rate": [3e-3], "env.reward.k_obs": [-20.0],
-                                       "ppo.clip_epsilon": [0.1]})
-    assert [m.name for m in members] == ["learning_rate=0.003-k_obs=-20-clip_epsilon=0.1-seed3"]
+                                       "ppo.clip_epsilon": [0.1], "env.reward.speed_max_mps": [0.5]})
+    assert [m.name for m in members] == [
+        "learning_rate=0.003-k_obs=-20-clip_epsilon=0.1-speed_max_mps=0.5-seed3"]
     result = sweep.run_sweep(TINY, members, log=lambda m: None)
     cfg = sweep.member_config(TINY, members[0])
     assert cfg.ppo.learning_rate == 3e-3 and cfg.env.reward.k_obs == -20.0 and cfg.seed == 3
+    assert cfg.env.reward.speed_max_mps == 0.5
     trainer = make_train(cfg, NavEnv(cfg.env))
     state, _ = jax.jit(trainer.train)(jax.random.PRNGKey(3))
     for x, y in zip(_leaves(result.params, 0), _leaves(state.params)):
