@@ -10,7 +10,10 @@ mean (deterministic, the default) or samples.
 Per scenario it reports success, collision and timeout rates with 95 % Wilson intervals, time
 to the first goal reach (over the trials that reached it), path length, mean and maximum
 speed, minimum clearance between the footprint and any obstacle, and LiDAR utilization (the
-share of beams returning under the maximum range, averaged over the flights).
+share of beams returning under the maximum range, averaged over the flights), and the heading
+drift: per trial the largest turn of the heading away from its start (`heading_drift_deg`;
+the controller holds the start heading, and in aggressive flight it drifts), as its mean, 90th
+percentile and maximum over the trials.
 
 Every failed trial also gets exactly one failure class (`FAILURE_CLASSES`, computed from the
 recorded positions and the layout by `failure_classes`), reported as `failure/<class>_rate`
@@ -172,11 +175,21 @@ def _rollout_fn(env, actor):
         result, max_speed = unroll.fold
         outcome = {k.removeprefix("episode/"): v for k, v in result.items()}
         outcome["max_speed_mps"] = max_speed
+        outcome["max_heading_drift_deg"] = heading_drift_deg(yaw, alive, state.info["final_yaw"])
         outcome["ended"] = unroll.ended.astype(jnp.float32)
         return Rollout(layouts=layouts, position=pos, velocity=vel, alive=alive, ranges=ranges,
                        outcome=outcome, yaw=yaw)
 
     return jax.jit(run)
+
+
+def heading_drift_deg(yaw: jax.Array, alive: jax.Array, start_yaw: jax.Array) -> jax.Array:
+    """(N,) the largest turn of the heading away from the episode's first, degrees, over each
+    trial's steps: yaw (T, N) and alive (T, N) as in `Rollout`, start_yaw (N,) rad (the heading
+    at reset, any start offset included). The controller holds the start heading; this is how
+    far it drifted (the README's known limit)."""
+    turn = jnp.abs(jnp.mod(yaw - start_yaw + jnp.pi, 2 * jnp.pi) - jnp.pi)
+    return jnp.degrees(jnp.max(jnp.where(alive, turn, 0.0), axis=0))
 
 
 def as_actor(policy, deterministic: bool = True) -> tuple[Any, Any]:
@@ -400,6 +413,11 @@ def summarize(outcome: dict, identical: bool = False) -> dict:
     out["min_clearance_m"] = float(o["min_clearance_m"].mean())
     out["min_clearance_worst_m"] = float(o["min_clearance_m"].min())
     out["lidar_utilization"] = float(o["lidar_utilization"].mean())
+    if "max_heading_drift_deg" in o:  # per trial, its largest heading drift (heading_drift_deg)
+        drift = o["max_heading_drift_deg"]
+        out["heading_drift_deg"] = float(drift.mean())
+        out["heading_drift_p90_deg"] = float(np.percentile(drift, 90))
+        out["heading_drift_max_deg"] = float(drift.max())
     out["return"] = float(o["return"].mean())
     out["episode_length_s"] = float(o["length"].mean())
     if "failure_class" in o:

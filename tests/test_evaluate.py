@@ -77,6 +77,9 @@ def test_every_metric_in_range(cli_run):
         assert _in(s["min_clearance_worst_m"], -1, s["min_clearance_m"] + 1e-6), name
         assert _in(s["min_clearance_m"], -1, 20), name
         assert _in(s["episode_length_s"], cfg.control_period_s, episode_s + 1e-6), name
+        assert _in(s["heading_drift_deg"], 0, s["heading_drift_max_deg"] + 1e-6), name
+        assert _in(s["heading_drift_p90_deg"], 0, s["heading_drift_max_deg"] + 1e-6), name
+        assert _in(s["heading_drift_max_deg"], 0, 180), name
         # Every failed trial has exactly one class: the shares add up to the failure rate.
         shares = [s[f"failure/{c}_rate"] for c in evaluate.FAILURE_CLASSES]
         assert sum(shares) == pytest.approx(1 - s["success_rate"]), name
@@ -243,6 +246,28 @@ def test_unseen_collisions_by_the_bearing_of_the_contact():
     for deg, want in ((44.0, True), (46.0, False)):
         turned = rollout.replace(yaw=np.full(rollout.alive.shape, np.deg2rad(deg), np.float32))
         assert bool(np.asarray(evaluate.classify(turned)[1])[1]) is want
+
+
+def test_heading_drift_against_the_recorded_headings(policy_dir, fresh_seed):
+    """Each trial's max_heading_drift_deg is the largest wrapped turn of its recorded heading
+    away from its start heading (random start headings), over its own steps only."""
+    policy = checkpoint.load_policy(policy_dir)
+    env = NavEnv(policy.env_config)
+    layouts = evaluate.scenario_layouts("random", 8, fresh_seed % 1000, env.config.arena)
+    rng = np.random.default_rng(fresh_seed)
+    layouts = layouts.replace(start_yaw=jax.numpy.asarray(rng.uniform(-np.pi, np.pi, 8), np.float32))
+    rollout = evaluate.run_trials(policy, env, layouts, seed=1, deterministic=False)
+    yaw, alive = np.asarray(rollout.yaw, np.float64), np.asarray(rollout.alive)
+    start = np.asarray(layouts.start_yaw, np.float64)
+    turn = np.degrees(np.abs(np.angle(np.exp(1j * (yaw - start)))))
+    want = np.where(alive, turn, 0.0).max(axis=0)
+    np.testing.assert_allclose(np.asarray(rollout.outcome["max_heading_drift_deg"]), want,
+                               rtol=1e-4, atol=1e-3)
+    assert (want > 0).all()
+    hand = evaluate.heading_drift_deg(np.array([[0.1, 3.1], [-0.3, -3.1], [2.0, 3.12]], np.float32),
+                                      np.array([[1, 1], [1, 1], [0, 1]], bool),
+                                      np.array([0.0, 3.1], np.float32))
+    np.testing.assert_allclose(np.asarray(hand), np.degrees([0.3, 2 * np.pi - 6.2]), rtol=1e-4)
 
 
 def test_failure_shares_in_summaries():
