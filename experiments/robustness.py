@@ -15,6 +15,11 @@ velocity) is drawn per trial, the same draw at every magnitude. Beside the sweep
   meet: 5 cm of LiDAR range noise, 5 % dropout, 2 control steps of observation latency, mass
   drawn per trial in +-15 %, 1 m/s (std per axis) of wind gusts.
 
+and, from the nominal flights, the heading drift (`mjxnav.evaluate.heading_drift_deg`: how far
+the heading turned away from the start heading the controller holds) with the success and
+collision rates of the trials binned by their largest drift (`drift_table`): what the drift of
+the policy's own flight costs, beside the constant offsets of `yaw_offset_deg`.
+
 All points of a program structure (the latency pipelines' length and the ground-hit flag are
 fixed at build time) fly in batches of `--batch` environments of one compiled rollout
 (`mjxnav.evaluate.run_trials` with explicit per-trial `perturbations`).
@@ -75,6 +80,9 @@ MODERATE = {"lidar_noise": (0.05, 0.05), "lidar_dropout": (0.05, 0.05), "obs_lat
             "mass": (-0.15, 0.15), "gust": (1.0, 1.0)}
 """The moderate grid: these perturbations together (mass drawn per trial in the range)."""
 
+DRIFT_BINS = (0.0, 2.0, 5.0, 10.0, 20.0, 180.0)
+"""Edges (deg) of the bins of a trial's largest heading drift in nominal flight (`drift_table`)."""
+
 STRUCTURE = {"obs_latency": (0, 3), "action_latency": (0, 3)}
 """Ranges that size the sweep's program (room for every latency); values come per trial."""
 
@@ -100,6 +108,25 @@ def points(sweep=SWEEP):
     for name, values in sweep.items():
         out += [(f"{name}={v:g}", name, v, point_config(name, v)) for v in values]
     return out
+
+
+def drift_table(outcome: dict, bins=DRIFT_BINS) -> list[dict]:
+    """Success and collision rates (95 % Wilson intervals) of the trials grouped by their largest
+    heading drift (`max_heading_drift_deg` of `mjxnav.evaluate`), one row per bin [lo, hi)."""
+    from mjxnav.evaluate import wilson_interval
+
+    drift = np.asarray(outcome["max_heading_drift_deg"], np.float64)
+    rows = []
+    for lo, hi in zip(bins[:-1], bins[1:]):
+        hit = (drift >= lo) & (drift < hi)
+        n = int(hit.sum())
+        row = {"lo_deg": lo, "hi_deg": hi, "trials": n}
+        for name in ("success", "collision"):
+            k = int(round(float(np.asarray(outcome[name])[hit].sum())))
+            row[f"{name}_rate"] = k / n if n else None
+            row[f"{name}_ci95"] = list(wilson_interval(k, n)) if n else None
+        rows.append(row)
+    return rows
 
 
 def fly_points(policy, env_config, layouts, pts, seed: int, batch: int, progress=common.log):
@@ -184,6 +211,7 @@ def run(policy_path: str, scenario: str = "6x6", trials: int = 100, seed: int = 
         "points": {label: {"family": fam, "magnitude": mag, "randomization": to_dict(cfg)}
                    for label, fam, mag, cfg in pts},
         "summaries": summaries,
+        "heading_drift": drift_table(nominal),
         "env_config": to_dict(env_config),
         "versions": versions(),
         "device": device_info(),
@@ -226,6 +254,18 @@ def markdown(doc: dict) -> str:
             ttg = "-" if p["time_to_goal_s"] is None else f"{p['time_to_goal_s']:.2f}"
             lines.append(f"| {name} ({doc['units'][name]}) | {v:g} | {_rate(p)} | "
                          f"{_rate(p, 'collision')} | {_rate(p, 'timeout')} | {ttg} |")
+    nominal = s["nominal"]
+    if "heading_drift" in doc and "heading_drift_deg" in nominal:
+        lines += ["", f"Heading drift in nominal flight (each trial's largest turn away from its "
+                  f"start heading, which the controller holds): mean {nominal['heading_drift_deg']:.1f} "
+                  f"deg, 90th percentile {nominal['heading_drift_p90_deg']:.1f}, maximum "
+                  f"{nominal['heading_drift_max_deg']:.1f}. Trials by that drift:", "",
+                  "| largest drift, deg | trials | success | collision |", "| --- | --- | --- | --- |"]
+        for row in doc["heading_drift"]:
+            if row["trials"]:
+                lines.append(f"| {row['lo_deg']:g} to {row['hi_deg']:g} | {row['trials']} | "
+                             f"{common.pct(row['success_rate'], row['success_ci95'])} | "
+                             f"{common.pct(row['collision_rate'], row['collision_ci95'])} |")
     return "\n".join(lines)
 
 

@@ -403,6 +403,40 @@ def test_robustness_sweep_points_tables_and_figure(tmp_path):
     assert robustness.main(["--policy", CPU_POLICY, "--only", "nonsense"]) == 2
 
 
+def test_robustness_drift_table_bins_the_trials(fresh_seed):
+    """drift_table against counting by hand on random drifts and outcomes; the markdown shows it."""
+    from experiments import robustness
+    from mjxnav.evaluate import wilson_interval
+
+    rng = np.random.default_rng(fresh_seed)
+    n = 300
+    drift = rng.uniform(0, 25, n)
+    success = (rng.random(n) < 0.7).astype(np.float32)
+    collision = (1 - success) * (rng.random(n) < 0.5)
+    rows = robustness.drift_table({"max_heading_drift_deg": drift, "success": success,
+                                   "collision": collision})
+    assert [(r["lo_deg"], r["hi_deg"]) for r in rows] == list(zip(robustness.DRIFT_BINS[:-1],
+                                                                  robustness.DRIFT_BINS[1:]))
+    assert sum(r["trials"] for r in rows) == n
+    for r in rows:
+        hit = (drift >= r["lo_deg"]) & (drift < r["hi_deg"])
+        assert r["trials"] == hit.sum()
+        assert r["success_rate"] == pytest.approx(success[hit].mean())
+        assert r["collision_ci95"] == pytest.approx(wilson_interval(int(collision[hit].sum()), int(hit.sum())))
+    empty = robustness.drift_table({"max_heading_drift_deg": np.array([1.0]), "success": np.ones(1),
+                                    "collision": np.zeros(1)})
+    assert empty[0]["success_rate"] == 1.0 and empty[1]["trials"] == 0 and empty[1]["success_rate"] is None
+    summary = {"success_rate": 1.0, "success_ci95": [0.8, 1.0], "collision_rate": 0.0,
+               "collision_ci95": [0.0, 0.2], "timeout_rate": 0.0, "timeout_ci95": [0.0, 0.2],
+               "time_to_goal_s": 1.5, "heading_drift_deg": 1.0, "heading_drift_p90_deg": 1.0,
+               "heading_drift_max_deg": 1.0}
+    doc = {"policy": "p", "scenario": "6x6", "trials_per_point": 1, "seed": 0, "command": "c",
+           "sweep": {}, "units": robustness.UNITS, "moderate": {"ranges": robustness.MODERATE},
+           "summaries": {k: summary for k in ("nominal", "zero", "moderate")}, "heading_drift": empty}
+    text = robustness.markdown(doc)
+    assert "| 0 to 2 | 1 | 100 % [" in text and "| 2 to 5 |" not in text
+
+
 @pytest.mark.parametrize("module", ["robustness", "heading_frame"])
 def test_experiment_clis_name_a_bad_scenario(module, capsys):
     import importlib
