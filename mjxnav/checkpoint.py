@@ -236,7 +236,8 @@ def load_checkpoint(path: str | Path, template):
     leaves, treedef = jax.tree_util.tree_flatten(template)
     if meta["num_leaves"] != len(leaves):
         raise CheckpointError(f"{path} holds {meta['num_leaves']} arrays but this configuration "
-                              f"needs {len(leaves)}: it was written by a different configuration")
+                              f"needs {len(leaves)}: it was written by a different configuration "
+                              "or another version of mjxnav")
     restored = []
     for i, ref in enumerate(leaves):
         if f"leaf_{i:05d}" not in arrays:
