@@ -88,7 +88,8 @@ def reward_terms(cfg: RewardConfig, *, prev_dist_m, dist_m, velocity_xy, prev_ve
 
     `clearance_m` is the footprint's distance to the nearest obstacle
     (`mjxnav.env.footprint_clearance`). `weights` (keyed by `WEIGHTS`, scalars or arrays)
-    replaces cfg's weights and thresholds when given; cfg still sets distance_mode. With distance_mode "path" the distances passed in are path lengths
+    replaces cfg's weights and thresholds when given; cfg still sets distance_mode. With
+    distance_mode "path" the distances passed in are path lengths
     (`mjxnav.arena.path_distance`), and R_dis is signed. R_clear comes last in `TERMS`, so with
     k_clear = 0 the summed reward is bit for bit Eq. 2's.
     """
