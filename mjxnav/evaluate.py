@@ -63,6 +63,7 @@ from flax import struct
 from typing import Any, Protocol
 
 from mjxnav import arena, lidar
+from mjxnav.rotations import wrap_angle
 from mjxnav import rollout as rollout_lib
 from mjxnav import scenarios as registry
 from mjxnav.checkpoint import (CheckpointError, Policy, atomic_write, atomic_write_json, device_info,
@@ -188,7 +189,7 @@ def heading_drift_deg(yaw: jax.Array, alive: jax.Array, start_yaw: jax.Array) ->
     trial's steps: yaw (T, N) and alive (T, N) as in `Rollout`, start_yaw (N,) rad (the heading
     at reset, any start offset included). The controller holds the start heading; this is how
     far it drifted (the README's known limit)."""
-    turn = jnp.abs(jnp.mod(yaw - start_yaw + jnp.pi, 2 * jnp.pi) - jnp.pi)
+    turn = jnp.abs(wrap_angle(yaw - start_yaw))
     return jnp.degrees(jnp.max(jnp.where(alive, turn, 0.0), axis=0))
 
 
@@ -267,7 +268,7 @@ def gap_seen(layout: arena.Layout, xy: jax.Array, yaw: jax.Array, lidar_config) 
     dist = jnp.linalg.norm(rel)
     direction = rel / jnp.maximum(dist, 1e-9)
     bearing = jnp.arctan2(direction[1], direction[0]) - yaw
-    bearing = jnp.arctan2(jnp.sin(bearing), jnp.cos(bearing))
+    bearing = wrap_angle(bearing)
     in_fov = jnp.abs(bearing) <= jnp.deg2rad(lidar_config.fov_deg) / 2
     t_wall = lidar.ray_box(xy[0], xy[1], direction[0], direction[1], layout.wall_center[:, 0],
                            layout.wall_center[:, 1], layout.wall_half[:, 0], layout.wall_half[:, 1],
@@ -320,7 +321,7 @@ def _classify_one(layout, position, yaw, alive, success, collision, reached,
                         layout.wall_center[slot] - xy)
     toward = jnp.where(cylinder, layout.cyl_center[c] - xy, to_wall)
     bearing = jnp.arctan2(toward[1], toward[0]) - yaw[last]
-    bearing = jnp.arctan2(jnp.sin(bearing), jnp.cos(bearing))
+    bearing = wrap_angle(bearing)
     unseen = collision & ~bounds & (jnp.abs(bearing) > jnp.deg2rad(cfg.lidar.fov_deg) / 2)
     ends = jnp.stack([jnp.stack([layout.gap[0], layout.gap[1]]),
                       jnp.stack([layout.gap[0], layout.gap[2]])])

@@ -51,6 +51,7 @@ from flax import struct
 
 from mjxnav import arena, lidar, observation
 from mjxnav.config import EnvConfig
+from mjxnav.rotations import wrap_angle
 
 _BIG = 1e6
 """Cost-to-go of blocked or unreachable cells (finite, so that interpolation stays finite)."""
@@ -275,10 +276,6 @@ class BugState:
     d_enter: jax.Array  # () float32 m, distance to the goal when FOLLOW began (Bug2's hit point)
 
 
-def _wrap(a):
-    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
-
-
 def free_distances(points: jax.Array, hit: jax.Array, dirs: jax.Array, radius_m: float,
                    range_m: float) -> jax.Array:
     """(J,) how far a disc of `radius_m` can move from the origin along each unit direction
@@ -375,11 +372,11 @@ class LidarPlanner:
         radius = cfg.arena.vehicle_radius_m + self.margin_m
         free = free_distances(points, hit, dirs, radius, rng)
         free_wide = free_distances(points, hit, dirs, self.follow_standoff_m, rng)
-        visible = jnp.abs(_wrap(angles - heading)) <= jnp.deg2rad(self.blind_deg)
+        visible = jnp.abs(wrap_angle(angles - heading)) <= jnp.deg2rad(self.blind_deg)
 
         dist = jnp.linalg.norm(goal)
         goal_dir = jnp.arctan2(goal[1], goal[0])
-        delta = _wrap(angles - goal_dir)  # (J,) signed turn from the goal direction
+        delta = wrap_angle(angles - goal_dir)  # (J,) signed turn from the goal direction
         need = jnp.minimum(self.need_m, dist)
         ok_go = visible & (free >= need)
         ok_follow = visible & ((free_wide >= need) | (free >= jnp.minimum(self.pass_need_m, dist)))
@@ -401,7 +398,7 @@ class LidarPlanner:
         # Entering FOLLOW: the side with more room along the obstacle (where more of a wall is
         # left, its gap more likely lies), else the side GO was already turning to.
         def room(sign):
-            return jnp.max(jnp.where(jnp.abs(_wrap(delta - sign * jnp.pi / 2)) < 0.3, free_wide, -1.0))
+            return jnp.max(jnp.where(jnp.abs(wrap_angle(delta - sign * jnp.pi / 2)) < 0.3, free_wide, -1.0))
 
         lean = jnp.where(delta[j_go] >= 0, 1.0, -1.0)
         room_side = jnp.where(room(1.0) > room(-1.0), 1.0, -1.0)

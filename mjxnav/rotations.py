@@ -12,6 +12,11 @@ import jax
 import jax.numpy as jnp
 
 
+def wrap_angle(a: jax.Array) -> jax.Array:
+    """An angle (rad, any shape) wrapped into [-pi, pi]."""
+    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
+
+
 def quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
     """Hamilton product a * b of (4,) quaternions (w, x, y, z)."""
     aw, ax, ay, az = a[0], a[1], a[2], a[3]
