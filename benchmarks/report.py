@@ -216,14 +216,19 @@ def render_markdown(data: dict) -> str:
         for name, r in e["encoders"].items():
             ppo_cfg = r.get("config", {}).get("ppo", {})
             stack = ("-" if name == "mlp" else
+                     f"sectors of {ppo_cfg.get('pool_beams', '-')} beams" if name == "minpool" else
                      f"channels {tuple(ppo_cfg.get('conv_channels', ()))}, kernels "
                      f"{tuple(ppo_cfg.get('conv_kernels', ()))}, strides {tuple(ppo_cfg.get('conv_strides', ()))}")
             rows.append([name, stack, str(ppo_cfg.get("num_envs", "-")), fmt_rate(r.get("steps_per_s")),
                          _s(r.get("compile_s")), _status(r)])
-        ratio = e.get("ratio_conv_over_mlp")
-        parts += [f"## LiDAR encoders: PPO training steps/s, conv against MLP (preset {e['preset']})", "",
-                  _md_table(["encoder", "conv stack", "num_envs", "steps/s", "compile s", "status"], rows),
-                  "", f"conv / mlp: {'-' if ratio is None else f'{ratio:.2f}'}", ""]
+        ratios = []
+        for name in e["encoders"]:
+            if name != "mlp":
+                ratio = e.get(f"ratio_{name}_over_mlp")
+                ratios.append(f"{name} / mlp: {'-' if ratio is None else f'{ratio:.2f}'}")
+        parts += [f"## LiDAR encoders: PPO training steps/s against the MLP (preset {e['preset']})", "",
+                  _md_table(["encoder", "conv stack or pooling", "num_envs", "steps/s", "compile s",
+                             "status"], rows), "", "; ".join(ratios), ""]
     if "scaling" in sec:
         s = sec["scaling"]
         rows = [["lidar.scan", "-", str(r["primitives"]), str(r["beams"]), r.get("slots", "-"),

@@ -200,18 +200,20 @@ def members_section(settings: Settings, clock: Clock, report: Report, key: jax.A
     return out
 
 
-ENCODERS = ("mlp", "conv")
+ENCODERS = ("mlp", "conv", "minpool")
 """`PPOConfig.lidar_encoder` values the encoders section times, the default first."""
 
 
 def encoders_section(settings: Settings, clock: Clock, report: Report, key: jax.Array) -> dict:
-    """What the conv LiDAR encoder (`ppo.lidar_encoder="conv"`, its default stack) costs
-    against the MLP, on the first preset: the same `measure_mjxnav_training` of each, one after
-    the other in this process; ratio = conv steps/s / mlp steps/s."""
+    """What the conv LiDAR encoder (`ppo.lidar_encoder="conv"`, its default stack) and the
+    min-pool one ("minpool", its default sectors) cost against the MLP, on the first preset:
+    the same `measure_mjxnav_training` of each, one after the other in this process; ratio =
+    encoder steps/s / mlp steps/s."""
     name, cfg, overrides = training_configs(settings)[0]
     out = {"what": "ppo.make_train with ppo.lidar_encoder = mlp, then conv (conv_channels, "
-                   "conv_kernels, conv_strides as recorded); steps/s = steps per chunk / median "
-                   "steady chunk time; ratio = conv / mlp",
+                   "conv_kernels, conv_strides as recorded), then minpool (pool_beams as "
+                   "recorded); steps/s = steps per chunk / median steady chunk time; ratio = "
+                   "encoder / mlp",
            "preset": name, "overrides": overrides, "encoders": {}}
     report.data["sections"]["encoders"] = out
     for encoder in ENCODERS:
@@ -226,9 +228,11 @@ def encoders_section(settings: Settings, clock: Clock, report: Report, key: jax.
             log(clock, f"{label}: {fmt_rate(record['steps_per_s'])} steps/s, compile "
                        f"~{record['compile_s']:.1f} s")
         report.save(clock)
-    mlp, conv = (out["encoders"][e] for e in ENCODERS)
-    out["ratio_conv_over_mlp"] = (conv["steps_per_s"] / mlp["steps_per_s"]
-                                  if mlp["status"] == conv["status"] == "ok" else None)
+    mlp = out["encoders"]["mlp"]
+    for encoder in ENCODERS[1:]:
+        other = out["encoders"][encoder]
+        out[f"ratio_{encoder}_over_mlp"] = (other["steps_per_s"] / mlp["steps_per_s"]
+                                            if mlp["status"] == other["status"] == "ok" else None)
     report.save(clock)
     return out
 

@@ -12,7 +12,8 @@ else. `policy.npz` holds plain float32 arrays named `actor/<layer>/kernel|bias`,
 `critic/<layer>/kernel|bias` and `log_std`; `policy.json` says how to run them (`network`): an
 MLP with LeakyReLU (slope 0.01) after each hidden layer, with `lidar_encoder="conv"` a 1-D
 convolution of the ranges before it (`network.conv`: its strides, where the ranges lie and how
-its features join the MLP's input; `mjxnav.networks`; a file without `lidar_encoder` is an
+its features join the MLP's input; `mjxnav.networks`), with `lidar_encoder="minpool"` the
+ranges' sector minima in their place (`network.minpool`; a file without `lidar_encoder` is an
 MLP's), the observation layout (`mjxnav.observation`:
 slices, meanings, scales, and the frame of the goal offset, velocity and action: `obs_frame`),
 the action scale in m/s, and the full environment config (a file written before `obs_frame`
@@ -44,7 +45,8 @@ import numpy as np
 from flax import traverse_util
 
 from mjxnav import observation
-from mjxnav.config import EnvConfig, PPOConfig, TrainConfig, critic_input_size, from_dict, to_dict
+from mjxnav.config import (EnvConfig, PPOConfig, TrainConfig, critic_input_size, from_dict,
+                           pool_sectors, to_dict)
 from mjxnav.networks import Policy  # noqa: F401 (re-exported: load_policy returns it)
 
 FORMAT = 1
@@ -283,6 +285,16 @@ def network_doc(ppo: PPOConfig, obs_layout: observation.ObservationLayout) -> di
                       "as (num_beams, 1)",
             "mlp_input": "concat(obs[:lidar_slice[0]], y of the last layer flattened "
                          "position-major (p * channels[-1] + o), obs[lidar_slice[1]:])",
+        }
+    if ppo.lidar_encoder == "minpool":
+        lidar = obs_layout.slice("lidar")
+        doc["minpool"] = {
+            "lidar_slice": [lidar.start, lidar.stop],
+            "pool_beams": int(ppo.pool_beams),
+            "sectors": pool_sectors(lidar.stop - lidar.start, ppo.pool_beams),
+            "mlp_input": "concat(obs[:lidar_slice[0]], m, obs[lidar_slice[1]:]) with m[s] = "
+                         "min(x[s * pool_beams : (s + 1) * pool_beams]), x = obs[lidar_slice], "
+                         "s = 0..sectors - 1 (the last sector holds the remainder)",
         }
     return doc
 

@@ -398,11 +398,13 @@ class PPOConfig:
     """Normalize advantages per minibatch."""
     hidden_sizes: tuple[int, ...] = (64, 64)
     """Hidden widths of the actor and of the critic (not given by the paper; docs/sources.md)."""
-    lidar_encoder: Literal["mlp", "conv"] = "mlp"
+    lidar_encoder: Literal["mlp", "conv", "minpool"] = "mlp"
     """How the actor and the critic read the LiDAR ranges: "mlp" (the paper's) feeds the whole
     observation to the MLP; "conv" first passes the ranges through a 1-D conv stack
     (conv_channels, conv_kernels, conv_strides; `mjxnav.networks`), whose features are the
-    same filters at every bearing, and feeds those with the rest of the input. Not in the paper."""
+    same filters at every bearing, and feeds those with the rest of the input; "minpool" feeds
+    the nearest range of each sector of pool_beams adjacent beams instead of the ranges (no
+    weights). Not in the paper."""
     conv_channels: tuple[int, ...] = (16, 32)
     """Output channels of each conv layer of lidar_encoder="conv"."""
     conv_kernels: tuple[int, ...] = (8, 4)
@@ -410,6 +412,10 @@ class PPOConfig:
     270-degree fan is not circular)."""
     conv_strides: tuple[int, ...] = (4, 2)
     """Strides (beams) of each conv layer of lidar_encoder="conv"."""
+    pool_beams: int = 9
+    """Beams per sector of lidar_encoder="minpool": the scan's ranges in order, cut into sectors
+    of pool_beams beams (the last holds the remainder), each read as its minimum. 9 of the
+    paper's 417 beams span 5.8 degrees: 47 sectors."""
     action_std: Literal["fixed", "learned"] = "fixed"
     """"fixed": covariance action_variance * I (Eq. 1); "learned": a state-independent log-std."""
     privileged_critic: bool = False
@@ -471,9 +477,18 @@ def conv_output_length(num_beams: int, kernels: tuple[int, ...], strides: tuple[
     return length
 
 
+def pool_sectors(num_beams: int, pool_beams: int) -> int:
+    """Sectors of lidar_encoder="minpool" on `num_beams` ranges: ceil(num_beams / pool_beams)."""
+    return -(-num_beams // pool_beams)
+
+
 def check_lidar_encoder(ppo: PPOConfig, num_beams: int, prefix: str = "ppo.") -> None:
     """Raise ConfigError unless a conv encoder (lidar_encoder="conv") leaves at least one output
-    position on `num_beams` ranges; the "mlp" encoder fits any scan."""
+    position on `num_beams` ranges, and a min-pool one has sectors no wider than the scan; the
+    "mlp" encoder fits any scan."""
+    if ppo.lidar_encoder == "minpool":
+        _check(ppo.pool_beams <= num_beams, f"{prefix}pool_beams",
+               f"in [1, {num_beams}] (the LiDAR's beams)", ppo.pool_beams)
     if ppo.lidar_encoder != "conv":
         return
     length = conv_output_length(num_beams, ppo.conv_kernels, ppo.conv_strides)
@@ -688,6 +703,8 @@ def validate_ppo(cfg: PPOConfig, prefix: str = "ppo.") -> None:
         _check(v >= 0 and math.isfinite(v), f"{prefix}{name}", ">= 0", v)
     _check(len(cfg.hidden_sizes) >= 1 and all(h >= 1 for h in cfg.hidden_sizes),
            f"{prefix}hidden_sizes", "one or more widths >= 1", cfg.hidden_sizes)
+    _check(isinstance(cfg.pool_beams, int) and not isinstance(cfg.pool_beams, bool)
+           and cfg.pool_beams >= 1, f"{prefix}pool_beams", "a whole number >= 1", cfg.pool_beams)
     for name in ("conv_channels", "conv_kernels", "conv_strides"):
         v = getattr(cfg, name)
         _check(len(v) >= 1 and all(isinstance(x, int) and not isinstance(x, bool) and x >= 1

@@ -10,15 +10,18 @@ onnx's helper API (MatMul, Add, LeakyRelu(0.01) after each hidden layer, Clip; f
 LiDAR encoder, `PPOConfig.lidar_encoder="conv"`, first Slice the ranges out of `obs`, Unsqueeze
 them to [B, 1, num_beams], run Conv + LeakyRelu per layer to [B, channels, positions], Transpose
 and Flatten to the position-major features of `mjxnav.networks`, and Concat them between the
-observation's parts before and after the ranges), and its metadata (`metadata_props`) holds
+observation's parts before and after the ranges; for the min-pool encoder, "minpool", Slice the
+ranges, Pad them with their last range to whole sectors, Reshape to [B, sectors, pool_beams],
+ReduceMin over the beams and Concat likewise), and its metadata (`metadata_props`) holds
 the observation layout (`ObservationLayout.describe()`), the frame of the goal offset,
 velocity and action (`obs_frame`: "world" or "heading"), the action
-scale (m/s), the control period (s), the LiDAR encoder ("mlp" or "conv") with policy.json's
+scale (m/s), the control period (s), the LiDAR encoder ("mlp", "conv" or "minpool") with policy.json's
 `network` entry, and the mjxnav version, as strings (JSON for the layout and the network).
 
 `NumpyPolicy` runs the same actor from `policy.npz` with NumPy alone (what a robot without
 JAX or onnxruntime runs); a conv actor also reads the strides and the ranges' slice from the
-`network.conv` entry of the policy.json beside it. Both are tested against the JAX policy
+`network.conv` entry of the policy.json beside it, a min-pool actor (which has no arrays of its
+own) the sector width and the slice from `network.minpool`. Both are tested against the JAX policy
 (`tests/test_export.py`).
 
 onnx and onnxruntime come with the `export` extra: `pip install -e ".[export]"`.
@@ -37,7 +40,8 @@ import numpy as np
 from mjxnav import __version__, observation
 from mjxnav.checkpoint import (POLICY_JSON, CheckpointError, Policy, atomic_write, load_policy,
                                network_doc, probe_writable)
-from mjxnav.config import conv_output_length
+from mjxnav.config import conv_output_length, pool_sectors
+from mjxnav.networks import PoolEncoder
 
 OPSET = 17
 """ONNX opset of the exported graph (onnxruntime has run it since 1.11)."""
@@ -56,17 +60,22 @@ class ExportError(ValueError):
 @dataclasses.dataclass(frozen=True)
 class ActorWeights:
     """The deterministic actor as float32 NumPy arrays, what the ONNX graph and `NumpyPolicy`
-    run: an optional conv stack over obs[lidar[0]:lidar[1]], then the dense layers."""
+    run: an optional conv stack or min-pool over obs[lidar[0]:lidar[1]], then the dense layers."""
 
     dense: list[tuple[np.ndarray, np.ndarray]]
     """(kernel (in, out), bias (out,)) of each dense layer, input first."""
     conv: list[tuple[np.ndarray, np.ndarray, int]] = dataclasses.field(default_factory=list)
     """(kernel (width, in, out), bias (out,), stride) of each conv layer; empty for an MLP."""
     lidar: tuple[int, int] | None = None
-    """[start, stop) of the ranges the convolution reads; None for an MLP."""
+    """[start, stop) of the ranges the convolution or the min-pool reads; None for an MLP."""
+    pool_beams: int | None = None
+    """Beams per sector of a min-pool actor (`mjxnav.networks.sector_min`); None otherwise."""
 
     def mlp_input_size(self, obs_size: int) -> int:
         """What the first dense layer must read for observations of `obs_size` values."""
+        if self.pool_beams is not None:
+            start, stop = self.lidar
+            return obs_size - (stop - start) + pool_sectors(stop - start, self.pool_beams)
         if not self.conv:
             return obs_size
         start, stop = self.lidar
@@ -99,10 +108,19 @@ def _actor_weights(params_actor, lidar: tuple[int, int] | None = None,
                         (int(lidar[0]), int(lidar[1])))
 
 
+def _pool_weights(params_actor, lidar: tuple[int, int], pool_beams: int) -> ActorWeights:
+    """The `ActorWeights` of a min-pool actor's flax variables (dense layers only)."""
+    weights = _actor_weights(params_actor)
+    return dataclasses.replace(weights, lidar=(int(lidar[0]), int(lidar[1])),
+                               pool_beams=int(pool_beams))
+
+
 def _policy_weights(policy: Policy) -> ActorWeights:
     encoder = policy.networks.actor.encoder
     if encoder is None:
         return _actor_weights(policy.params.actor)
+    if isinstance(encoder, PoolEncoder):
+        return _pool_weights(policy.params.actor, encoder.lidar, encoder.beams)
     return _actor_weights(policy.params.actor, encoder.lidar, encoder.strides)
 
 
@@ -142,8 +160,8 @@ def to_onnx(policy: Policy):
                           f"observation gives it {weights.mlp_input_size(obs_size)}")
     initializers, nodes = [], []
     x = INPUT_NAME
-    if weights.conv:
-        x = _conv_nodes(weights, obs_size, initializers, nodes)
+    if weights.conv or weights.pool_beams is not None:
+        x = _encoder_nodes(weights, obs_size, initializers, nodes)
     for i, (kernel, bias) in enumerate(layers):
         initializers += [numpy_helper.from_array(kernel, f"dense{i}_kernel"),
                          numpy_helper.from_array(bias, f"dense{i}_bias")]
@@ -170,9 +188,9 @@ def to_onnx(policy: Policy):
     return model
 
 
-def _conv_nodes(weights: ActorWeights, obs_size: int, initializers: list, nodes: list) -> str:
-    """Append the conv encoder's nodes (module docstring) reading `obs`; return the name of the
-    MLP's input [B, mlp_input_size]."""
+def _encoder_nodes(weights: ActorWeights, obs_size: int, initializers: list, nodes: list) -> str:
+    """Append the conv or min-pool encoder's nodes (module docstring) reading `obs`; return the
+    name of the MLP's input [B, mlp_input_size]."""
     from onnx import helper, numpy_helper
 
     def constant(name, values):
@@ -186,8 +204,40 @@ def _conv_nodes(weights: ActorWeights, obs_size: int, initializers: list, nodes:
         return name
 
     start, stop = weights.lidar
-    nodes.append(helper.make_node("Unsqueeze", [obs_slice("lidar", start, stop),
-                                                constant("channel_axis", [1])], ["conv_input"]))
+    ranges = obs_slice("lidar", start, stop)
+    features = (_pool_nodes(weights, ranges, constant, nodes) if weights.pool_beams is not None
+                else _conv_nodes(weights, ranges, initializers, nodes))
+    parts = ([obs_slice("obs_before_lidar", 0, start)] if start > 0 else []) + [features]
+    parts += [obs_slice("obs_after_lidar", stop, obs_size)] if stop < obs_size else []
+    nodes.append(helper.make_node("Concat", parts, ["mlp_input"], axis=1))
+    return "mlp_input"
+
+
+def _pool_nodes(weights: ActorWeights, ranges: str, constant, nodes: list) -> str:
+    """Append the min-pool of `ranges` [B, num_beams]; return the name of its [B, sectors]."""
+    from onnx import helper
+
+    beams = weights.lidar[1] - weights.lidar[0]
+    sectors = pool_sectors(beams, weights.pool_beams)
+    x = ranges
+    if sectors * weights.pool_beams > beams:  # pad the last sector with its own last range
+        nodes.append(helper.make_node(
+            "Pad", [x, constant("pool_pads", [0, 0, 0, sectors * weights.pool_beams - beams])],
+            ["pool_padded"], mode="edge"))
+        x = "pool_padded"
+    nodes += [helper.make_node("Reshape", [x, constant("pool_shape", [0, sectors, weights.pool_beams])],
+                               ["pool_sectors"]),
+              helper.make_node("ReduceMin", ["pool_sectors"], ["pool_features"], axes=[2], keepdims=0)]
+    return "pool_features"
+
+
+def _conv_nodes(weights: ActorWeights, ranges: str, initializers: list, nodes: list) -> str:
+    """Append the conv stack on `ranges` [B, num_beams]; return the name of its flattened
+    position-major features."""
+    from onnx import helper, numpy_helper
+
+    initializers.append(numpy_helper.from_array(np.asarray([1], np.int64), "channel_axis"))
+    nodes.append(helper.make_node("Unsqueeze", [ranges, "channel_axis"], ["conv_input"]))
     x = "conv_input"  # [B, 1, num_beams]
     for j, (kernel, bias, stride) in enumerate(weights.conv):
         # flax's kernel is (width, in, out); ONNX's is (out, in, width).
@@ -200,10 +250,7 @@ def _conv_nodes(weights: ActorWeights, obs_size: int, initializers: list, nodes:
         x = f"conv{j}_act"  # [B, channels, positions]
     nodes += [helper.make_node("Transpose", [x], ["conv_positions"], perm=[0, 2, 1]),
               helper.make_node("Flatten", ["conv_positions"], ["conv_features"], axis=1)]
-    parts = ([obs_slice("obs_before_lidar", 0, start)] if start > 0 else []) + ["conv_features"]
-    parts += [obs_slice("obs_after_lidar", stop, obs_size)] if stop < obs_size else []
-    nodes.append(helper.make_node("Concat", parts, ["mlp_input"], axis=1))
-    return "mlp_input"
+    return "conv_features"
 
 
 def _numpy_conv1d(x: np.ndarray, kernel: np.ndarray, bias: np.ndarray, stride: int) -> np.ndarray:
@@ -234,6 +281,7 @@ class NumpyPolicy:
         self.conv = [(np.asarray(k, np.float32), np.asarray(b, np.float32), s)
                      for k, b, s in weights.conv]
         self.lidar = weights.lidar
+        self.pool_beams = weights.pool_beams
 
     @classmethod
     def from_policy(cls, policy: Policy) -> NumpyPolicy:
@@ -242,7 +290,9 @@ class NumpyPolicy:
     @classmethod
     def from_npz(cls, path: str | Path) -> NumpyPolicy:
         """From a policy.npz (no JAX, no flax); a conv actor's strides and LiDAR slice come from
-        the `network.conv` entry of the policy.json beside it."""
+        the `network.conv` entry of the policy.json beside it, a min-pool actor's sector width
+        and slice from its `network.minpool` (a policy.npz without a policy.json beside it is
+        read as an MLP's or a conv actor's)."""
         path = Path(path)
         with np.load(path, allow_pickle=False) as z:
             tree: dict = {}
@@ -256,9 +306,20 @@ class NumpyPolicy:
         if "MLP_0" not in tree:
             raise ExportError(f"{path} holds no actor/MLP_0 arrays: not a policy.npz (a "
                               "checkpoint is read with mjxnav.checkpoint.load_policy)")
-        if "LidarConv_0" not in tree:
-            return cls(_actor_weights({"params": tree}))
         json_path = path.with_name(POLICY_JSON)
+        if "LidarConv_0" not in tree:
+            if not json_path.exists():
+                return cls(_actor_weights({"params": tree}))
+            try:
+                network = json.loads(json_path.read_text())["network"]
+                if network.get("lidar_encoder", "mlp") != "minpool":
+                    return cls(_actor_weights({"params": tree}))
+                pool = network["minpool"]
+                lidar, beams = tuple(pool["lidar_slice"]), int(pool["pool_beams"])
+            except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+                raise ExportError(f"cannot read the network entry of {json_path}, which says how "
+                                  f"to run {path} ({type(e).__name__}: {e})") from None
+            return cls(_pool_weights({"params": tree}, lidar, beams))
         try:
             conv = json.loads(json_path.read_text())["network"]["conv"]
             lidar, strides = tuple(conv["lidar_slice"]), tuple(conv["strides"])
@@ -271,6 +332,14 @@ class NumpyPolicy:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions (..., 2) in [-1, 1] for observations (..., observation_size)."""
         x = np.asarray(obs, np.float32)
+        if self.pool_beams is not None:
+            start, stop = self.lidar
+            ranges = x[..., start:stop]
+            sectors = pool_sectors(stop - start, self.pool_beams)
+            pad = [(0, 0)] * (ranges.ndim - 1) + [(0, sectors * self.pool_beams - (stop - start))]
+            pooled = np.pad(ranges, pad, mode="edge").reshape(*ranges.shape[:-1], sectors,
+                                                               self.pool_beams).min(axis=-1)
+            x = np.concatenate([x[..., :start], pooled, x[..., stop:]], axis=-1)
         if self.conv:
             start, stop = self.lidar
             y = x[..., start:stop, None]  # (..., num_beams, 1)
@@ -279,6 +348,10 @@ class NumpyPolicy:
                 y = np.where(y > 0, y, np.float32(LEAKY_SLOPE) * y)
             features = y.reshape(*y.shape[:-2], -1)  # position-major, as the flax actor
             x = np.concatenate([x[..., :start], features, x[..., stop:]], axis=-1)
+        if x.shape[-1] != self.layers[0][0].shape[0]:
+            raise ExportError(f"the actor's first layer reads {self.layers[0][0].shape[0]} values "
+                              f"but the observation has {np.shape(obs)[-1]} (a conv or min-pool "
+                              "actor's policy.npz needs the policy.json written beside it)")
         for i, (kernel, bias) in enumerate(self.layers):
             x = x @ kernel + bias
             if i < len(self.layers) - 1:

@@ -37,6 +37,17 @@ belongs to each network: the actor and the critic have their own convolutions. E
 is a `BeamConv`, a convolution written as strided slices and one matrix product (its docstring
 says why not `nn.Conv`).
 
+With "minpool" the ranges are replaced by the minimum of each sector of `pool_beams` adjacent
+beams (`sector_min`; the last sector holds the remainder, 417 beams in sectors of 9 give 47
+values), so the MLP reads
+
+    [input[:lidar.start], sector_min(input[lidar]), input[lidar.stop:]]
+
+It has no weights. What it keeps is the nearest return in each direction, the one number
+obstacle avoidance needs: a cylinder (0.3 m radius) 3 m away fills some 18 of the 417 beams, a
+dip the MLP must otherwise learn to find at every bearing, and is two or three low sectors
+here. The same pooling runs in the actor and in the critic.
+
 Initialization (the common PPO choice, Andrychowicz et al. 2021, "What matters in on-policy RL"):
 orthogonal hidden and convolution kernels with gain sqrt(2) (LeakyReLU's default slope 0.01
 makes it almost a ReLU; a convolution kernel (width, in, out) is orthogonal as a
@@ -138,13 +149,39 @@ class LidarConv(nn.Module):
         return x.reshape(*x.shape[:-2], x.shape[-2] * x.shape[-1])
 
 
-def _encode(encoder: ConvEncoder | None, x: jax.Array) -> jax.Array:
-    """The MLP's input: `x` itself, or with the ranges replaced by their conv features (module
-    docstring). Call inside a compact module (it creates that module's `LidarConv_0`)."""
+@dataclasses.dataclass(frozen=True)
+class PoolEncoder:
+    """Where the ranges lie in a network's input and the sector width of their min-pool (static)."""
+
+    lidar: tuple[int, int]
+    """[start, stop) of the LiDAR ranges in the input."""
+    beams: int
+    """Beams per sector (`PPOConfig.pool_beams`)."""
+
+
+Encoder = ConvEncoder | PoolEncoder | None
+
+
+def sector_min(ranges: jax.Array, beams: int) -> jax.Array:
+    """(..., num_beams) -> (..., ceil(num_beams / beams)): the minimum of each run of `beams`
+    adjacent ranges, the last run holding the remainder (padded with its own last range)."""
+    sectors = -(-ranges.shape[-1] // beams)
+    pad = sectors * beams - ranges.shape[-1]
+    x = jnp.pad(ranges, [(0, 0)] * (ranges.ndim - 1) + [(0, pad)], mode="edge")
+    return jnp.min(x.reshape(*ranges.shape[:-1], sectors, beams), axis=-1)
+
+
+def _encode(encoder: Encoder, x: jax.Array) -> jax.Array:
+    """The MLP's input: `x` itself, or with the ranges replaced by their conv features or their
+    sector minima (module docstring). Call inside a compact module (a conv encoder creates that
+    module's `LidarConv_0`)."""
     if encoder is None:
         return x
     start, stop = encoder.lidar
-    features = LidarConv(encoder.channels, encoder.kernels, encoder.strides)(x[..., start:stop])
+    if isinstance(encoder, PoolEncoder):
+        features = sector_min(x[..., start:stop], encoder.beams)
+    else:
+        features = LidarConv(encoder.channels, encoder.kernels, encoder.strides)(x[..., start:stop])
     return jnp.concatenate([x[..., :start], features, x[..., stop:]], axis=-1)
 
 
@@ -153,8 +190,9 @@ class Actor(nn.Module):
 
     hidden_sizes: Sequence[int]
     action_size: int
-    encoder: ConvEncoder | None = None
-    """The LiDAR convolution (lidar_encoder="conv"), or None: the MLP reads the observation."""
+    encoder: Encoder = None
+    """The LiDAR convolution (lidar_encoder="conv") or min-pool ("minpool"), or None: the MLP
+    reads the observation."""
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
@@ -166,7 +204,7 @@ class Critic(nn.Module):
     """Observation (and privileged features) -> state value."""
 
     hidden_sizes: Sequence[int]
-    encoder: ConvEncoder | None = None
+    encoder: Encoder = None
     """As `Actor.encoder` (its own weights); the privileged features lie after `lidar`."""
 
     @nn.compact
@@ -272,17 +310,21 @@ def make_networks(observation_size: int, action_size: int, ppo_config: PPOConfig
     checks its stack against the beam count. Raises ConfigError with a one-line message."""
     hidden = tuple(ppo_config.hidden_sizes)
     encoder = None
-    if ppo_config.lidar_encoder == "conv":
+    if ppo_config.lidar_encoder != "mlp":
         if obs_layout is None or "lidar" not in obs_layout.names:
-            raise ConfigError('ppo.lidar_encoder="conv" needs an observation with a LiDAR field '
-                              "(the env's observation layout); this one has none")
+            raise ConfigError(f'ppo.lidar_encoder="{ppo_config.lidar_encoder}" needs an '
+                              "observation with a LiDAR field (the env's observation layout); "
+                              "this one has none")
         if obs_layout.size != observation_size:
             raise ConfigError(f"the observation layout has {obs_layout.size} values but the "
                               f"observation {observation_size}")
         lidar = obs_layout.slice("lidar")
         check_lidar_encoder(ppo_config, lidar.stop - lidar.start)
-        encoder = ConvEncoder((lidar.start, lidar.stop), tuple(ppo_config.conv_channels),
-                              tuple(ppo_config.conv_kernels), tuple(ppo_config.conv_strides))
+        if ppo_config.lidar_encoder == "minpool":
+            encoder = PoolEncoder((lidar.start, lidar.stop), int(ppo_config.pool_beams))
+        else:
+            encoder = ConvEncoder((lidar.start, lidar.stop), tuple(ppo_config.conv_channels),
+                                  tuple(ppo_config.conv_kernels), tuple(ppo_config.conv_strides))
     return Networks(
         actor=Actor(hidden, action_size, encoder),
         critic=Critic(hidden, encoder),

@@ -249,7 +249,7 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
         raise ConfigError("ppo.privileged_critic needs an env with info['privileged'] "
                           "(privileged_size); this one has none")
     critic_size = obs_size + (int(env.privileged_size) if ppo.privileged_critic else 0)
-    # NavEnv says where the ranges lie (the conv LiDAR encoder needs it); a toy env has none.
+    # NavEnv says where the ranges lie (the conv and min-pool encoders need it); a toy env has none.
     networks = make_networks(obs_size, int(env.action_size), ppo, critic_size,
                              getattr(env, "obs_layout", None))
     steps_per_iteration = ppo.num_envs * ppo.unroll_length

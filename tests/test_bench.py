@@ -123,18 +123,22 @@ def test_members_section_records(tmp_path):
 
 
 def test_encoders_section_records(tmp_path):
-    """The conv encoder against the MLP: both timed with their own configs, the ratio is theirs,
-    the markdown shows both rows and the ratio."""
+    """The conv and min-pool encoders against the MLP: each timed with its own config, the
+    ratios are theirs, the markdown shows every row and both ratios."""
     code, path, data = _run(tmp_path, "--sections", "encoders")
     assert code == 0 and data["errors"] == {}
     e = data["sections"]["encoders"]
-    assert set(e["encoders"]) == {"mlp", "conv"}
-    mlp, conv = e["encoders"]["mlp"], e["encoders"]["conv"]
-    assert mlp["status"] == conv["status"] == "ok"
-    assert mlp["config"]["ppo"]["lidar_encoder"] == "mlp" and conv["config"]["ppo"]["lidar_encoder"] == "conv"
-    assert e["ratio_conv_over_mlp"] == pytest.approx(conv["steps_per_s"] / mlp["steps_per_s"])
+    assert set(e["encoders"]) == {"mlp", "conv", "minpool"}
+    mlp = e["encoders"]["mlp"]
     md = path.with_suffix(".md").read_text()
-    assert "| conv | channels (16, 32)" in md and f"conv / mlp: {e['ratio_conv_over_mlp']:.2f}" in md
+    for name in ("conv", "minpool"):
+        other = e["encoders"][name]
+        assert mlp["status"] == other["status"] == "ok"
+        assert other["config"]["ppo"]["lidar_encoder"] == name
+        assert e[f"ratio_{name}_over_mlp"] == pytest.approx(other["steps_per_s"] / mlp["steps_per_s"])
+        assert f"{name} / mlp: {e[f'ratio_{name}_over_mlp']:.2f}" in md
+    assert mlp["config"]["ppo"]["lidar_encoder"] == "mlp"
+    assert "| conv | channels (16, 32)" in md and "| minpool | sectors of 9 beams" in md
 
 
 def test_member_splits_flag_is_checked(tmp_path, capsys):

@@ -153,13 +153,17 @@ def test_cli_bad_input_gets_one_line(tmp_path, case):
 # ------------------------------------------------------------------------- a conv-encoder actor
 
 
-def conv_policy(folder: Path, seed: int, privileged: bool = False) -> Policy:
-    """A conv-encoder policy of the tiny preset on random weights (random biases, output layer
-    scaled so that most actions are not clipped), saved to `folder` and loaded back."""
+CONV = dict(lidar_encoder="conv", conv_channels=(6, 8, 5), conv_kernels=(7, 5, 3),
+            conv_strides=(3, 2, 1))
+
+
+def conv_policy(folder: Path, seed: int, privileged: bool = False, encoder: dict = CONV) -> Policy:
+    """A policy of the tiny preset with the LiDAR encoder `encoder` (PPOConfig fields; a conv
+    stack by default) on random weights (random biases, output layer scaled so that most actions
+    are not clipped), saved to `folder` and loaded back."""
     cfg = preset("tiny")
-    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(
-        cfg.ppo, lidar_encoder="conv", conv_channels=(6, 8, 5), conv_kernels=(7, 5, 3),
-        conv_strides=(3, 2, 1), privileged_critic=privileged))
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, privileged_critic=privileged,
+                                                           **encoder))
     obs_layout = layout(cfg.env)
     nets = make_networks(obs_layout.size, 2, cfg.ppo, obs_layout.size + 7 * privileged, obs_layout)
     params = nets.init(jax.random.PRNGKey(seed))
@@ -221,3 +225,52 @@ def test_conv_policy_cli_export(tmp_path, fresh_seed):
     result = run_cli("--policy", str(tmp_path))
     assert result.returncode == 0, result.stderr
     onnx.checker.check_model(onnx.load(tmp_path / "policy.onnx"), full_check=True)
+
+
+# ------------------------------------------------------------------------- a min-pool actor
+
+POOL = dict(lidar_encoder="minpool", pool_beams=9)
+
+
+@pytest.mark.parametrize("privileged", [False, True])
+def test_pool_policy_onnx_and_numpy_match_jax(tmp_path, fresh_seed, privileged):
+    """The min-pool actor (417 beams in 46 sectors of 9 and one of 3, padded in the graph) run
+    by onnxruntime and by NumPy from its files, against JAX, on observations whose ranges hold
+    distinct values so that each sector's minimum is a different beam."""
+    policy = conv_policy(tmp_path, fresh_seed, privileged, POOL)
+    assert set(policy.params.actor["params"]) == {"MLP_0"}
+    doc = json.loads((tmp_path / "policy.json").read_text())
+    assert doc["network"]["lidar_encoder"] == "minpool"
+    assert {k: doc["network"]["minpool"][k] for k in ("lidar_slice", "pool_beams", "sectors")} == {
+        "lidar_slice": [4, 421], "pool_beams": 9, "sectors": 47}
+    model = export.to_onnx(policy)
+    assert {"Slice", "Pad", "Reshape", "ReduceMin", "Concat"} <= {n.op_type for n in model.graph.node}
+    meta = {p.key: p.value for p in model.metadata_props}
+    assert meta["lidar_encoder"] == "minpool"
+    assert json.loads(meta["network"])["minpool"] == doc["network"]["minpool"]
+    path = tmp_path / "policy.onnx"
+    path.write_bytes(model.SerializeToString())
+    session = export.onnx_session(path)
+    runners = {"onnxruntime": lambda obs: session.run(None, {"obs": obs})[0],
+               "numpy_npz": export.NumpyPolicy.from_npz(tmp_path / "policy.npz"),
+               "numpy_policy": export.NumpyPolicy.from_policy(policy)}
+    rng = np.random.default_rng(fresh_seed)
+    obs = rng.uniform(-1.0, 1.0, (500, 423)).astype(np.float32)
+    want = jax_actions(policy, obs)
+    assert np.mean(np.abs(want) < 1.0) > 0.2, "the actions are nearly all clipped"
+    for name, run in runners.items():
+        got = run(obs)
+        assert got.shape == (500, 2) and got.dtype == np.float32, name
+        np.testing.assert_allclose(got, want, atol=TOLERANCE, err_msg=name)
+    np.testing.assert_allclose(runners["numpy_npz"](obs[0]), want[0], atol=TOLERANCE)
+
+
+def test_pool_policy_npz_without_its_json_fails_clearly(tmp_path, fresh_seed):
+    """Without policy.json a min-pool actor's arrays look like an MLP's over 53 values: running
+    it on a 423-value observation says so in one line instead of a shape error of NumPy's."""
+    conv_policy(tmp_path, fresh_seed, encoder=POOL)
+    (tmp_path / "policy.json").unlink()
+    run = export.NumpyPolicy.from_npz(tmp_path / "policy.npz")
+    with pytest.raises(export.ExportError, match="reads 53 values but the observation has 423") as e:
+        run(np.zeros((2, 423), np.float32))
+    assert len(str(e.value).splitlines()) == 1

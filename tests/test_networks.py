@@ -245,3 +245,69 @@ def test_conv_encoder_needs_a_lidar_that_fits_the_stack():
         make_networks(17, ACT, cfg, obs_layout=layout)
     fits = observation.layout(EnvConfig(lidar=LidarConfig(num_beams=20)))  # 20 -> 4 -> 1
     make_networks(fits.size, ACT, cfg, obs_layout=fits)
+
+
+# ------------------------------------------------------------------------- the min-pool encoder
+
+def loop_pool_network(variables, x, lidar: slice, pool_beams: int):
+    """Independent reference of a min-pool network (float64): each sector's minimum by its own
+    slice (the last one shorter), in the place of the ranges, then the MLP."""
+    x = np.asarray(x, np.float64)
+    ranges = x[:, lidar]
+    pooled = np.stack([ranges[:, s:s + pool_beams].min(axis=1)
+                       for s in range(0, ranges.shape[1], pool_beams)], axis=1)
+    return np_mlp(variables, np.concatenate([x[:, :lidar.start], pooled, x[:, lidar.stop:]], 1))
+
+
+@pytest.mark.parametrize("beams, pool_beams, sectors", [
+    (417, 9, 47),  # the default: 46 sectors of 9 and one of 3
+    (53, 5, 11),
+    (40, 8, 5),  # whole sectors, no padding
+    (12, 1, 12),  # one beam per sector: the ranges themselves
+    (12, 12, 1),
+])
+def test_pool_networks_match_a_loop_reference(beams, pool_beams, sectors, fresh_seed):
+    """The min-pool actor's mean and the privileged critic's value, on random weights and
+    inputs; the MLPs read the sector minima, the other 6 values (and 7 privileged ones)."""
+    env = EnvConfig(lidar=LidarConfig(num_beams=beams))
+    layout = observation.layout(env)
+    cfg = PPOConfig(lidar_encoder="minpool", pool_beams=pool_beams, hidden_sizes=(24, 16))
+    nets = make_networks(layout.size, ACT, cfg, layout.size + PRIVILEGED, layout)
+    rng = np.random.default_rng(fresh_seed)
+    params = randomized(nets.init(jax.random.PRNGKey(fresh_seed)), rng)
+    obs = rng.uniform(-1, 1, (6, layout.size)).astype(np.float32)
+    critic_in = np.concatenate([obs, rng.uniform(-1, 1, (6, PRIVILEGED)).astype(np.float32)], 1)
+    lidar = layout.slice("lidar")
+    np.testing.assert_allclose(nets.policy(params, obs)[0],
+                               loop_pool_network(params.actor, obs, lidar, pool_beams),
+                               rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(nets.value(params, critic_in),
+                               loop_pool_network(params.critic, critic_in, lidar, pool_beams)[:, 0],
+                               rtol=1e-4, atol=1e-4)
+    assert set(params.actor["params"]) == {"MLP_0"}  # no weights of its own
+    assert params.actor["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == sectors + 6
+    assert params.critic["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == sectors + 6 + PRIVILEGED
+
+
+def test_pool_keeps_the_nearest_return_of_each_sector(fresh_seed):
+    """A scan with nothing in range but one narrow obstacle: exactly the sectors its beams fall
+    in read it, the others read +1 (nothing in range)."""
+    from mjxnav.networks import sector_min
+
+    rng = np.random.default_rng(fresh_seed)
+    ranges = np.ones((417,), np.float32)
+    first = int(rng.integers(0, 417 - 18))
+    ranges[first:first + 18] = rng.uniform(-1, 0, 18)  # a cylinder 3 m away: about 18 beams
+    pooled = np.asarray(sector_min(jnp.asarray(ranges), 9))
+    hit = np.flatnonzero(pooled < 1)
+    np.testing.assert_array_equal(hit, np.arange(first // 9, (first + 17) // 9 + 1))
+    assert pooled.min() == ranges.min()
+
+
+def test_pool_encoder_needs_a_lidar_and_sectors_that_fit():
+    cfg = PPOConfig(lidar_encoder="minpool")
+    with pytest.raises(ConfigError, match='ppo.lidar_encoder="minpool" needs an observation with a LiDAR'):
+        make_networks(6, ACT, cfg)
+    layout = observation.layout(EnvConfig(lidar=LidarConfig(num_beams=8)))
+    with pytest.raises(ConfigError, match=r"ppo.pool_beams must be in \[1, 8\]"):
+        make_networks(layout.size, ACT, cfg, obs_layout=layout)  # 9 beams a sector > 8 beams

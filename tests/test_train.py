@@ -116,6 +116,8 @@ def test_resume_of_run_written_before_rename(full_run, tmp_path):
     (["--preset", "tiny", "--ppo.lidar-encoder", "conv", "--env.lidar.num-beams", "10"],
      "ppo.conv_kernels must be a stack"),
     (["--preset", "tiny", "--ppo.lidar-encoder", "cnn"], "lidar-encoder"),
+    (["--preset", "tiny", "--ppo.lidar-encoder", "minpool", "--ppo.pool-beams", "0"],
+     "ppo.pool_beams must be a whole number >= 1"),
     (["--preset", "tiny", "--env.arena.random-num-cylinders", "9"], "random_num_cylinders"),
     (["--preset", "tiny", "--run-dir", "/proc/mjxnav-run"], "is not writable"),
     (["--resume", "/nonexistent/run"], "not a run directory"),
@@ -229,3 +231,28 @@ def test_short_navenv_training_improves_return():
     first, last = mean_return(slice(0, 5)), mean_return(slice(-10, None))
     print(f"mean episode return: first 5 iterations {first:.2f}, last 10 {last:.2f}")
     assert last > first + 2.0, (first, last)
+
+
+def test_pool_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
+    """`--ppo.lidar-encoder minpool --ppo.pool-beams 10` (42 sectors): the run finishes, its
+    policy.json and last checkpoint give the same min-pool actor, NumPy runs it from its files,
+    and it flies an evaluation."""
+    from mjxnav import evaluate
+    from mjxnav.export import NumpyPolicy
+
+    code, run_dir = _run(tmp_path, "pool", "--ppo.lidar-encoder", "minpool", "--ppo.pool-beams", "10")
+    assert code == 0
+    config = json.loads((run_dir / "config.json").read_text())["config"]["ppo"]
+    assert (config["lidar_encoder"], config["pool_beams"]) == ("minpool", 10)
+    policy = ckpt.load_policy(run_dir)
+    from_ckpt = ckpt.load_policy(ckpt.list_checkpoints(run_dir)[-1])
+    assert policy.networks.actor.encoder.beams == 10
+    assert policy.params.actor["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == 42 + 6
+    obs = jax.random.uniform(jax.random.PRNGKey(0), (5, policy.env_config.observation_size), minval=-1)
+    a = policy.networks.act(policy.params, obs, deterministic=True)
+    np.testing.assert_allclose(from_ckpt.networks.act(from_ckpt.params, obs, deterministic=True), a,
+                               atol=1e-6)
+    np.testing.assert_allclose(NumpyPolicy.from_npz(run_dir / "policy.npz")(np.asarray(obs)), a,
+                               atol=1e-5)
+    summaries, _ = evaluate.evaluate(policy, ("6x6",), trials=4, seed=1)
+    assert summaries["6x6"]["trials"] == 4 and 0.0 <= summaries["6x6"]["success_rate"] <= 1.0
