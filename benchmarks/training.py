@@ -30,7 +30,8 @@ def training_configs(settings: Settings, brax_matched: bool = False) -> list[tup
     1 iteration per chunk); without an accelerator num_envs is capped at 256 and
     iterations_per_chunk at 2; a backend not in settings.backends becomes the first listed;
     with `brax_matched`, a privileged critic is turned off (brax's PPO gives its value network
-    the policy's observation). Each override is recorded by its dotted field name.
+    the policy's observation) and the LiDAR encoder is the MLP's (brax's networks are MLPs).
+    Each override is recorded by its dotted field name.
     """
     configs = []
     for name in settings.presets:
@@ -48,6 +49,8 @@ def training_configs(settings: Settings, brax_matched: bool = False) -> list[tup
                 top_over["iterations_per_chunk"] = 2
         if brax_matched and cfg.ppo.privileged_critic:
             ppo_over["privileged_critic"] = False
+        if brax_matched and cfg.ppo.lidar_encoder != "mlp":
+            ppo_over["lidar_encoder"] = "mlp"
         env = cfg.env
         env_over = {}
         if env.backend not in settings.backends:

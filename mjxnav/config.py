@@ -773,9 +773,11 @@ def _gpu() -> TrainConfig:
     16,384) and lr 3e-3 (Table 1's; 1e-3 gave 79 % where 3e-3 gave 83 % on the same 1000
     held-out layouts at 2e8 steps, and 58 % against 67 % at 30 M), R_dis on the shortest path through the gap
     (`RewardConfig.distance_mode="path"`), a critic that also reads the layout
-    (`PPOConfig.privileged_critic`), the goal offset scaled by 5 m instead of 15 m, and R_clear
-    at -0.1. Only the reward and the critic read the layout; the actor reads the paper's
-    observation.
+    (`PPOConfig.privileged_critic`), the goal offset scaled by 5 m instead of 15 m, R_clear
+    at -0.1, and the min-pool LiDAR encoder (`PPOConfig.lidar_encoder="minpool"`: the nearest
+    range of each 9-beam sector in place of the 417 ranges; at 30 M steps 87 % against 67 % on
+    the same 200 layouts over two seeds, `experiments/results/recipe/cpu_30M_minpool/`). Only
+    the reward and the critic read the layout; the actor reads the paper's observation, pooled.
     """
     return TrainConfig(
         env=EnvConfig(scenario="random", backend="mjx", goal_scale_m=5.0,
@@ -788,6 +790,7 @@ def _gpu() -> TrainConfig:
             action_std="learned",
             action_variance=0.25,
             privileged_critic=True,
+            lidar_encoder="minpool",
             total_timesteps=200_000_000,
         ),
         checkpoint_every_chunks=40,

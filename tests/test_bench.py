@@ -88,13 +88,15 @@ def test_markdown_matches_json(quick_run):
 
 @pytest.mark.slow
 def test_brax_section(tmp_path):
-    """brax's PPO beside mjxnav's on the `gpu` preset, whose privileged critic brax lacks: both
-    run the matched config (critic off, recorded), so the ratio compares the same networks."""
+    """brax's PPO beside mjxnav's on the `gpu` preset, whose privileged critic and min-pool
+    encoder brax lacks: both run the matched config (critic off, MLP encoder, recorded), so the
+    ratio compares the same networks."""
     code, _, data = _run(tmp_path, "--presets", "gpu", "--sections", "ppo,brax")
     assert code == 0, data["errors"]
     assert data["sections"]["ppo"]["presets"]["gpu"]["config"]["ppo"]["privileged_critic"] is True
     record = data["sections"]["brax"]["presets"]["gpu"]
     assert record["status"] == "ok" and record["overrides"]["ppo.privileged_critic"] is False
+    assert record["overrides"]["ppo.lidar_encoder"] == "mlp"
     for key in ("steps_per_s", "steps_per_s_host", "first_epoch_s", "epoch_s_median"):
         assert _positive(record[key]), key
     assert record["env_steps_done"] == 3 * record["steps_per_epoch"]
@@ -219,7 +221,8 @@ def test_training_configs_and_brax_kwargs_match():
     matched = {name: (cfg, over) for name, cfg, over in training.training_configs(
         harness.default_settings("gpu"), brax_matched=True)}
     cfg, over = matched["gpu"]
-    assert over == {"ppo.privileged_critic": False} and not cfg.ppo.privileged_critic
+    assert over == {"ppo.privileged_critic": False, "ppo.lidar_encoder": "mlp"}
+    assert not cfg.ppo.privileged_critic and cfg.ppo.lidar_encoder == "mlp"
     assert matched["paper"][1] == {}
     assert training.brax_train_kwargs(cfg, epochs=3)["num_envs"] == 4096
 

@@ -164,10 +164,13 @@ def test_conv_encoder_round_trips_and_old_files_load_as_mlp(tmp_path):
     path.write_text(json.dumps({"config": to_dict(cfg)}))
     again = from_dict(TrainConfig, json.loads(path.read_text())["config"])
     assert again == cfg and again.ppo.conv_kernels == (5, 3, 3)
+    # A config written before the encoder fields existed loads as the MLP it was trained with.
     old = to_dict(preset("gpu"))
-    for name in ("lidar_encoder", "conv_channels", "conv_kernels", "conv_strides"):
+    for name in ("lidar_encoder", "conv_channels", "conv_kernels", "conv_strides", "pool_beams"):
         del old["ppo"][name]
-    assert from_dict(TrainConfig, old) == preset("gpu") and preset("gpu").ppo.lidar_encoder == "mlp"
+    mlp = dataclasses.replace(preset("gpu"), ppo=dataclasses.replace(preset("gpu").ppo,
+                                                                      lidar_encoder="mlp"))
+    assert from_dict(TrainConfig, old) == mlp and preset("gpu").ppo.lidar_encoder == "minpool"
 
 
 def test_conv_encoder_on_the_command_lines():

@@ -158,7 +158,8 @@ def test_recipe_variants_build_on_the_base_with_the_levers_off(capsys):
     gpu = preset("gpu")
     assert gpu.env.reward.distance_mode == "path" and gpu.ppo.privileged_critic
     assert (base.env.reward.distance_mode, base.env.reward.k_clear, base.env.goal_scale_m,
-            base.ppo.privileged_critic) == ("signed", 0.0, 15.0, False)
+            base.ppo.privileged_critic, base.ppo.lidar_encoder) == ("signed", 0.0, 15.0, False, "mlp")
+    assert gpu.ppo.lidar_encoder == "minpool"
     assert (base.env.backend, base.ppo.num_envs, base.ppo.learning_rate, base.eval_trials) == (
         "rigid", 64, 1e-3, 10)
     path_priv = validate(recipe.apply(base, recipe.VARIANTS["path_priv"]))
