@@ -33,11 +33,16 @@ def two_seeds():
 
 
 def test_seeds_differ_and_the_same_seed_repeats(two_seeds):
+    """Seeds 0 and 1 train apart; seed 0 in the first and in the last member trains the same up
+    to rounding. Not bit for bit: XLA:CPU may vectorize across the member axis and run the
+    last lane through other code (seen on an AMD EPYC VM: 3e-8 apart after the tiny run; the
+    same sweep run twice, or resumed, repeats bit for bit, test_a_resumed_sweep_...)."""
     members, result = two_seeds
     a, b, again = (_leaves(result.params, i) for i in range(3))
-    assert any(not np.array_equal(x, y) for x, y in zip(a, b)), "seeds 0 and 1 trained the same"
+    assert any(not np.allclose(x, y, rtol=1e-3, atol=1e-4) for x, y in zip(a, b)), (
+        "seeds 0 and 1 trained the same")
     for x, y in zip(a, again):
-        np.testing.assert_array_equal(x, y)
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
     assert result.timing["compilations_of_chunk"] == 1
     assert len(result.finals) == 3 and all(f["trials"] == 4 for f in result.finals)
 
