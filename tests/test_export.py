@@ -180,6 +180,27 @@ def conv_policy(folder: Path, seed: int, privileged: bool = False, encoder: dict
     return load_policy(folder)
 
 
+def assert_runners_match_jax(policy: Policy, model, folder: Path, seed: int) -> None:
+    """onnxruntime on `model`, NumPy from `folder`'s policy.npz and NumPy from the loaded policy
+    all give the JAX policy's actions on 500 random observations, and on one without a batch
+    axis, as a robot's loop calls it."""
+    path = folder / "policy.onnx"
+    path.write_bytes(model.SerializeToString())
+    session = export.onnx_session(path)
+    runners = {"onnxruntime": lambda obs: session.run(None, {"obs": obs})[0],
+               "numpy_npz": export.NumpyPolicy.from_npz(folder / "policy.npz"),
+               "numpy_policy": export.NumpyPolicy.from_policy(policy)}
+    rng = np.random.default_rng(seed)
+    obs = rng.uniform(-1.0, 1.0, (500, 423)).astype(np.float32)
+    want = jax_actions(policy, obs)
+    assert np.mean(np.abs(want) < 1.0) > 0.2, "the actions are nearly all clipped"
+    for name, run in runners.items():
+        got = run(obs)
+        assert got.shape == (500, 2) and got.dtype == np.float32, name
+        np.testing.assert_allclose(got, want, atol=TOLERANCE, err_msg=name)
+    np.testing.assert_allclose(runners["numpy_npz"](obs[0]), want[0], atol=TOLERANCE)
+
+
 @pytest.mark.parametrize("privileged", [False, True])
 def test_conv_policy_onnx_and_numpy_match_jax(tmp_path, fresh_seed, privileged):
     policy = conv_policy(tmp_path, fresh_seed, privileged)
@@ -194,22 +215,7 @@ def test_conv_policy_onnx_and_numpy_match_jax(tmp_path, fresh_seed, privileged):
     meta = {p.key: p.value for p in model.metadata_props}
     assert meta.keys() == export.metadata(policy).keys() and meta["lidar_encoder"] == "conv"
     assert json.loads(meta["network"])["conv"] == doc["network"]["conv"]
-    path = tmp_path / "policy.onnx"
-    path.write_bytes(model.SerializeToString())
-    session = export.onnx_session(path)
-    runners = {"onnxruntime": lambda obs: session.run(None, {"obs": obs})[0],
-               "numpy_npz": export.NumpyPolicy.from_npz(tmp_path / "policy.npz"),
-               "numpy_policy": export.NumpyPolicy.from_policy(policy)}
-    rng = np.random.default_rng(fresh_seed)
-    obs = rng.uniform(-1.0, 1.0, (500, 423)).astype(np.float32)
-    want = jax_actions(policy, obs)
-    assert np.mean(np.abs(want) < 1.0) > 0.2, "the actions are nearly all clipped"
-    for name, run in runners.items():
-        got = run(obs)
-        assert got.shape == (500, 2) and got.dtype == np.float32, name
-        np.testing.assert_allclose(got, want, atol=TOLERANCE, err_msg=name)
-    # One observation without a batch axis, as a robot's loop calls it.
-    np.testing.assert_allclose(runners["numpy_npz"](obs[0]), want[0], atol=TOLERANCE)
+    assert_runners_match_jax(policy, model, tmp_path, fresh_seed)
 
 
 def test_conv_policy_npz_without_its_json_is_refused(tmp_path, fresh_seed):
@@ -248,21 +254,7 @@ def test_pool_policy_onnx_and_numpy_match_jax(tmp_path, fresh_seed, privileged):
     meta = {p.key: p.value for p in model.metadata_props}
     assert meta["lidar_encoder"] == "minpool"
     assert json.loads(meta["network"])["minpool"] == doc["network"]["minpool"]
-    path = tmp_path / "policy.onnx"
-    path.write_bytes(model.SerializeToString())
-    session = export.onnx_session(path)
-    runners = {"onnxruntime": lambda obs: session.run(None, {"obs": obs})[0],
-               "numpy_npz": export.NumpyPolicy.from_npz(tmp_path / "policy.npz"),
-               "numpy_policy": export.NumpyPolicy.from_policy(policy)}
-    rng = np.random.default_rng(fresh_seed)
-    obs = rng.uniform(-1.0, 1.0, (500, 423)).astype(np.float32)
-    want = jax_actions(policy, obs)
-    assert np.mean(np.abs(want) < 1.0) > 0.2, "the actions are nearly all clipped"
-    for name, run in runners.items():
-        got = run(obs)
-        assert got.shape == (500, 2) and got.dtype == np.float32, name
-        np.testing.assert_allclose(got, want, atol=TOLERANCE, err_msg=name)
-    np.testing.assert_allclose(runners["numpy_npz"](obs[0]), want[0], atol=TOLERANCE)
+    assert_runners_match_jax(policy, model, tmp_path, fresh_seed)
 
 
 def test_pool_policy_npz_without_its_json_fails_clearly(tmp_path, fresh_seed):
