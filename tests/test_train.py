@@ -148,12 +148,25 @@ def test_existing_run_and_incompatible_checkpoint(full_run, tmp_path, capsys):
         ckpt.load_checkpoint(path, [np.zeros((7, 7), np.float32)] * n)
 
 
-def test_conv_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
-    """`--ppo.lidar-encoder conv` (smaller convolutions than the defaults): the run finishes,
-    and its policy.json and last checkpoint load the conv actor, which flies an evaluation."""
+def _assert_same_actor_everywhere_and_it_flies(run_dir, policy, from_ckpt):
+    """The policy.json actor, the last checkpoint's and NumPy's from policy.npz act alike, and
+    the policy flies an evaluation."""
     from mjxnav import evaluate
     from mjxnav.export import NumpyPolicy
 
+    obs = jax.random.uniform(jax.random.PRNGKey(0), (5, policy.env_config.observation_size), minval=-1)
+    a = policy.networks.act(policy.params, obs, deterministic=True)
+    np.testing.assert_allclose(from_ckpt.networks.act(from_ckpt.params, obs, deterministic=True), a,
+                               atol=1e-6)
+    np.testing.assert_allclose(NumpyPolicy.from_npz(run_dir / "policy.npz")(np.asarray(obs)), a,
+                               atol=1e-5)
+    summaries, _ = evaluate.evaluate(policy, ("6x6",), trials=4, seed=1)
+    assert summaries["6x6"]["trials"] == 4 and 0.0 <= summaries["6x6"]["success_rate"] <= 1.0
+
+
+def test_conv_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
+    """`--ppo.lidar-encoder conv` (smaller convolutions than the defaults): the run finishes,
+    and its policy.json and last checkpoint load the conv actor, which flies an evaluation."""
     code, run_dir = _run(tmp_path, "conv", "--ppo.lidar-encoder", "conv", "--ppo.conv-channels",
                          "4", "8", "--ppo.conv-kernels", "9", "5", "--ppo.conv-strides", "5", "3")
     assert code == 0
@@ -163,14 +176,7 @@ def test_conv_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
     from_ckpt = ckpt.load_policy(ckpt.list_checkpoints(run_dir)[-1])
     assert policy.networks.actor.encoder.strides == (5, 3)
     assert set(policy.params.actor["params"]) == {"LidarConv_0", "MLP_0"}
-    obs = jax.random.uniform(jax.random.PRNGKey(0), (5, policy.env_config.observation_size), minval=-1)
-    a = policy.networks.act(policy.params, obs, deterministic=True)
-    np.testing.assert_allclose(from_ckpt.networks.act(from_ckpt.params, obs, deterministic=True), a,
-                               atol=1e-6)
-    np.testing.assert_allclose(NumpyPolicy.from_npz(run_dir / "policy.npz")(np.asarray(obs)), a,
-                               atol=1e-5)
-    summaries, _ = evaluate.evaluate(policy, ("6x6",), trials=4, seed=1)
-    assert summaries["6x6"]["trials"] == 4 and 0.0 <= summaries["6x6"]["success_rate"] <= 1.0
+    _assert_same_actor_everywhere_and_it_flies(run_dir, policy, from_ckpt)
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["env_steps"] == TINY_STEPS and summary["eval"]["trials"] == 8
 
@@ -237,9 +243,6 @@ def test_pool_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
     """`--ppo.lidar-encoder minpool --ppo.pool-beams 10` (42 sectors): the run finishes, its
     policy.json and last checkpoint give the same min-pool actor, NumPy runs it from its files,
     and it flies an evaluation."""
-    from mjxnav import evaluate
-    from mjxnav.export import NumpyPolicy
-
     code, run_dir = _run(tmp_path, "pool", "--ppo.lidar-encoder", "minpool", "--ppo.pool-beams", "10")
     assert code == 0
     config = json.loads((run_dir / "config.json").read_text())["config"]["ppo"]
@@ -248,11 +251,4 @@ def test_pool_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
     from_ckpt = ckpt.load_policy(ckpt.list_checkpoints(run_dir)[-1])
     assert policy.networks.actor.encoder.beams == 10
     assert policy.params.actor["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == 42 + 6
-    obs = jax.random.uniform(jax.random.PRNGKey(0), (5, policy.env_config.observation_size), minval=-1)
-    a = policy.networks.act(policy.params, obs, deterministic=True)
-    np.testing.assert_allclose(from_ckpt.networks.act(from_ckpt.params, obs, deterministic=True), a,
-                               atol=1e-6)
-    np.testing.assert_allclose(NumpyPolicy.from_npz(run_dir / "policy.npz")(np.asarray(obs)), a,
-                               atol=1e-5)
-    summaries, _ = evaluate.evaluate(policy, ("6x6",), trials=4, seed=1)
-    assert summaries["6x6"]["trials"] == 4 and 0.0 <= summaries["6x6"]["success_rate"] <= 1.0
+    _assert_same_actor_everywhere_and_it_flies(run_dir, policy, from_ckpt)
