@@ -390,6 +390,24 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     return (max(0.0, center - half), min(1.0, center + half))
 
 
+def difference_interval(k1: int, n1: int, k2: int, n2: int,
+                        z: float = 1.959964) -> tuple[float, float, float]:
+    """(p1 - p2, low, high): the difference of two independent binomial proportions k1/n1 and
+    k2/n2 with its 95 % hybrid score interval, built from the two Wilson intervals (method 10 of
+    R. G. Newcombe, "Interval estimation for the difference between independent proportions",
+    Statistics in Medicine 17, 1998; its examples: 56/70 - 48/80 gives 0.2 [0.0524, 0.3339],
+    9/10 - 3/10 0.6 [0.1705, 0.8090]). For two policies flown on the same layouts it ignores
+    the pairing, so it is conservative."""
+    if n1 < 1 or n2 < 1:
+        raise ValueError(f"both proportions need trials (got n1={n1}, n2={n2})")
+    p1, p2 = k1 / n1, k2 / n2
+    l1, u1 = wilson_interval(k1, n1, z)
+    l2, u2 = wilson_interval(k2, n2, z)
+    d = p1 - p2
+    return (d, d - math.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2),
+            d + math.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2))
+
+
 def summarize(outcome: dict, identical: bool = False) -> dict:
     """Scenario figures (see the module docstring) from a Rollout's per-trial outcome.
 
