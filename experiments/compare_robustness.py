@@ -155,7 +155,7 @@ def figure(doc: dict, path: Path) -> Path:
     nominal = next(r for r in doc["points"] if r["point"] == "nominal")
     cols = min(6, max(1, len(families)))
     rows = max(1, -(-len(families) // cols))
-    fig = plots.new_figure(2.6 * cols, 2.3 * rows + 0.4)
+    fig = plots.new_figure(max(5.5, 2.6 * cols), 2.3 * rows + 0.6)
     axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
     colors = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
     for ax, fam in zip(axes, families):
@@ -180,7 +180,7 @@ def figure(doc: dict, path: Path) -> Path:
     drops = ", ".join(f"{n} {100 * d['nominal']:.0f} -> {100 * d['moderate']:.0f} %"
                       for n, d in doc["moderate_drop"].items())
     fig.suptitle(f"success % vs magnitude on {doc['scenario']} ({doc['trials_per_point']} trials "
-                 f"per point, 95 % Wilson); nominal -> moderate grid: {drops}", fontsize=9)
+                 f"per point, 95 % Wilson)\nnominal -> moderate grid: {drops}", fontsize=9)
     return plots.save(fig, path)
 
 
