@@ -159,8 +159,9 @@ def figure(doc: dict, path: Path) -> Path:
     axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
     colors = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
     for ax, fam in zip(axes, families):
-        pts = [nominal] + [r for r in doc["points"] if r["family"] == fam]
-        xs = [0.0] + [r["magnitude"] for r in pts[1:]]
+        pairs = sorted([(0.0, nominal)] + [(r["magnitude"], r) for r in doc["points"]
+                                           if r["family"] == fam], key=lambda pair: pair[0])
+        xs, pts = [x for x, _ in pairs], [r for _, r in pairs]
         for i, name in enumerate(names):
             e = [r["policies"][name] for r in pts]
             y = np.array([100 * x["success_rate"] for x in e])
