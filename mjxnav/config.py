@@ -776,7 +776,8 @@ def _gpu() -> TrainConfig:
     (`PPOConfig.privileged_critic`), the goal offset scaled by 5 m instead of 15 m, R_clear
     at -0.1, and the min-pool LiDAR encoder (`PPOConfig.lidar_encoder="minpool"`: the nearest
     range of each 9-beam sector in place of the 417 ranges; at 30 M steps 87 % against 67 % on
-    the same 200 layouts over two seeds, `experiments/results/recipe/cpu_30M_minpool/`). Only
+    the same 200 layouts over two seeds, `experiments/results/recipe/cpu_30M_minpool/`; at 2e8
+    steps 87.7 % against 83.6 % on 1000 layouts, one seed against two, `cpu_2e8_minpool/`). Only
     the reward and the critic read the layout; the actor reads the paper's observation, pooled.
     """
     return TrainConfig(
