@@ -56,10 +56,13 @@ def _count(summary: dict, key: str = "success") -> tuple[int, int]:
 
 
 def common_points(docs: list[dict]) -> list[tuple[str, str, float | None]]:
-    """[(label, family, magnitude)] of the points every sweep has, in the first sweep's order:
-    nominal, moderate, then each perturbation's magnitudes."""
+    """[(label, family, magnitude)] of the points every sweep has: nominal, moderate, then each
+    perturbation's magnitudes, in the order of `experiments.robustness.SWEEP`."""
+    from experiments.robustness import SWEEP
+
     out = [("nominal", "nominal", None), ("moderate", "moderate", None)]
-    for name, values in docs[0]["sweep"].items():
+    order = {name: i for i, name in enumerate(SWEEP)}  # results.json keeps its keys sorted
+    for name, values in sorted(docs[0]["sweep"].items(), key=lambda kv: order.get(kv[0], len(order))):
         for v in values:
             label = f"{name}={v:g}"
             if all(label in d["summaries"] for d in docs):

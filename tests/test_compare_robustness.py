@@ -61,13 +61,15 @@ def _sweep(folder, points, trials=100, seed=0, scenario="random"):
 
 
 def test_compares_the_common_points_against_the_first(tmp_path):
-    a = _sweep(tmp_path / "a", {"nominal": 84, "moderate": 79, "mass=0.1": 80, "gust=1": 70})
-    b = _sweep(tmp_path / "b", {"nominal": 80, "moderate": 78, "mass=0.1": 81})
+    a = _sweep(tmp_path / "a", {"nominal": 84, "moderate": 79, "mass=0.1": 80, "gust=1": 70,
+                                "lidar_noise=0.05": 82})
+    b = _sweep(tmp_path / "b", {"nominal": 80, "moderate": 78, "mass=0.1": 81, "lidar_noise=0.05": 77})
     out = tmp_path / "out"
     assert compare_robustness.main(["--out", str(out), f"nom={a}", f"dr={b}"]) == 0
     doc = json.loads((out / "comparison.json").read_text())
-    assert [r["point"] for r in doc["points"]] == ["nominal", "moderate", "mass=0.1"]
-    dr = doc["points"][1]["policies"]["dr"]
+    # the points both have, in the order of experiments.robustness.SWEEP (lidar before mass)
+    assert [r["point"] for r in doc["points"]] == ["nominal", "moderate", "lidar_noise=0.05", "mass=0.1"]
+    dr = doc["points"][1]["policies"]["dr"]  # moderate
     assert dr["successes"] == 78 and dr["success_ci95"] == pytest.approx(wilson_interval(78, 100))
     assert dr["minus_reference"]["difference"] == pytest.approx(-0.01)
     assert dr["minus_reference"]["ci95"] == pytest.approx(difference_interval(78, 100, 79, 100)[1:])
