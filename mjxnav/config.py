@@ -188,6 +188,11 @@ class RewardConfig:
     clear_margin_m: float = 0.3
     """Clearance (m, between the vehicle's footprint and the nearest obstacle) beyond which
     the k_clear term is 0."""
+    clear_lookahead_s: float = 0.0
+    """R_clear reads the smaller of the footprint's clearance now and at the point the vehicle
+    would reach in this many seconds at its present horizontal velocity (a time-to-collision
+    view: at 2.5 m/s, 0.3 s looks 0.75 m ahead), so flying fast at an obstacle costs before
+    the obstacle is within clear_margin_m. 0 (the default) reads the clearance now only."""
     distance_mode: Literal["approach", "signed", "path"] = "approach"
     """R_dis as printed ("approach": progress pays, retreat is free), "signed" (retreat costs
     as much as progress pays: potential-based shaping, no reward for leaving and re-entering
@@ -683,6 +688,8 @@ def validate_reward(cfg: RewardConfig, prefix: str = "reward.") -> None:
            f"{prefix}path_margin_m", ">= 0", cfg.path_margin_m)
     _check(cfg.k_clear <= 0, f"{prefix}k_clear", "<= 0 (a penalty)", cfg.k_clear)
     _positive(cfg, prefix, "clear_margin_m")
+    _check(0 <= cfg.clear_lookahead_s <= 2, f"{prefix}clear_lookahead_s", "in [0, 2] s",
+           cfg.clear_lookahead_s)
 
 
 def validate_ppo(cfg: PPOConfig, prefix: str = "ppo.") -> None:

@@ -155,6 +155,9 @@ def step_outcome(config: EnvConfig, layout: arena.Layout, position: jax.Array,
     reached = info["reached"] | inside
     step = info["step"] + 1
     clearance = footprint_clearance(config, layout, xy)
+    weights = info["reward_weights"]
+    clearance_ahead = footprint_clearance(config, layout,
+                                          xy + velocity_xy * weights["clear_lookahead_s"])
     collided = collision(config, layout, position, velocity, clearance)
     truncated = (step >= config.episode_steps) & ~collided
     done = collided | truncated
@@ -164,7 +167,7 @@ def step_outcome(config: EnvConfig, layout: arena.Layout, position: jax.Array,
         velocity_xy=velocity_xy, prev_velocity_xy=info["prev_velocity"],
         entered_first=entered_first, left=left, collided=collided,
         timed_out_unreached=truncated & ~reached, clearance_m=clearance,
-        weights=info["reward_weights"])
+        clearance_ahead_m=clearance_ahead, weights=weights)
     terms = {k: jnp.nan_to_num(v) for k, v in terms.items()}
     reward = sum(terms.values())
     return StepOutcome(shaping_dist=shaping_dist, inside=inside, entered_first=entered_first,

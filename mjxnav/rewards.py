@@ -21,7 +21,10 @@ Choices where the paper is silent:
 
 Not in the paper: R_clear (`clearance_reward`, weight k_clear, 0 by default) charges every step
 flown within `RewardConfig.clear_margin_m` of an obstacle, in proportion to how close. Eq. 2
-charges only the collision, once; R_clear prices the near misses that lead to one.
+charges only the collision, once; R_clear prices the near misses that lead to one. With
+`RewardConfig.clear_lookahead_s` > 0 it reads the nearer of the clearance now and the clearance
+of the point the present velocity reaches in that time (`clearance_ahead_m`), so it also
+prices a fast approach that has not come within the margin yet.
 """
 
 from __future__ import annotations
@@ -35,9 +38,10 @@ TERMS = ("dis", "v", "a", "goal", "ng", "clear")
 """Names of the terms, logged as reward/<name>."""
 
 WEIGHTS = ("k_dis", "k_v", "k_a", "k_goal", "k_leave", "k_obs", "k_step", "k_clear",
-           "speed_max_mps", "clear_margin_m")
+           "speed_max_mps", "clear_margin_m", "clear_lookahead_s")
 """The fields of `RewardConfig` that may be arrays (per environment, or per sweep member): the
-weights, and the two thresholds R_v and R_clear read (speed_max_mps, clear_margin_m)."""
+weights, and the thresholds R_v and R_clear read (speed_max_mps, clear_margin_m,
+clear_lookahead_s)."""
 
 
 def weights_of(cfg: RewardConfig) -> dict[str, jax.Array]:
@@ -83,7 +87,7 @@ def clearance_reward(k_clear, clearance_m, margin_m):
 
 def reward_terms(cfg: RewardConfig, *, prev_dist_m, dist_m, velocity_xy, prev_velocity_xy,
                  entered_first, left, collided, timed_out_unreached, clearance_m,
-                 weights: dict | None = None) -> dict[str, jax.Array]:
+                 clearance_ahead_m=None, weights: dict | None = None) -> dict[str, jax.Array]:
     """All terms by name (`TERMS`); their sum is the step's reward (Eq. 2, plus R_clear).
 
     `clearance_m` is the footprint's distance to the nearest obstacle
@@ -91,7 +95,10 @@ def reward_terms(cfg: RewardConfig, *, prev_dist_m, dist_m, velocity_xy, prev_ve
     replaces cfg's weights and thresholds when given; cfg still sets distance_mode. With
     distance_mode "path" the distances passed in are path lengths
     (`mjxnav.arena.path_distance`), and R_dis is signed. R_clear comes last in `TERMS`, so with
-    k_clear = 0 the summed reward is bit for bit Eq. 2's.
+    k_clear = 0 the summed reward is bit for bit Eq. 2's. `clearance_ahead_m`, when given, is the
+    footprint's clearance at the look-ahead point (`mjxnav.env.step_outcome` computes it at
+    position + velocity * clear_lookahead_s); R_clear then reads the smaller of the two, which
+    with a look-ahead of 0 is `clearance_m` itself.
     """
     w = weights if weights is not None else {k: getattr(cfg, k) for k in WEIGHTS}
     speed = jnp.linalg.norm(velocity_xy, axis=-1)
@@ -102,5 +109,7 @@ def reward_terms(cfg: RewardConfig, *, prev_dist_m, dist_m, velocity_xy, prev_ve
         "a": acceleration_reward(w["k_a"], velocity_xy, prev_velocity_xy),
         "goal": goal_reward(w["k_goal"], w["k_leave"], entered_first, left),
         "ng": failure_reward(w["k_obs"], w["k_step"], collided, timed_out_unreached),
-        "clear": clearance_reward(w["k_clear"], clearance_m, w["clear_margin_m"]),
+        "clear": clearance_reward(w["k_clear"], clearance_m if clearance_ahead_m is None
+                                  else jnp.minimum(clearance_m, clearance_ahead_m),
+                                  w["clear_margin_m"]),
     }

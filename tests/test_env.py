@@ -173,6 +173,41 @@ def test_clearance_term_along_a_flight_into_the_wall(fresh_seed):
     assert np.asarray(traj.reward)[hit, 0] == pytest.approx(terms)
 
 
+def test_clearance_look_ahead_along_a_flight_into_the_wall(fresh_seed):
+    """With clear_lookahead_s on, reward/clear of every step reads the smaller of the footprint's
+    clearance at the step's end and at the end position plus velocity * look-ahead, both by hand
+    from the interior wall's slab (x in [0.9, 1.1] below the opening): it charges earlier than
+    without the look-ahead, and the same at contact."""
+    rng = np.random.default_rng(fresh_seed)
+    k, margin = -float(rng.uniform(0.05, 0.5)), float(rng.uniform(0.2, 0.5))
+    tau = float(rng.uniform(0.1, 0.5))
+    env = make_env(scenario="6x6", backend="rigid", episode_steps=120,
+                   reward=RewardConfig(k_clear=k, clear_margin_m=margin, clear_lookahead_s=tau))
+    y0 = float(rng.uniform(-1.5, -0.5))
+    states = batch_reset_to(env, [with_start(arena.scenario("6x6"), [-1.0, y0])])
+    speed = float(rng.uniform(0.4, 1.0))
+    _, traj = rollout_fn(env)(states, jnp.tile(jnp.array([speed, 0.0], jnp.float32), (100, 1, 1)))
+    done = np.asarray(traj.done[:, 0])
+    hit = int(np.argmax(done))
+    assert done[hit] and np.asarray(traj.metrics["episode/collision"])[hit, 0] == 1
+    pos = np.asarray(traj.info["final_position"])[: hit + 1, 0, :2]
+    vel = np.asarray(traj.info["final_velocity"])[: hit + 1, 0, :2]
+
+    def slab(x):  # signed distance to the wall slab x in [0.9, 1.1], minus the footprint
+        return np.where(x < 0.9, 0.9 - x, np.where(x > 1.1, x - 1.1,
+                                                   -np.minimum(x - 0.9, 1.1 - x))) - 0.25
+
+    ahead = pos + vel * tau
+    assert np.all(np.abs(ahead[:, 1] - y0) < 0.4)  # still level with the wall's solid part
+    clearance = np.minimum(slab(pos[:, 0]), slab(ahead[:, 0]))
+    expected = k * np.clip(1 - clearance / margin, 0, 1)
+    got = np.asarray(traj.metrics["reward/clear"])[: hit + 1, 0]
+    np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-5)
+    plain = k * np.clip(1 - slab(pos[:, 0]) / margin, 0, 1)
+    assert np.any(got < plain - 1e-3)  # the look-ahead charged steps the clearance alone did not
+    assert got[hit] == pytest.approx(k)
+
+
 def test_leaving_the_goal_costs_k_leave():
     env = make_env(scenario="6x6", backend="rigid", episode_steps=120)
     lay = with_start(arena.scenario("6x6"), [-2.2, -1.5], goal=[-1.4, -1.5])  # starts 0.8 m off

@@ -139,6 +139,37 @@ def test_thresholds_may_differ_per_element(fresh_seed):
     assert (got["clear"] < 0).any() and (got["clear"] == 0).any()
 
 
+def test_clearance_ahead_takes_the_nearer(fresh_seed):
+    """With `clearance_ahead_m` given, R_clear reads min(clearance now, clearance ahead), by hand
+    on fresh random inputs; without it (or with the two equal) it is the plain R_clear."""
+    rng = np.random.default_rng(fresh_seed)
+    k, margin = -rng.uniform(0.01, 1.0), rng.uniform(0.1, 1.0)
+    cfg = RewardConfig(k_clear=k, clear_margin_m=margin, clear_lookahead_s=0.3)
+    now = rng.uniform(-0.2, 2.0 * margin, 512)
+    ahead = rng.uniform(-0.2, 2.0 * margin, 512)
+    z2, z = jnp.zeros(2), jnp.zeros(())
+
+    def terms(c, a):
+        return rewards.reward_terms(
+            cfg, prev_dist_m=z + 3.0, dist_m=z + 2.9, velocity_xy=z2, prev_velocity_xy=z2,
+            entered_first=False, left=False, collided=False, timed_out_unreached=False,
+            clearance_m=c, clearance_ahead_m=a)
+
+    got = jax.jit(jax.vmap(terms))(jnp.asarray(now), jnp.asarray(ahead))["clear"]
+    expected = k * np.clip(1 - np.minimum(now, ahead) / margin, 0, 1)
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-7)
+    assert np.any(ahead < now) and np.any(ahead > now)
+    same = jax.jit(jax.vmap(terms))(jnp.asarray(now), jnp.asarray(now))["clear"]
+    np.testing.assert_allclose(same, k * np.clip(1 - now / margin, 0, 1), rtol=1e-5, atol=1e-7)
+    assert "clear_lookahead_s" in rewards.WEIGHTS
+
+
+@pytest.mark.parametrize("value", [-0.1, 2.5, float("nan")])
+def test_clearance_look_ahead_is_checked(value):
+    with pytest.raises(ValueError, match="env.reward.clear_lookahead_s"):
+        RewardConfig(clear_lookahead_s=value)
+
+
 @pytest.mark.parametrize("field,value", [("k_clear", 0.1), ("clear_margin_m", 0.0)])
 def test_clearance_settings_are_checked(field, value):
     with pytest.raises(ValueError, match=f"env.reward.{field}"):
