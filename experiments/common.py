@@ -10,9 +10,10 @@ exact `TrainConfig`, recorded whole in every result file):
 | full  | gpu  | mjx   | 4,096  | 32 | 8 x 4 | 3e-3, linear decay | 200 M | 100 |
 
 Everything else comes from the preset (`mjxnav.config`): `cpu` and `gpu` use a learned log-std
-starting at variance 0.25, GAE lambda 0.95, 800-step episodes, 64-64 MLPs and a linear
-learning-rate decay; `cpu` the signed distance reward, `gpu` the path-distance reward, a
-privileged critic, a 5 m goal scale and R_clear (see their docstrings). `small` is the `cpu` preset at 4 M
+starting at variance 0.25, GAE lambda 0.95, 800-step episodes and a linear learning-rate
+decay; `cpu` 64-64 MLPs and the signed distance reward, `gpu` 256-256 MLPs over the min-pooled
+LiDAR, the path-distance reward, a privileged critic, a 5 m goal scale and R_clear (see their
+docstrings). `small` is the `cpu` preset at 4 M
 steps per policy, a few minutes each on a 2-core CPU and 2 % of the paper's training; `full` is
 the paper's 2e8 steps per policy, for a GPU.
 

@@ -39,7 +39,7 @@ VARIANTS: dict[str, dict] = {
 
 BASE_OFF: dict = {"env.reward.distance_mode": "signed", "env.reward.k_clear": 0.0,
                   "env.goal_scale_m": 15.0, "ppo.privileged_critic": False,
-                  "ppo.lidar_encoder": "mlp"}
+                  "ppo.lidar_encoder": "mlp", "ppo.hidden_sizes": (64, 64)}
 """What `base_config` turns off in the `gpu` preset: the levers its recipe added
 (`experiments/results/recipe/`), so that every variant here is measured against the same base."""
 

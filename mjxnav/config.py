@@ -784,8 +784,11 @@ def _gpu() -> TrainConfig:
     at -0.1, and the min-pool LiDAR encoder (`PPOConfig.lidar_encoder="minpool"`: the nearest
     range of each 9-beam sector in place of the 417 ranges; at 30 M steps 87 % against 67 % on
     the same 200 layouts over two seeds, `experiments/results/recipe/cpu_30M_minpool/`; at 2e8
-    steps 87.7 % against 83.6 % on 1000 layouts, one seed against two, `cpu_2e8_minpool/`). Only
-    the reward and the critic read the layout; the actor reads the paper's observation, pooled.
+    steps 87.7 % against 83.6 % on 1000 layouts, one seed against two, `cpu_2e8_minpool/`), and
+    256-256 hidden layers in place of 64-64 (the paper gives no width; at 30 M steps 88.7 %
+    against 85.7 % on 1000 layouts, two seeds each, `cpu_30M_minpool_w256/`; not yet run at
+    2e8). Only the reward and the critic read the layout; the actor reads the paper's
+    observation, pooled.
     """
     return TrainConfig(
         env=EnvConfig(scenario="random", backend="mjx", goal_scale_m=5.0,
@@ -799,6 +802,7 @@ def _gpu() -> TrainConfig:
             action_variance=0.25,
             privileged_critic=True,
             lidar_encoder="minpool",
+            hidden_sizes=(256, 256),
             total_timesteps=200_000_000,
         ),
         checkpoint_every_chunks=40,

@@ -159,7 +159,8 @@ def test_recipe_variants_build_on_the_base_with_the_levers_off(capsys):
     assert gpu.env.reward.distance_mode == "path" and gpu.ppo.privileged_critic
     assert (base.env.reward.distance_mode, base.env.reward.k_clear, base.env.goal_scale_m,
             base.ppo.privileged_critic, base.ppo.lidar_encoder) == ("signed", 0.0, 15.0, False, "mlp")
-    assert gpu.ppo.lidar_encoder == "minpool"
+    assert gpu.ppo.lidar_encoder == "minpool" and gpu.ppo.hidden_sizes == (256, 256)
+    assert base.ppo.hidden_sizes == (64, 64)
     assert (base.env.backend, base.ppo.num_envs, base.ppo.learning_rate, base.eval_trials) == (
         "rigid", 64, 1e-3, 10)
     path_priv = validate(recipe.apply(base, recipe.VARIANTS["path_priv"]))
