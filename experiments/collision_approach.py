@@ -37,7 +37,7 @@ import numpy as np
 from mjxnav import evaluate as ev
 from mjxnav.checkpoint import CheckpointError, atomic_write, atomic_write_json, load_policy
 from mjxnav.config import ArenaConfig
-from mjxnav.layout import _box_sdf
+from mjxnav.layout import _box_sdf, obstacle_distances
 
 COLLISION_CLASSES = tuple(c for c in ev.FAILURE_CLASSES if c.startswith("collision_"))
 WARN_M = 1.0
@@ -46,11 +46,7 @@ WARN_M = 1.0
 def _obstacle_clearance(layout, xy):
     """(walls + cylinders,) the distance from xy (2,) to each obstacle's surface (inf for
     parked slots), walls first, and the direction toward each (unit, (., 2))."""
-    d_wall = jax.vmap(_box_sdf, in_axes=(None, 0, 0, 0))(xy, layout.wall_center,
-                                                          layout.wall_half, layout.wall_yaw)
-    d_wall = jnp.where(layout.wall_valid, d_wall, jnp.inf)
-    d_cyl = jnp.where(layout.cyl_valid,
-                      jnp.linalg.norm(xy - layout.cyl_center, axis=-1) - layout.cyl_radius, jnp.inf)
+    d_wall, d_cyl = obstacle_distances(layout, xy)
     # toward a wall: minus the SDF's gradient (taken by autodiff); toward a cylinder: its center
     grad = jax.vmap(jax.grad(_box_sdf), in_axes=(None, 0, 0, 0))(
         xy, layout.wall_center, layout.wall_half, layout.wall_yaw)

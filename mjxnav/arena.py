@@ -42,7 +42,7 @@ from mjxnav import scenarios
 from mjxnav.config import ArenaConfig, ConfigError, parse_arena_mix, validate_arena
 from mjxnav.layout import (  # noqa: F401 (re-exported: the layout type and its queries)
     ENCLOSURE_WALL_SLOTS, INTERIOR_WALL_SLOTS, PARK_XY_M, Layout, _box_sdf, crossing_windows,
-    distance_to_obstacles, in_bounds, path_distance)
+    distance_to_obstacles, in_bounds, obstacle_distances, path_distance)
 from mjxnav.vehicle import ASSETS_DIR, VEHICLE_BODY, asset_path  # noqa: F401 (re-exported)
 
 # ------------------------------------------------------------------------------- construction

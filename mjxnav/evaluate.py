@@ -303,11 +303,7 @@ def _classify_one(layout, position, yaw, alive, success, collision, reached,
     bounds = (~arena.in_bounds(layout, xy) | (end[2] < cfg.min_altitude_m)
               | (end[2] > cfg.max_altitude_m))
 
-    d_wall = jax.vmap(arena._box_sdf, in_axes=(None, 0, 0, 0))(
-        xy, layout.wall_center, layout.wall_half, layout.wall_yaw)
-    d_wall = jnp.where(layout.wall_valid, d_wall, jnp.inf)
-    d_cyl = jnp.where(layout.cyl_valid,
-                      jnp.linalg.norm(xy - layout.cyl_center, axis=-1) - layout.cyl_radius, jnp.inf)
+    d_wall, d_cyl = arena.obstacle_distances(layout, xy)
     slot = jnp.argmin(d_wall)
     cylinder = jnp.min(d_cyl) < d_wall[slot]
     interior = jnp.isin(slot, jnp.array(arena.INTERIOR_WALL_SLOTS))

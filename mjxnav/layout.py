@@ -65,14 +65,20 @@ def _box_sdf(p, center, half, yaw):
     return outside + inside
 
 
-def distance_to_obstacles(layout: Layout, xy: jax.Array) -> jax.Array:
-    """Distance (m) from the point xy (2,) to the nearest wall or cylinder surface; negative
-    inside one; +inf if the layout has none. Invalid slots are ignored."""
+def obstacle_distances(layout: Layout, xy: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(walls (W,), cylinders (C,)): the signed distance (m) from the point xy (2,) to each
+    wall's and each cylinder's surface, negative inside; +inf for invalid (parked) slots."""
     d_wall = jax.vmap(_box_sdf, in_axes=(None, 0, 0, 0))(xy, layout.wall_center, layout.wall_half,
                                                           layout.wall_yaw)
     d_cyl = jnp.linalg.norm(xy - layout.cyl_center, axis=-1) - layout.cyl_radius
-    d_wall = jnp.where(layout.wall_valid, d_wall, jnp.inf)
-    d_cyl = jnp.where(layout.cyl_valid, d_cyl, jnp.inf)
+    return (jnp.where(layout.wall_valid, d_wall, jnp.inf),
+            jnp.where(layout.cyl_valid, d_cyl, jnp.inf))
+
+
+def distance_to_obstacles(layout: Layout, xy: jax.Array) -> jax.Array:
+    """Distance (m) from the point xy (2,) to the nearest wall or cylinder surface; negative
+    inside one; +inf if the layout has none. Invalid slots are ignored."""
+    d_wall, d_cyl = obstacle_distances(layout, xy)
     return jnp.minimum(jnp.min(d_wall), jnp.min(d_cyl))
 
 
