@@ -781,7 +781,11 @@ def _gpu() -> TrainConfig:
     held-out layouts at 2e8 steps, and 58 % against 67 % at 30 M), R_dis on the shortest path through the gap
     (`RewardConfig.distance_mode="path"`), a critic that also reads the layout
     (`PPOConfig.privileged_critic`), the goal offset scaled by 5 m instead of 15 m, R_clear
-    at -0.1, and the min-pool LiDAR encoder (`PPOConfig.lidar_encoder="minpool"`: the nearest
+    at -0.3 with a 0.3 s look-ahead (`RewardConfig.clear_lookahead_s`; against -0.1 without
+    it, on 1000 layouts at 30 M steps over two seeds: 87.9 % against 85.7 % with 64-64
+    networks, collisions 5.8 % against 12.3 %, `cpu_30M_minpool_kclear03/`; with 256-256,
+    92.3 % against 88.7 %, collisions 4.3 % against 9.9 %, `cpu_30M_minpool_w256_kclear03/`),
+    and the min-pool LiDAR encoder (`PPOConfig.lidar_encoder="minpool"`: the nearest
     range of each 9-beam sector in place of the 417 ranges; at 30 M steps 87 % against 67 % on
     the same 200 layouts over two seeds, `experiments/results/recipe/cpu_30M_minpool/`; at 2e8
     steps 87.7 % against 83.6 % on 1000 layouts, one seed against two, `cpu_2e8_minpool/`), and
@@ -792,7 +796,8 @@ def _gpu() -> TrainConfig:
     """
     return TrainConfig(
         env=EnvConfig(scenario="random", backend="mjx", goal_scale_m=5.0,
-                      reward=RewardConfig(distance_mode="path", k_clear=-0.1)),
+                      reward=RewardConfig(distance_mode="path", k_clear=-0.3,
+                                          clear_lookahead_s=0.3)),
         ppo=PPOConfig(
             num_envs=4096,
             num_minibatches=8,

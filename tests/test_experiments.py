@@ -157,8 +157,10 @@ def test_recipe_variants_build_on_the_base_with_the_levers_off(capsys):
     base = recipe.base_config("rigid", 64, 1_000_000, 4, 10)
     gpu = preset("gpu")
     assert gpu.env.reward.distance_mode == "path" and gpu.ppo.privileged_critic
-    assert (base.env.reward.distance_mode, base.env.reward.k_clear, base.env.goal_scale_m,
-            base.ppo.privileged_critic, base.ppo.lidar_encoder) == ("signed", 0.0, 15.0, False, "mlp")
+    assert (base.env.reward.distance_mode, base.env.reward.k_clear, base.env.reward.clear_lookahead_s,
+            base.env.goal_scale_m, base.ppo.privileged_critic, base.ppo.lidar_encoder) == (
+        "signed", 0.0, 0.0, 15.0, False, "mlp")
+    assert (gpu.env.reward.k_clear, gpu.env.reward.clear_lookahead_s) == (-0.3, 0.3)
     assert gpu.ppo.lidar_encoder == "minpool" and gpu.ppo.hidden_sizes == (256, 256)
     assert base.ppo.hidden_sizes == (64, 64)
     assert (base.env.backend, base.ppo.num_envs, base.ppo.learning_rate, base.eval_trials) == (
