@@ -783,8 +783,9 @@ def _gpu() -> TrainConfig:
     (`PPOConfig.privileged_critic`), the goal offset scaled by 5 m instead of 15 m, R_clear
     at -0.3 with a 0.3 s look-ahead (`RewardConfig.clear_lookahead_s`; against -0.1 without
     it, on 1000 layouts at 30 M steps over two seeds: 87.9 % against 85.7 % with 64-64
-    networks, collisions 5.8 % against 12.3 %, `cpu_30M_minpool_kclear03/`; with 256-256,
-    92.3 % against 88.7 %, collisions 4.3 % against 9.9 %, `cpu_30M_minpool_w256_kclear03/`),
+    networks, collisions 5.8 % against 12.3 %, `cpu_30M_minpool_kclear03/`; with 256-256
+    over three seeds, 92.1 % against 88.9 %, collisions 4.1 % against 9.9 %,
+    `cpu_30M_minpool_w256_kclear03/` and `cpu_30M_w256_seed2/`),
     and the min-pool LiDAR encoder (`PPOConfig.lidar_encoder="minpool"`: the nearest
     range of each 9-beam sector in place of the 417 ranges; at 30 M steps 87 % against 67 % on
     the same 200 layouts over two seeds, `experiments/results/recipe/cpu_30M_minpool/`; at 2e8
