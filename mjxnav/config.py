@@ -775,8 +775,10 @@ def _gpu() -> TrainConfig:
     """Thousands of MJX environments on one accelerator, the randomized environment, 2e8 steps.
 
     The recipe of `experiments/results/recipe/`, chosen on the rigid backend on a 2-core CPU
-    (30 M-step screens over two seeds, then 2e8-step runs of one seed each) and not yet run
-    with MJX on a GPU: 4,096 environments (four times the PPO iterations of the first version's
+    (30 M-step screens over two seeds, then 2e8-step runs of one seed each). On one H100 at
+    2e8 steps (`experiments/results/recipe/h100_2e8/`): 92.2 % on 1000 held-out random layouts
+    with MJX (seed 0, 4 min 3 s of compile and training; `policies/gpu/`) and 92.5 % over
+    three rigid seeds, with 6 % collisions. The recipe: 4,096 environments (four times the PPO iterations of the first version's
     16,384) and lr 3e-3 (Table 1's; 1e-3 gave 79 % where 3e-3 gave 83 % on the same 1000
     held-out layouts at 2e8 steps, and 58 % against 67 % at 30 M), R_dis on the shortest path through the gap
     (`RewardConfig.distance_mode="path"`), a critic that also reads the layout
@@ -791,8 +793,7 @@ def _gpu() -> TrainConfig:
     the same 200 layouts over two seeds, `experiments/results/recipe/cpu_30M_minpool/`; at 2e8
     steps 87.7 % against 83.6 % on 1000 layouts, one seed against two, `cpu_2e8_minpool/`), and
     256-256 hidden layers in place of 64-64 (the paper gives no width; at 30 M steps 88.7 %
-    against 85.7 % on 1000 layouts, two seeds each, `cpu_30M_minpool_w256/`; not yet run at
-    2e8). Only the reward and the critic read the layout; the actor reads the paper's
+    against 85.7 % on 1000 layouts, two seeds each, `cpu_30M_minpool_w256/`). Only the reward and the critic read the layout; the actor reads the paper's
     observation, pooled.
     """
     return TrainConfig(

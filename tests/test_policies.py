@@ -1,0 +1,54 @@
+"""The committed policies load and fly: `policies/gpu/` (the `gpu` preset, 2e8 MJX steps on an
+H100, 92 % on 1000 held-out random layouts) and `policies/cpu/` (the `cpu` default, 6x6).
+
+Each flies a small batch of fresh held-out layouts on the rigid backend and must succeed far
+more often than chance allows for a broken file: with the measured success rates (about 92 % in
+random layouts, 97-100 % in 6x6) the thresholds below fail by bad luck with a probability under
+about 1e-4 (binomial tails: 32 trials at 92 % give fewer than 22 successes with
+probability 2e-5; 24 trials at 95 % fewer than 18 with 1.3e-4), while a policy with mixed-up weights or observation layout flies 0-10 %.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mjxnav.checkpoint import load_policy
+from mjxnav.env import NavEnv
+from mjxnav.evaluate import run_trials, scenario_layouts, summarize
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("name, scenario, trials, at_least", [
+    ("gpu", "random", 32, 22),
+    ("cpu", "6x6", 24, 18),
+])
+def test_committed_policy_flies_fresh_layouts(name, scenario, trials, at_least, fresh_seed):
+    folder = ROOT / "policies" / name
+    assert (folder / "policy.json").stat().st_size + (folder / "policy.npz").stat().st_size < 1 << 20
+    policy = load_policy(folder)
+    cfg = dataclasses.replace(policy.env_config, backend="rigid")
+    layouts = scenario_layouts(scenario, trials, fresh_seed, cfg.arena)
+    summary = summarize(run_trials(policy, NavEnv(cfg), layouts, seed=fresh_seed).outcome)
+    successes = round(summary["success_rate"] * trials)
+    assert successes >= at_least, summary
+    assert np.isfinite(summary["min_clearance_m"])
+
+
+def test_gpu_policy_is_the_preset():
+    """policies/gpu was trained by the `gpu` preset as it stands: same networks, same PPO
+    settings, same environment (up to the physics backend and the run's seed)."""
+    from mjxnav.config import preset
+
+    policy = load_policy(ROOT / "policies" / "gpu")
+    cfg = preset("gpu")
+    assert policy.env_config == cfg.env
+    import json
+    saved = json.loads((ROOT / "policies" / "gpu" / "policy.json").read_text())["ppo_config"]
+    for field, value in dataclasses.asdict(cfg.ppo).items():
+        want = list(value) if isinstance(value, tuple) else value
+        assert saved[field] == want, field
