@@ -778,8 +778,8 @@ def _gpu() -> TrainConfig:
     (30 M-step screens over two seeds, then 2e8-step runs of one seed each). On one H100 at
     2e8 steps (`experiments/results/recipe/h100_2e8/`): 92.2 % on 1000 held-out random layouts
     with MJX (seed 0, 4 min 3 s of compile and training; `policies/gpu/`) and 92.5 % over
-    three rigid seeds, with 6 % collisions. The recipe: 4,096 environments (four times the PPO iterations of the first version's
-    16,384) and lr 3e-3 (Table 1's; 1e-3 gave 79 % where 3e-3 gave 83 % on the same 1000
+    three rigid seeds, with 6 % collisions. The recipe: 4,096 environments (four times the PPO
+    iterations of the first version's 16,384) and lr 3e-3 (Table 1's; 1e-3 gave 79 % where 3e-3 gave 83 % on the same 1000
     held-out layouts at 2e8 steps, and 58 % against 67 % at 30 M), R_dis on the shortest path through the gap
     (`RewardConfig.distance_mode="path"`), a critic that also reads the layout
     (`PPOConfig.privileged_critic`), the goal offset scaled by 5 m instead of 15 m, R_clear
@@ -793,8 +793,8 @@ def _gpu() -> TrainConfig:
     the same 200 layouts over two seeds, `experiments/results/recipe/cpu_30M_minpool/`; at 2e8
     steps 87.7 % against 83.6 % on 1000 layouts, one seed against two, `cpu_2e8_minpool/`), and
     256-256 hidden layers in place of 64-64 (the paper gives no width; at 30 M steps 88.7 %
-    against 85.7 % on 1000 layouts, two seeds each, `cpu_30M_minpool_w256/`). Only the reward and the critic read the layout; the actor reads the paper's
-    observation, pooled.
+    against 85.7 % on 1000 layouts, two seeds each, `cpu_30M_minpool_w256/`). Only the reward
+    and the critic read the layout; the actor reads the paper's observation, pooled.
     """
     return TrainConfig(
         env=EnvConfig(scenario="random", backend="mjx", goal_scale_m=5.0,

@@ -3,9 +3,10 @@ H100, 92 % on 1000 held-out random layouts) and `policies/cpu/` (the `cpu` defau
 
 Each flies a small batch of fresh held-out layouts on the rigid backend and must succeed far
 more often than chance allows for a broken file: with the measured success rates (about 92 % in
-random layouts, 97-100 % in 6x6) the thresholds below fail by bad luck with a probability under
-about 1e-4 (binomial tails: 32 trials at 92 % give fewer than 22 successes with
-probability 2e-5; 24 trials at 95 % fewer than 18 with 1.3e-4), while a policy with mixed-up weights or observation layout flies 0-10 %.
+random layouts, 97-100 % in 6x6) the thresholds below fail by bad luck with a probability of
+about 1e-4 (binomial tails: 32 trials at 92 % give fewer than 22 successes with probability
+2e-5; 24 trials at 95 % fewer than 18 with 1.3e-4), while a policy with mixed-up weights or
+observation layout flies 0-10 %.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 import pytest
 
 from mjxnav.checkpoint import load_policy
+from mjxnav.config import preset
 from mjxnav.env import NavEnv
 from mjxnav.evaluate import run_trials, scenario_layouts, summarize
 
@@ -40,15 +42,9 @@ def test_committed_policy_flies_fresh_layouts(name, scenario, trials, at_least, 
 
 
 def test_gpu_policy_is_the_preset():
-    """policies/gpu was trained by the `gpu` preset as it stands: same networks, same PPO
-    settings, same environment (up to the physics backend and the run's seed)."""
-    from mjxnav.config import preset
-
+    """policies/gpu was trained by the `gpu` preset as it stands: the same environment (MJX
+    included) and the same PPO settings, as `load_policy` reads them back from policy.json."""
     policy = load_policy(ROOT / "policies" / "gpu")
     cfg = preset("gpu")
     assert policy.env_config == cfg.env
-    import json
-    saved = json.loads((ROOT / "policies" / "gpu" / "policy.json").read_text())["ppo_config"]
-    for field, value in dataclasses.asdict(cfg.ppo).items():
-        want = list(value) if isinstance(value, tuple) else value
-        assert saved[field] == want, field
+    assert policy.ppo_config == cfg.ppo
