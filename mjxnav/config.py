@@ -775,10 +775,13 @@ def _gpu() -> TrainConfig:
     """Thousands of MJX environments on one accelerator, the randomized environment, 2e8 steps.
 
     The recipe of `experiments/results/recipe/`, chosen on the rigid backend on a 2-core CPU
-    (30 M-step screens over two seeds, then 2e8-step runs of one seed each). On one H100 at
-    2e8 steps (`experiments/results/recipe/h100_2e8/`): 92.2 % on 1000 held-out random layouts
-    with MJX (seed 0, 4 min 3 s of compile and training; `policies/gpu/`) and 92.5 % over
-    three rigid seeds, with 6 % collisions. The recipe: 4,096 environments (four times the PPO
+    (30 M-step screens over two seeds, then 2e8-step runs of one seed each), then at 2e8 steps
+    on one GPU. With a 3 m/s command limit, on one H100 (`experiments/results/recipe/h100_2e8/`):
+    92.2 % on 1000 held-out random layouts with MJX (seed 0) and 92.5 % over three rigid seeds,
+    with 6 % collisions. The velocity command is limited to 2 m/s (`EnvConfig.max_speed_cmd_mps`;
+    the paper gives R_v's 3 m/s threshold and no bound on the action): on one H200 at 2e8 steps
+    (`experiments/results/recipe/h200_2e8_speed2/`), 93.7 % over three rigid seeds (94 / 94 / 93)
+    with 4.0 % collisions, and 93 % with MJX (seed 0). The recipe: 4,096 environments (four times the PPO
     iterations of the first version's 16,384) and lr 3e-3 (Table 1's; 1e-3 gave 79 % where 3e-3 gave 83 % on the same 1000
     held-out layouts at 2e8 steps, and 58 % against 67 % at 30 M), R_dis on the shortest path through the gap
     (`RewardConfig.distance_mode="path"`), a critic that also reads the layout
@@ -797,7 +800,7 @@ def _gpu() -> TrainConfig:
     and the critic read the layout; the actor reads the paper's observation, pooled.
     """
     return TrainConfig(
-        env=EnvConfig(scenario="random", backend="mjx", goal_scale_m=5.0,
+        env=EnvConfig(scenario="random", backend="mjx", goal_scale_m=5.0, max_speed_cmd_mps=2.0,
                       reward=RewardConfig(distance_mode="path", k_clear=-0.3,
                                           clear_lookahead_s=0.3)),
         ppo=PPOConfig(

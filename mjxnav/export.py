@@ -3,7 +3,7 @@
 `python -m mjxnav.export --policy RUN_DIR [--out policy.onnx]` writes the actor's mean as one
 ONNX graph: input `obs` [B, observation_size] float32 (423 values, the layout of
 `mjxnav.observation`), output `action` [B, 2] float32 = clip(actor mean, -1, 1), which the vehicle
-multiplies by the action scale (3 m/s) to get its velocity command (world frame, or the
+multiplies by the action scale (`max_speed_cmd_mps`: 3 m/s, 2 m/s for the `gpu` preset; in the metadata) to get its velocity command (world frame, or the
 heading frame for `EnvConfig.obs_frame == "heading"`: `action_meaning` says which). B is symbolic;
 there is no sampling and no PRNG in the graph. The graph is built from the saved weights with
 onnx's helper API (MatMul, Add, LeakyRelu(0.01) after each hidden layer, Clip; for the conv
