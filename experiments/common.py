@@ -78,10 +78,22 @@ BUDGETS = {
 }
 
 
-def get_budget(name: str) -> Budget:
+BACKENDS = ("mjx", "rigid")
+
+
+def get_budget(name: str, backend: str | None = None) -> Budget:
+    """BUDGETS[name]; with `backend`, the same budget on that simulation backend (the `full`
+    budget's GPU runs here used `rigid`: 4-5x the steps/s of `mjx`, the same policies to within
+    the seeds' spread, `experiments/results/recipe/h100_2e8/`)."""
     if name not in BUDGETS:
         raise ValueError(f"--budget must be one of {', '.join(BUDGETS)} (got {name!r})")
-    return BUDGETS[name]
+    budget = BUDGETS[name]
+    if backend is None or backend == budget.config().env.backend:
+        return budget
+    if backend not in BACKENDS:
+        raise ValueError(f"--backend must be one of {', '.join(BACKENDS)} (got {backend!r})")
+    return dataclasses.replace(budget, overrides={**budget.overrides, "env.backend": backend},
+                               note=f"{budget.note}; on the {backend} backend")
 
 
 def train_config(budget: Budget, arena: str, seed: int = 0) -> TrainConfig:
@@ -124,33 +136,89 @@ def experiment_parser(name: str, doc: str, seeds: str = "0,1,2",
     p.add_argument("--out", default=None, help=f"output folder (default experiments/results/{name})")
     p.add_argument("--runs", default=None, help="where trained policies go (default OUT/runs)")
     p.add_argument("--trials", type=int, default=None, help="trials per scenario (default: the budget's)")
+    p.add_argument("--backend", default=None, choices=BACKENDS,
+                   help="simulation backend of training and evaluation (default: the budget's)")
     return p
 
 
 def check_common_args(args: argparse.Namespace) -> list[int]:
     """Validates the shared options (ValueError naming the flag); returns the parsed seeds."""
-    get_budget(args.budget)
+    get_budget(args.budget, getattr(args, "backend", None))
     seeds = parse_seeds(args.seeds)
     if args.trials is not None and args.trials < 1:
         raise ValueError(f"--trials must be >= 1 (got {args.trials})")
     return seeds
 
 
+def arena_folder_name(arena: str) -> str:
+    """A scenario name or mix as a folder name ("6x6:1,9x9:1" -> "6x61+9x91")."""
+    return arena.replace(':', '').replace(',', '+')
+
+
+def is_sweep_folder(path: str | Path) -> bool:
+    """Whether `path` is a finished `python -m mjxnav.sweep` folder (config.json, members/)."""
+    path = Path(path)
+    return (path / "config.json").is_file() and (path / "members").is_dir()
+
+
 def load_policies(policies_dir: str | Path, arena: str, seeds: Sequence[int]) -> list:
-    """(seed, Policy) for each `policies_dir/<arena>-seed<s>/` that exists (as `train_sweep`
-    saves them); a `policies_dir` that is itself a policy folder gives that one policy for the
-    first seed."""
+    """(seed, Policy) for each of `seeds` that `policies_dir` holds, looked for in this order:
+
+    - `policies_dir` itself a policy folder: that one policy, for the first seed;
+    - `policies_dir/<arena>/` (or `policies_dir` itself) a finished `mjxnav.sweep` folder:
+      its members `seed<s>/` (a sweep of seeds only, as the GPU runs of `--budget full` are);
+    - `policies_dir/<arena>-seed<s>/` policy folders (as `train_sweep` saves them).
+    """
     from mjxnav.checkpoint import POLICY_JSON, load_policy
 
     root = Path(policies_dir)
     if (root / POLICY_JSON).is_file():
         return [(seeds[0], load_policy(root))]
+    for folder in (root / arena_folder_name(arena), root):
+        if is_sweep_folder(folder):
+            return [(seed, load_policy(folder / "members" / f"seed{seed}")) for seed in seeds
+                    if (folder / "members" / f"seed{seed}" / POLICY_JSON).is_file()]
     found = []
     for seed in seeds:
-        path = root / f"{arena.replace(':', '').replace(',', '+')}-seed{seed}"
+        path = root / f"{arena_folder_name(arena)}-seed{seed}"
         if path.is_dir():
             found.append((seed, load_policy(path)))
     return found
+
+
+def sweep_history(policies_dir: str | Path, arena: str, seeds: Sequence[int]) -> dict | None:
+    """The training history (`Sweep.history`'s layout: env_steps (C,), metric -> (C, S)) of the
+    `mjxnav.sweep` folder that `load_policies` finds for `arena`, restricted to `seeds`, with
+    its periodic held-out evaluations under "eval"; None if the policies are not a sweep's."""
+    root = Path(policies_dir)
+    for folder in (root / arena_folder_name(arena), root):
+        if is_sweep_folder(folder) and (folder / "curves.json").is_file():
+            curves = load_json(folder / "curves.json")
+            names = list(curves["members"])
+            cols = [names.index(f"seed{s}") for s in seeds if f"seed{s}" in names]
+            pick = lambda rows: [[row[c] for c in cols] for row in rows]  # noqa: E731
+            history = {"env_steps": list(curves["env_steps"]),
+                       **{k: pick(curves["train"][k]) for k in HISTORY_METRICS if k in curves["train"]}}
+            ev = curves.get("eval") or {}
+            if ev.get("env_steps"):
+                history["eval"] = {"env_steps": list(ev["env_steps"]),
+                                   **{r: pick(ev[r]) for r in ("success", "collision", "timeout")}}
+            return history
+    return None
+
+
+def sweep_timing(policies_dir: str | Path, arena: str) -> dict | None:
+    """compile/train/eval seconds, device and versions of the `mjxnav.sweep` folder that
+    `load_policies` finds for `arena` (from its results.json and config.json); None if none."""
+    root = Path(policies_dir)
+    for folder in (root / arena_folder_name(arena), root):
+        if is_sweep_folder(folder) and (folder / "results.json").is_file():
+            res = load_json(folder / "results.json")
+            cfg = load_json(folder / "config.json")
+            return {"folder": folder.name, "timing": res.get("timing"),
+                    "device": cfg.get("device"), "versions": cfg.get("versions"),
+                    "command": cfg.get("argv") or cfg.get("command")}
+    return None
 
 
 def log(message: str) -> None:
@@ -180,6 +248,8 @@ class Sweep:
     """Per chunk, per seed: env_steps (C,) and metric name -> (C, S) means over the chunk."""
     nan_seeds: list[int]
     """Seeds whose loss or parameters went non-finite (their policy is the last finite one)."""
+    trained_by: dict | None = None
+    """For policies loaded from a `mjxnav.sweep` folder: its timing, device, versions, command."""
 
 
 HISTORY_METRICS = ("episode/success", "episode/collision", "episode/timeout", "episode/reached",
@@ -212,7 +282,7 @@ def train_sweep(config: TrainConfig, seeds: Sequence[int], run_dir: str | Path |
         seed_config = dataclasses.replace(config, seed=seed)
         source = f"in memory: {config.env.scenario} seed {seed}"
         if run_dir is not None:
-            out = Path(run_dir) / f"{config.env.scenario.replace(':', '').replace(',', '+')}-seed{seed}"
+            out = Path(run_dir) / f"{arena_folder_name(config.env.scenario)}-seed{seed}"
             checkpoint.save_policy(out, params, seed_config, {"seed": seed, "env_steps": steps})
             source = str(out / checkpoint.POLICY_ARRAYS)
         params = jax.tree.map(jnp.asarray, params)

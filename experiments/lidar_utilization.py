@@ -12,11 +12,12 @@ Utilization is the share of the 417 beams that return within the 5 m range
    1.5 m/s (`scripted_action`), through the same environment (controller, physics, LiDAR);
    the arena's start and goal are drawn at random per trial, as in training;
 2. **policy** flights: the policy trained in that arena (`--policies DIR` with
-   `<arena>-seed<s>/` policies, e.g. the wall-size ablation's runs; otherwise one policy per
-   arena is trained here on `--budget`), flying held-out trials of its own arena, policy mean;
+   `<arena>-seed<s>/` policies, e.g. the wall-size ablation's runs, or a finished
+   `mjxnav.sweep` folder `<arena>/` per arena; otherwise one policy per arena is trained here
+   on `--budget`), flying held-out trials of its own arena, policy mean;
 3. **training**: `episode/lidar_utilization` of the training episodes themselves (the
    stochastic policy, all of training), the closest to what the paper's Figure 8 shows; with
-   `--policies` from a wall-size ablation, read from that run's results.json.
+   `--policies`, read from the sweep's curves.json or the wall-size ablation's results.json.
 
 For 1 and 2 the statistic of a flight is the mean over its steps from the start until the goal
 radius is first entered (or the episode ends); the whole-episode mean (hovering at the goal
@@ -191,13 +192,14 @@ def _saved_history(policies_dir: Path, arena: str) -> dict | None:
 
 def run(budget_name: str = "small", seeds=(0,), out_dir: str | Path | None = None,
         policies_dir: str | Path | None = None, runs_dir: str | Path | None = None,
-        arenas=ARENAS, trials: int | None = None, figures: bool = True) -> dict:
+        arenas=ARENAS, trials: int | None = None, figures: bool = True,
+        backend: str | None = None) -> dict:
     """Measure utilization per arena (see the module docstring); returns results.json."""
     import jax
 
     from mjxnav import evaluate
 
-    budget = common.get_budget(budget_name)
+    budget = common.get_budget(budget_name, backend)
     trials = trials or budget.config().eval_trials
     out = Path(out_dir) if out_dir else common.RESULTS_DIR / NAME
     runs = Path(runs_dir) if runs_dir else out / "runs"
@@ -218,7 +220,8 @@ def run(budget_name: str = "small", seeds=(0,), out_dir: str | Path | None = Non
         history = None
         if policies:
             source = f"loaded from {policies_dir}"
-            history = _saved_history(Path(policies_dir), arena)
+            history = (common.sweep_history(policies_dir, arena, [seed for seed, _ in policies])
+                       or _saved_history(Path(policies_dir), arena))
         else:
             config = common.train_config(budget, arena, seeds[0])
             common.log(f"training {arena}: {len(seeds)} seed(s) x {config.ppo.total_timesteps:,} steps")
@@ -351,7 +354,7 @@ def main(argv=None) -> int:
     p = common.experiment_parser(NAME, __doc__, seeds="0",
                                  seeds_help="seeds of the policies (trained or loaded)")
     p.add_argument("--policies", default=None,
-                   help="folder of <arena>-seed<s>/ policies to use instead of training")
+                   help="policies to use instead of training: a folder of <arena>-seed<s>/ policy folders or of finished mjxnav.sweep folders <arena>/")
     p.add_argument("--arenas", default=",".join(ARENAS))
     args = p.parse_args(argv)
     try:
@@ -364,7 +367,8 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    run(args.budget, seeds, args.out, args.policies, args.runs, arenas, args.trials)
+    run(args.budget, seeds, args.out, args.policies, args.runs, arenas, args.trials,
+        backend=args.backend)
     return 0
 
 

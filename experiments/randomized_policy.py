@@ -39,12 +39,14 @@ DEFAULT_JITTER_M = 0.3
 def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None = None,
         runs_dir: str | Path | None = None, trials: int | None = None,
         jitter_m: float = DEFAULT_JITTER_M, figures: bool = True,
-        policies_dir: str | Path | None = None) -> dict:
+        policies_dir: str | Path | None = None, random_trials: int | None = None,
+        backend: str | None = None) -> dict:
     """Train in the randomized environment (or load `policies_dir`'s `random-seed<s>/`
     policies, or the one policy folder it is), evaluate (see the module docstring); returns
     the JSON document."""
-    budget = common.get_budget(budget_name)
+    budget = common.get_budget(budget_name, backend)
     trials = trials or budget.config().eval_trials
+    random_trials = random_trials or trials
     out = Path(out_dir) if out_dir else common.RESULTS_DIR / NAME
     runs = Path(runs_dir) if runs_dir else out / "runs"
     t_start = time.time()
@@ -54,9 +56,14 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
         seeds = [seed for seed, _ in loaded]
         policies = [policy for _, policy in loaded]
         config = dataclasses.replace(config, env=policies[0].env_config, ppo=policies[0].ppo_config)
+        timing = common.sweep_timing(policies_dir, "random") or {}
+        t = timing.get("timing") or {}
         sweep = common.Sweep(arena="random", seeds=seeds, config=config, policies=policies,
-                             env_steps=0, compile_s=0.0, train_s=0.0, history={},
-                             nan_seeds=[])
+                             env_steps=int(t.get("env_steps_per_member") or 0),
+                             compile_s=float(t.get("compile_s") or 0.0),
+                             train_s=float(t.get("train_s") or 0.0),
+                             history=common.sweep_history(policies_dir, "random", seeds) or {},
+                             nan_seeds=[], trained_by=timing or None)
         common.log(f"loaded {len(policies)} policies from {policies_dir}; evaluating")
     else:
         common.log(f"training random: {len(seeds)} seed(s) x {config.ppo.total_timesteps:,} steps "
@@ -71,7 +78,7 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
     exact, exact_rollouts = common.evaluate_sweep(sweep, TABLE3, 1, EVAL_SEED, env,
                                                   keep_rollouts=len(sweep.policies))
     jittered, _ = common.evaluate_sweep(sweep, TABLE3, trials, EVAL_SEED, env, jitter_m=jitter_m)
-    held_out, random_rollouts = common.evaluate_sweep(sweep, ("random",), trials, EVAL_SEED, env)
+    held_out, random_rollouts = common.evaluate_sweep(sweep, ("random",), random_trials, EVAL_SEED, env)
     eval_s = time.time() - t_eval
     results = {
         "table3_exact": {name: {"outcome_seeds": [_outcome(d[name]) for d in exact],
@@ -85,6 +92,7 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
         "experiment": NAME,
         **record,
         "trials": trials,
+        "random_trials": random_trials,
         "jitter_m": jitter_m,
         "eval_seed": EVAL_SEED,
         "paper": {"table3": "the same policy avoided the obstacles and hovered at the goal in all "
@@ -93,7 +101,8 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
         "training": {"config": common.config_record(config), "env_steps_per_seed": sweep.env_steps,
                      "train_wall_s": sweep.train_s, "compile_s": sweep.compile_s, "eval_wall_s": eval_s,
                      "nan_seeds": sweep.nan_seeds, "history": sweep.history,
-                     "policies": [p.source for p in sweep.policies]},
+                     "policies": [p.source for p in sweep.policies],
+                     **({"trained_by": sweep.trained_by} if sweep.trained_by else {})},
         "results": results,
         "wall_s": time.time() - t_start,
     }
@@ -147,7 +156,7 @@ def tables(doc: dict) -> str:
     rows = list(res["table3_jittered"].items()) + [("random (held out)", res["random"])]
     for name, s in rows:
         if name.startswith("random"):
-            lines += ["", "## Held-out random layouts", "",
+            lines += ["", f"## Held-out random layouts ({doc.get('random_trials', doc['trials'])} trials per seed)", "",
                       "| layouts | success [95 % CI] | per seed | reached | collision | timeout | LiDAR util. |",
                       "| --- | --- | --- | --- | --- | --- | --- |"]
         lines.append(f"| {name} | {common.pct(s['success_rate'], s['success_ci95'])} | "
@@ -156,7 +165,11 @@ def tables(doc: dict) -> str:
                      f"{common.pct(s['timeout_rate'])} | {common.pct(s['lidar_utilization'])} |")
     t = doc["training"]
     m = doc["machine"]
-    lines += ["", f"Training {t['train_wall_s']:.0f} s (compile {t['compile_s']:.0f} s), evaluation "
+    where = ""
+    if t.get("trained_by"):
+        dev = t["trained_by"].get("device") or {}
+        where = f" on {dev.get('backend', '?')} ({dev.get('device_kind', '?')}), by `{t['trained_by']['folder']}`"
+    lines += ["", f"Training {t['train_wall_s']:.0f} s (compile {t['compile_s']:.0f} s){where}; evaluation "
               f"{t['eval_wall_s']:.0f} s, total {doc['wall_s'] / 60:.1f} min on {m['backend']} "
               f"({m['device_kind']}, {m['cpu_count']} CPUs)."]
     return "\n".join(lines)
@@ -210,7 +223,10 @@ def main(argv=None) -> int:
     p.add_argument("--jitter-m", type=float, default=DEFAULT_JITTER_M)
     p.add_argument("--policies", default=None,
                    help="evaluate these policies instead of training: a policy folder, or a "
-                        "folder of random-seed<s>/ policies")
+                        "folder of random-seed<s>/ policies, or a finished mjxnav.sweep folder "
+                        "of seeds")
+    p.add_argument("--random-trials", type=int, default=None,
+                   help="held-out random layouts per policy (default: --trials)")
     args = p.parse_args(argv)
     try:
         seeds = common.check_common_args(args)
@@ -218,11 +234,13 @@ def main(argv=None) -> int:
             raise ValueError(f"--jitter-m must be >= 0 (got {args.jitter_m})")
         if args.policies and not Path(args.policies).is_dir():
             raise ValueError(f"--policies: no such folder {args.policies}")
+        if args.random_trials is not None and args.random_trials < 1:
+            raise ValueError(f"--random-trials must be >= 1 (got {args.random_trials})")
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     run(args.budget, seeds, args.out, args.runs, args.trials, args.jitter_m,
-        policies_dir=args.policies)
+        policies_dir=args.policies, random_trials=args.random_trials, backend=args.backend)
     return 0
 
 

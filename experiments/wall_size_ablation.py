@@ -2,6 +2,14 @@
 
     python -m experiments.wall_size_ablation --budget small            # CPU
     python -m experiments.wall_size_ablation --budget full --seeds 0,1,2,3,4   # GPU
+    python -m experiments.wall_size_ablation --budget full --backend rigid --policies runs/wsa \
+        --random-trials 1000       # evaluate policies trained as one mjxnav.sweep per arena
+
+The last form is how the paper's budget ran here: each arena's seeds trained on the GPU as a
+resumable `python -m mjxnav.sweep --preset gpu --seeds 0,1,2 --env.scenario ARENA --out
+runs/wsa/ARENA` (which continues bit for bit with `--resume` after a call's time limit), and
+this command evaluates them on any machine, carrying each sweep's curves, timing and device
+into results.json (experiments/README.md has the whole sequence).
 
 One policy per seed is trained in each of the 6x6, 9x9, 12x12 and open arenas, with the same
 budget and the same seeds (`experiments.common`: one vmapped program per arena). Each policy
@@ -42,13 +50,19 @@ EVAL_SEED = 2024
 
 def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None = None,
         runs_dir: str | Path | None = None, arenas=TRAIN_ARENAS, trials: int | None = None,
-        figures: bool = True) -> dict:
-    """Train, evaluate and write the ablation (see the module docstring); returns results.json."""
-    budget = common.get_budget(budget_name)
+        figures: bool = True, policies_dir: str | Path | None = None,
+        random_trials: int | None = None, backend: str | None = None) -> dict:
+    """Train (or load `policies_dir`'s policies, `common.load_policies`), evaluate and write the
+    ablation (see the module docstring); returns results.json. `random_trials` (default
+    `trials`) sets the held-out random layouts per policy apart from the arenas' trials."""
+    budget = common.get_budget(budget_name, backend)
     trials = trials or budget.config().eval_trials
+    random_trials = random_trials or trials
     out = Path(out_dir) if out_dir else common.RESULTS_DIR / NAME
     runs = Path(runs_dir) if runs_dir else out / "runs"
     record = common.run_record(budget, seeds)
+    if policies_dir:
+        record["policies_loaded_from"] = str(policies_dir)
     t_start = time.time()
     results: dict = {}
     training: dict = {}
@@ -56,14 +70,26 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
     eval_env = None
     for arena in arenas:
         config = common.train_config(budget, arena, seeds[0])
-        common.log(f"training {arena}: {len(seeds)} seeds x {config.ppo.total_timesteps:,} steps "
-                   f"({budget.name} budget, {config.env.backend}, {config.ppo.num_envs} envs per seed)")
-        sweep = common.train_sweep(config, seeds, runs)
+        loaded = common.load_policies(policies_dir, arena, seeds) if policies_dir else []
+        if loaded:
+            sweep = _loaded_sweep(config, arena, loaded, policies_dir)
+            config = sweep.config
+            common.log(f"loaded {len(loaded)} {arena} policies from {policies_dir}; evaluating")
+        else:
+            common.log(f"training {arena}: {len(seeds)} seeds x {config.ppo.total_timesteps:,} steps "
+                       f"({budget.name} budget, {config.env.backend}, {config.ppo.num_envs} envs per seed)")
+            sweep = common.train_sweep(config, seeds, runs)
+            common.log(f"trained {arena} in {sweep.train_s:.0f} s (compile {sweep.compile_s:.0f} s); evaluating")
         if eval_env is None:
             eval_env = common.evaluation_env(config.env)
-        common.log(f"trained {arena} in {sweep.train_s:.0f} s (compile {sweep.compile_s:.0f} s); evaluating")
         t_eval = time.time()
-        per_seed, rollouts = common.evaluate_sweep(sweep, EVAL_SCENARIOS, trials, EVAL_SEED, eval_env)
+        others = tuple(name for name in EVAL_SCENARIOS if name != "random")
+        per_seed, rollouts = common.evaluate_sweep(sweep, others, trials, EVAL_SEED, eval_env)
+        per_random, rollouts_random = common.evaluate_sweep(sweep, ("random",), random_trials,
+                                                            EVAL_SEED, eval_env)
+        for d, r in zip(per_seed, per_random):
+            d.update(r)
+        rollouts.update(rollouts_random)
         eval_s = time.time() - t_eval
         results[arena] = {
             name: {**common.aggregate([d[name] for d in per_seed]),
@@ -79,6 +105,7 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
             "nan_seeds": sweep.nan_seeds,
             "history": sweep.history,
             "policies": [p.source for p in sweep.policies],
+            **({"trained_by": sweep.trained_by} if sweep.trained_by else {}),
         }
         rollouts_by_arena[arena] = {name: rolls[0] for name, rolls in rollouts.items()}
         s = results[arena]["random"]
@@ -88,6 +115,7 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
         "experiment": NAME,
         **record,
         "trials": trials,
+        "random_trials": random_trials,
         "eval_seed": EVAL_SEED,
         "train_arenas": list(arenas),
         "eval_scenarios": list(EVAL_SCENARIOS),
@@ -107,6 +135,25 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
     common.log(f"wrote {out} ({doc['wall_s'] / 60:.1f} min)")
     print(markdown)
     return doc
+
+
+def _loaded_sweep(config, arena: str, loaded: list, policies_dir) -> common.Sweep:
+    """A `common.Sweep` of policies trained elsewhere (a `mjxnav.sweep` folder per arena, as the
+    GPU runs of `--budget full` are): their own configs, and the sweep's curves and timing
+    where the folder has them."""
+    import dataclasses
+
+    seeds = [seed for seed, _ in loaded]
+    policies = [policy for _, policy in loaded]
+    config = dataclasses.replace(config, env=policies[0].env_config, ppo=policies[0].ppo_config)
+    history = common.sweep_history(policies_dir, arena, seeds) or {}
+    timing = common.sweep_timing(policies_dir, arena) or {}
+    t = timing.get("timing") or {}
+    sweep = common.Sweep(arena=arena, seeds=seeds, config=config, policies=policies,
+                         env_steps=int(t.get("env_steps_per_member") or config.ppo.total_timesteps),
+                         compile_s=float(t.get("compile_s") or 0.0), train_s=float(t.get("train_s") or 0.0),
+                         history=history, nan_seeds=[], trained_by=timing or None)
+    return sweep
 
 
 def ordered(doc: dict) -> dict:
@@ -161,13 +208,15 @@ def tables(doc: dict) -> str:
     for arena, by_scenario in res.items():
         cells = [common.pct(by_scenario[s]["reached_rate"]) for s in doc["eval_scenarios"]]
         lines.append(f"| {arena} | " + " | ".join(cells) + " |")
-    lines += ["", "## Cost", "", "| arena | steps per seed | train wall s (compile) | eval wall s |",
-              "| --- | --- | --- | --- |"]
-    for arena, t in doc["training"].items():
-        lines.append(f"| {arena} | {t['env_steps_per_seed']:,} | {t['train_wall_s']:.0f} ({t['compile_s']:.0f}) | "
-                     f"{t['eval_wall_s']:.0f} |")
+    lines += ["", "## Cost", "", "| arena | steps per seed | train wall s (compile) | trained on | eval wall s |",
+              "| --- | --- | --- | --- | --- |"]
     m = doc["machine"]
-    lines += ["", f"Machine: {m['backend']} ({m['device_kind']}, {m['cpu_count']} CPUs), "
+    for arena in [a for a in doc.get("train_arenas", TRAIN_ARENAS) if a in doc["training"]]:
+        t = doc["training"][arena]
+        dev = (t.get("trained_by") or {}).get("device") or m
+        lines.append(f"| {arena} | {t['env_steps_per_seed']:,} | {t['train_wall_s']:.0f} ({t['compile_s']:.0f}) | "
+                     f"{dev.get('device_kind', '?')} | {t['eval_wall_s']:.0f} |")
+    lines += ["", f"Evaluation machine: {m['backend']} ({m['device_kind']}, {m['cpu_count']} CPUs), "
               f"jax {doc['versions'].get('jax')}, mujoco {doc['versions'].get('mujoco')}; "
               f"total {doc['wall_s'] / 60:.1f} min."]
     return "\n".join(lines)
@@ -217,9 +266,18 @@ def write_figures(doc: dict, rollouts_by_arena: dict, out: Path, env_config) -> 
 def main(argv=None) -> int:
     p = common.experiment_parser(NAME, __doc__)
     p.add_argument("--arenas", default=",".join(TRAIN_ARENAS), help="training arenas")
+    p.add_argument("--policies", default=None,
+                   help="evaluate these policies instead of training: a folder holding, per arena, "
+                        "a finished mjxnav.sweep folder <arena>/ or policy folders <arena>-seed<s>/")
+    p.add_argument("--random-trials", type=int, default=None,
+                   help="held-out random layouts per policy (default: --trials)")
     args = p.parse_args(argv)
     try:
         seeds = common.check_common_args(args)
+        if args.policies and not Path(args.policies).is_dir():
+            raise ValueError(f"--policies: no such folder {args.policies}")
+        if args.random_trials is not None and args.random_trials < 1:
+            raise ValueError(f"--random-trials must be >= 1 (got {args.random_trials})")
         arenas = tuple(a.strip() for a in args.arenas.split(",") if a.strip())
         bad = [a for a in arenas if a not in TRAIN_ARENAS]
         if bad or not arenas:
@@ -227,7 +285,8 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    run(args.budget, seeds, args.out, args.runs, arenas, args.trials)
+    run(args.budget, seeds, args.out, args.runs, arenas, args.trials, policies_dir=args.policies,
+        random_trials=args.random_trials, backend=args.backend)
     return 0
 
 

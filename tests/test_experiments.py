@@ -170,3 +170,124 @@ def test_recipe_variants_build_on_the_base_with_the_levers_off(capsys):
     assert path_priv.env.goal_scale_m == 15.0 and path_priv.env.reward.k_clear == 0.0
     assert recipe.main(["--variants", "base,nonsense", "--out", "x"]) == 2
     assert "--variants must name some of base," in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def sweep_folder(tmp_path_factory):
+    """A finished `python -m mjxnav.sweep` of two seeds in 6x6 (tiny), as the GPU runs of the
+    full budget are saved: config.json, curves.json (with periodic evaluations), members/."""
+    from mjxnav import sweep
+
+    root = tmp_path_factory.mktemp("sweeps")
+    out = root / "6x6"
+    argv = ["--preset", "tiny", "--seeds", "0,1", "--env.scenario", "6x6", "--eval-trials", "2",
+            "--eval-every-chunks", "1", "--eval-scenario", "random", "--ppo.total-timesteps", "1024",
+            "--out", str(out)]
+    assert sweep.main(argv) == 0
+    return root
+
+
+def test_sweep_folders_load_as_experiment_policies(sweep_folder):
+    """`load_policies` reads a sweep folder's members by seed; `sweep_history` gives its curves
+    in `Sweep.history`'s layout, the periodic held-out evaluations included."""
+    found = common.load_policies(sweep_folder, "6x6", [1, 0, 7])
+    assert [seed for seed, _ in found] == [1, 0]
+    assert all(p.env_config.scenario == "6x6" for _, p in found)
+    curves = json.loads((sweep_folder / "6x6" / "curves.json").read_text())
+    hist = common.sweep_history(sweep_folder, "6x6", [1])
+    assert hist["env_steps"] == curves["env_steps"]
+    col = curves["members"].index("seed1")
+    assert [row[0] for row in hist["episode/success"]] == [row[col] for row in curves["train"]["episode/success"]]
+    assert len(hist["eval"]["success"]) == len(curves["eval"]["env_steps"]) and len(hist["eval"]["success"][0]) == 1
+    assert common.sweep_history(sweep_folder, "9x9", [0]) is None
+    timing = common.sweep_timing(sweep_folder, "6x6")
+    assert timing["timing"]["env_steps_per_member"] >= 1024 and timing["device"]["backend"]
+
+
+def test_wall_size_ablation_evaluates_sweep_folders(sweep_folder, tmp_path):
+    doc = wall_size_ablation.run("tiny", seeds=(0, 1), out_dir=tmp_path, arenas=("6x6",), trials=2,
+                                 random_trials=3, policies_dir=sweep_folder, figures=False)
+    assert doc["random_trials"] == 3 and doc["policies_loaded_from"] == str(sweep_folder)
+    assert doc["results"]["6x6"]["random"]["trials_per_seed"] == 3
+    assert doc["results"]["6x6"]["9x9"]["trials_per_seed"] == 2
+    training = doc["training"]["6x6"]
+    assert training["trained_by"]["folder"] == "6x6" and "eval" in training["history"]
+    assert training["env_steps_per_seed"] >= 1024
+
+
+def test_budget_on_another_backend():
+    full = common.get_budget("full", "rigid")
+    assert full.config().env.backend == "rigid" and full.describe()["backend"] == "rigid"
+    assert common.train_config(full, "9x9").env.backend == "rigid"
+    assert common.get_budget("full", "mjx") is common.BUDGETS["full"]
+    with pytest.raises(ValueError, match="--backend"):
+        common.get_budget("full", "warp")
+
+
+def test_spearman_and_permutation_p_against_hand_computation():
+    from experiments import utilization_claim as uc
+
+    rng = np.random.default_rng()
+    x = rng.normal(size=9)
+    assert uc.spearman(x, 2 * x + 1) == pytest.approx(1.0)
+    assert uc.spearman(x, -x ** 3) == pytest.approx(-1.0)
+    # With distinct values: 1 - 6 sum d^2 / (n (n^2 - 1)).
+    y = rng.normal(size=9)
+    d = np.argsort(np.argsort(x)) - np.argsort(np.argsort(y))
+    assert uc.spearman(x, y) == pytest.approx(1 - 6 * np.sum(d ** 2) / (9 * 80))
+    # Ties share their mean rank: ranks of [1, 2, 2, 3] are [0, 1.5, 1.5, 3].
+    assert uc._ranks(np.array([1.0, 2.0, 2.0, 3.0])).tolist() == [0, 1.5, 1.5, 3]
+    # Four points in order: 2 of the 24 pairings reach |rho| = 1, so p -> 1/12.
+    assert uc.permutation_p([1, 2, 3, 4], [1, 2, 3, 4], draws=20_000) == pytest.approx(1 / 12, abs=0.01)
+    assert np.isnan(uc.permutation_p([1, 2, 3], [5, 5, 5]))
+
+
+def _ablation_doc(success: dict, utilization: dict, seeds=(0, 1, 2), trials=1000):
+    results, training = {}, {}
+    for arena in success:
+        s = success[arena]
+        random = {"success_rate": float(np.mean(s)), "success_rate_seeds": list(s), "seeds": len(s),
+                  "trials_per_seed": trials,
+                  "success_ci95": list(evaluate.wilson_interval(round(np.mean(s) * trials * len(s)), trials * len(s)))}
+        results[arena] = {"random": random, arena: {"lidar_utilization_seeds": list(utilization[arena])}}
+        u = np.asarray(utilization[arena], float)
+        # Two chunks with different episode counts: the weighted mean per seed is u.
+        training[arena] = {"history": {"env_steps": [1, 2], "episode/lidar_utilization": [list(u - 0.1), list(u + 0.05)],
+                                       "episode/count": [[1] * len(s), [2] * len(s)]}}
+    return {"train_arenas": list(success), "seeds": list(seeds), "results": results, "training": training,
+            "budget": {"name": "full"}, "trials": 100, "random_trials": trials}
+
+
+def test_utilization_claim_verdicts():
+    from experiments import utilization_claim as uc
+
+    util = {"6x6": (0.95, 0.96, 0.97), "9x9": (0.75, 0.76, 0.77), "12x12": (0.50, 0.52, 0.54)}
+    paper_like = uc.analyse(_ablation_doc({"6x6": (0.65, 0.66, 0.64), "9x9": (0.33, 0.35, 0.31),
+                                           "12x12": (0.11, 0.12, 0.10)}, util))
+    rows = paper_like["policies"]
+    assert [r["train_utilization"] for r in rows[:3]] == pytest.approx([0.95, 0.96, 0.97])
+    assert paper_like["correlation_all"]["spearman_rho"] > 0.8 and paper_like["correlation_all"]["p_value"] < 0.05
+    assert paper_like["verdict_all"] == "supported"
+    assert all(p["as_claimed"] for p in paper_like["ordering"])
+    reversed_ = uc.analyse(_ablation_doc({"6x6": (0.07, 0.08, 0.06), "9x9": (0.28, 0.30, 0.26),
+                                          "12x12": (0.44, 0.45, 0.43)}, util))
+    assert reversed_["verdict_all"] == "contradicted"
+    assert all(p["against_claim"] for p in reversed_["ordering"])
+    flat = uc.analyse(_ablation_doc({"6x6": (0.30, 0.32, 0.28), "9x9": (0.31, 0.29, 0.30),
+                                     "12x12": (0.30, 0.31, 0.29)}, util))
+    assert flat["verdict_all"] == "not resolved"
+
+
+def test_utilization_claim_cli(tmp_path, capsys):
+    from experiments import utilization_claim as uc
+
+    assert uc.main(["--ablation", str(tmp_path)]) == 2
+    assert "no results.json" in capsys.readouterr().err
+    doc = _ablation_doc({"6x6": (0.1, 0.2, 0.3), "open": (0.0, 0.01, 0.02)},
+                        {"6x6": (0.9, 0.9, 0.9), "open": (0.2, 0.2, 0.2)})
+    (tmp_path / "results.json").write_text(json.dumps(doc))
+    assert uc.main(["--ablation", str(tmp_path), "--out", str(tmp_path / "claim")]) == 0
+    saved = json.loads((tmp_path / "claim" / "results.json").read_text())
+    assert saved["analysis"]["correlation_enclosed"]["policies"] == 3
+    assert (tmp_path / "claim" / "claim.png").stat().st_size > 5_000
+    assert "Spearman" in (tmp_path / "claim" / "results.md").read_text()
