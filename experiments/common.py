@@ -293,6 +293,39 @@ def train_sweep(config: TrainConfig, seeds: Sequence[int], run_dir: str | Path |
                  train_s=result.timing["train_s"], history=history, nan_seeds=nan_seeds)
 
 
+def loaded_sweep(config: TrainConfig, arena: str, loaded: list, policies_dir: str | Path) -> Sweep:
+    """A `Sweep` of policies trained elsewhere (`load_policies`'s (seed, Policy) list): their own
+    env and PPO configs, and, where they come from a `mjxnav.sweep` folder (as the GPU runs of
+    `--budget full` do), its curves and timing; 0 steps and seconds where nothing says."""
+    seeds = [seed for seed, _ in loaded]
+    policies = [policy for _, policy in loaded]
+    config = dataclasses.replace(config, env=policies[0].env_config, ppo=policies[0].ppo_config)
+    timing = sweep_timing(policies_dir, arena) or {}
+    t = timing.get("timing") or {}
+    return Sweep(arena=arena, seeds=seeds, config=config, policies=policies,
+                 env_steps=int(t.get("env_steps_per_member") or 0),
+                 compile_s=float(t.get("compile_s") or 0.0), train_s=float(t.get("train_s") or 0.0),
+                 history=sweep_history(policies_dir, arena, seeds) or {}, nan_seeds=[],
+                 trained_by=timing or None)
+
+
+def train_or_load(config: TrainConfig, seeds: Sequence[int], runs_dir: str | Path,
+                  policies_dir: str | Path | None = None, budget_name: str = "") -> tuple[Sweep, bool]:
+    """(sweep, loaded): `policies_dir`'s policies of `config`'s arena where it has them
+    (`load_policies`, `loaded_sweep`), else `seeds` trained here (`train_sweep`, saved to
+    `runs_dir`); progress lines either way."""
+    arena = config.env.scenario
+    loaded = load_policies(policies_dir, arena, seeds) if policies_dir else []
+    if loaded:
+        log(f"loaded {len(loaded)} {arena} policies from {policies_dir}; evaluating")
+        return loaded_sweep(config, arena, loaded, policies_dir), True
+    log(f"training {arena}: {len(seeds)} seed(s) x {config.ppo.total_timesteps:,} steps "
+        f"({budget_name} budget, {config.env.backend}, {config.ppo.num_envs} envs per seed)")
+    sweep = train_sweep(config, seeds, runs_dir)
+    log(f"trained {arena} in {sweep.train_s:.0f} s (compile {sweep.compile_s:.0f} s); evaluating")
+    return sweep, False
+
+
 # ------------------------------------------------------------------------------ evaluation
 
 

@@ -21,7 +21,6 @@ paths.npz under experiments/results/randomized_policy/; policies go to OUT/runs/
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -51,25 +50,8 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
     runs = Path(runs_dir) if runs_dir else out / "runs"
     t_start = time.time()
     config = common.train_config(budget, "random", seeds[0])
-    loaded = common.load_policies(policies_dir, "random", seeds) if policies_dir else []
-    if loaded:
-        seeds = [seed for seed, _ in loaded]
-        policies = [policy for _, policy in loaded]
-        config = dataclasses.replace(config, env=policies[0].env_config, ppo=policies[0].ppo_config)
-        timing = common.sweep_timing(policies_dir, "random") or {}
-        t = timing.get("timing") or {}
-        sweep = common.Sweep(arena="random", seeds=seeds, config=config, policies=policies,
-                             env_steps=int(t.get("env_steps_per_member") or 0),
-                             compile_s=float(t.get("compile_s") or 0.0),
-                             train_s=float(t.get("train_s") or 0.0),
-                             history=common.sweep_history(policies_dir, "random", seeds) or {},
-                             nan_seeds=[], trained_by=timing or None)
-        common.log(f"loaded {len(policies)} policies from {policies_dir}; evaluating")
-    else:
-        common.log(f"training random: {len(seeds)} seed(s) x {config.ppo.total_timesteps:,} steps "
-                   f"({budget.name} budget, {config.env.backend}, {config.ppo.num_envs} envs per seed)")
-        sweep = common.train_sweep(config, seeds, runs)
-        common.log(f"trained in {sweep.train_s:.0f} s (compile {sweep.compile_s:.0f} s); evaluating")
+    sweep, loaded = common.train_or_load(config, seeds, runs, policies_dir, budget.name)
+    seeds, config = sweep.seeds, sweep.config
     record = common.run_record(budget, seeds)
     if loaded:
         record["policies_loaded_from"] = str(policies_dir)

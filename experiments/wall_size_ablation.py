@@ -70,16 +70,8 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
     eval_env = None
     for arena in arenas:
         config = common.train_config(budget, arena, seeds[0])
-        loaded = common.load_policies(policies_dir, arena, seeds) if policies_dir else []
-        if loaded:
-            sweep = _loaded_sweep(config, arena, loaded, policies_dir)
-            config = sweep.config
-            common.log(f"loaded {len(loaded)} {arena} policies from {policies_dir}; evaluating")
-        else:
-            common.log(f"training {arena}: {len(seeds)} seeds x {config.ppo.total_timesteps:,} steps "
-                       f"({budget.name} budget, {config.env.backend}, {config.ppo.num_envs} envs per seed)")
-            sweep = common.train_sweep(config, seeds, runs)
-            common.log(f"trained {arena} in {sweep.train_s:.0f} s (compile {sweep.compile_s:.0f} s); evaluating")
+        sweep, _ = common.train_or_load(config, seeds, runs, policies_dir, budget.name)
+        config = sweep.config
         if eval_env is None:
             eval_env = common.evaluation_env(config.env)
         t_eval = time.time()
@@ -135,25 +127,6 @@ def run(budget_name: str = "small", seeds=(0, 1, 2), out_dir: str | Path | None 
     common.log(f"wrote {out} ({doc['wall_s'] / 60:.1f} min)")
     print(markdown)
     return doc
-
-
-def _loaded_sweep(config, arena: str, loaded: list, policies_dir) -> common.Sweep:
-    """A `common.Sweep` of policies trained elsewhere (a `mjxnav.sweep` folder per arena, as the
-    GPU runs of `--budget full` are): their own configs, and the sweep's curves and timing
-    where the folder has them."""
-    import dataclasses
-
-    seeds = [seed for seed, _ in loaded]
-    policies = [policy for _, policy in loaded]
-    config = dataclasses.replace(config, env=policies[0].env_config, ppo=policies[0].ppo_config)
-    history = common.sweep_history(policies_dir, arena, seeds) or {}
-    timing = common.sweep_timing(policies_dir, arena) or {}
-    t = timing.get("timing") or {}
-    sweep = common.Sweep(arena=arena, seeds=seeds, config=config, policies=policies,
-                         env_steps=int(t.get("env_steps_per_member") or config.ppo.total_timesteps),
-                         compile_s=float(t.get("compile_s") or 0.0), train_s=float(t.get("train_s") or 0.0),
-                         history=history, nan_seeds=[], trained_by=timing or None)
-    return sweep
 
 
 def ordered(doc: dict) -> dict:
