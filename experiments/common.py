@@ -161,6 +161,13 @@ def is_sweep_folder(path: str | Path) -> bool:
     return (path / "config.json").is_file() and (path / "members").is_dir()
 
 
+def sweep_folder(policies_dir: str | Path, arena: str) -> Path | None:
+    """The `mjxnav.sweep` folder of `arena` in `policies_dir`: `policies_dir/<arena>/`, else
+    `policies_dir` itself; None if neither is one."""
+    root = Path(policies_dir)
+    return next((f for f in (root / arena_folder_name(arena), root) if is_sweep_folder(f)), None)
+
+
 def load_policies(policies_dir: str | Path, arena: str, seeds: Sequence[int]) -> list:
     """(seed, Policy) for each of `seeds` that `policies_dir` holds, looked for in this order:
 
@@ -174,10 +181,10 @@ def load_policies(policies_dir: str | Path, arena: str, seeds: Sequence[int]) ->
     root = Path(policies_dir)
     if (root / POLICY_JSON).is_file():
         return [(seeds[0], load_policy(root))]
-    for folder in (root / arena_folder_name(arena), root):
-        if is_sweep_folder(folder):
-            return [(seed, load_policy(folder / "members" / f"seed{seed}")) for seed in seeds
-                    if (folder / "members" / f"seed{seed}" / POLICY_JSON).is_file()]
+    folder = sweep_folder(root, arena)
+    if folder is not None:
+        return [(seed, load_policy(folder / "members" / f"seed{seed}")) for seed in seeds
+                if (folder / "members" / f"seed{seed}" / POLICY_JSON).is_file()]
     found = []
     for seed in seeds:
         path = root / f"{arena_folder_name(arena)}-seed{seed}"
@@ -190,35 +197,32 @@ def sweep_history(policies_dir: str | Path, arena: str, seeds: Sequence[int]) ->
     """The training history (`Sweep.history`'s layout: env_steps (C,), metric -> (C, S)) of the
     `mjxnav.sweep` folder that `load_policies` finds for `arena`, restricted to `seeds`, with
     its periodic held-out evaluations under "eval"; None if the policies are not a sweep's."""
-    root = Path(policies_dir)
-    for folder in (root / arena_folder_name(arena), root):
-        if is_sweep_folder(folder) and (folder / "curves.json").is_file():
-            curves = load_json(folder / "curves.json")
-            names = list(curves["members"])
-            cols = [names.index(f"seed{s}") for s in seeds if f"seed{s}" in names]
-            pick = lambda rows: [[row[c] for c in cols] for row in rows]  # noqa: E731
-            history = {"env_steps": list(curves["env_steps"]),
-                       **{k: pick(curves["train"][k]) for k in HISTORY_METRICS if k in curves["train"]}}
-            ev = curves.get("eval") or {}
-            if ev.get("env_steps"):
-                history["eval"] = {"env_steps": list(ev["env_steps"]),
-                                   **{r: pick(ev[r]) for r in ("success", "collision", "timeout")}}
-            return history
-    return None
+    folder = sweep_folder(policies_dir, arena)
+    if folder is None or not (folder / "curves.json").is_file():
+        return None
+    curves = load_json(folder / "curves.json")
+    names = list(curves["members"])
+    cols = [names.index(f"seed{s}") for s in seeds if f"seed{s}" in names]
+    pick = lambda rows: [[row[c] for c in cols] for row in rows]  # noqa: E731
+    history = {"env_steps": list(curves["env_steps"]),
+               **{k: pick(curves["train"][k]) for k in HISTORY_METRICS if k in curves["train"]}}
+    ev = curves.get("eval") or {}
+    if ev.get("env_steps"):
+        history["eval"] = {"env_steps": list(ev["env_steps"]),
+                           **{r: pick(ev[r]) for r in ("success", "collision", "timeout")}}
+    return history
 
 
 def sweep_timing(policies_dir: str | Path, arena: str) -> dict | None:
     """compile/train/eval seconds, device and versions of the `mjxnav.sweep` folder that
     `load_policies` finds for `arena` (from its results.json and config.json); None if none."""
-    root = Path(policies_dir)
-    for folder in (root / arena_folder_name(arena), root):
-        if is_sweep_folder(folder) and (folder / "results.json").is_file():
-            res = load_json(folder / "results.json")
-            cfg = load_json(folder / "config.json")
-            return {"folder": folder.name, "timing": res.get("timing"),
-                    "device": cfg.get("device"), "versions": cfg.get("versions"),
-                    "command": cfg.get("argv") or cfg.get("command")}
-    return None
+    folder = sweep_folder(policies_dir, arena)
+    if folder is None or not (folder / "results.json").is_file():
+        return None
+    res = load_json(folder / "results.json")
+    cfg = load_json(folder / "config.json")
+    return {"folder": folder.name, "timing": res.get("timing"), "device": cfg.get("device"),
+            "versions": cfg.get("versions"), "command": cfg.get("argv") or cfg.get("command")}
 
 
 def log(message: str) -> None:
