@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import common
+from experiments import common, lidar_utilization
 
 NAME = "utilization_claim"
 PERMUTATIONS = 100_000
@@ -89,14 +89,6 @@ def training_utilization(history: dict) -> list[float]:
     util = np.asarray(history["episode/lidar_utilization"], float)  # (C, S)
     weights = np.maximum(np.asarray(history["episode/count"], float), 0)
     return ((util * weights).sum(axis=0) / np.maximum(weights.sum(axis=0), 1e-9)).tolist()
-
-
-def pooled_training_utilization(history: dict) -> float:
-    """The arena's figure: all seeds' training episodes pooled (as `experiments.lidar_utilization`
-    reports it), chunks and seeds weighted by their episode counts."""
-    util = np.asarray(history["episode/lidar_utilization"], float)
-    weights = np.maximum(np.asarray(history["episode/count"], float), 0)
-    return float((util * weights).sum() / max(weights.sum(), 1e-9))
 
 
 def policies_table(ablation: dict) -> list[dict]:
@@ -157,7 +149,8 @@ def analyse(ablation: dict) -> dict:
     for arena in ablation["train_arenas"]:
         mine = [r for r in rows if r["arena"] == arena]
         s = ablation["results"][arena]["random"]
-        arenas[arena] = {"train_utilization": pooled_training_utilization(ablation["training"][arena]["history"]),
+        pooled = lidar_utilization.training_statistics(ablation["training"][arena]["history"])["mean"]
+        arenas[arena] = {"train_utilization": pooled,
                          "train_utilization_seeds": [r["train_utilization"] for r in mine],
                          "random_success": s["success_rate"], "random_success_ci95": s["success_ci95"],
                          "random_success_seeds": s["success_rate_seeds"]}
@@ -199,6 +192,13 @@ def tables(doc: dict) -> str:
 def write_figure(doc: dict, out: Path) -> Path:
     from mjxnav import plots
 
+    return plots.save(claim_figure(doc), out / "claim.png")
+
+
+def claim_figure(doc: dict):
+    """Success on the random layouts against training utilization, one point per policy."""
+    from mjxnav import plots
+
     fig = plots.new_figure(5.0, 3.6)
     ax = fig.add_subplot()
     arenas = list(doc["analysis"]["arenas"])
@@ -212,7 +212,7 @@ def write_figure(doc: dict, out: Path) -> Path:
     ax.set_title(f"one point per policy; Spearman rho {c['spearman_rho']:+.2f}, p {c['p_value']:.3f}",
                  fontsize=9)
     ax.legend(fontsize=7)
-    return plots.save(fig, out / "claim.png")
+    return fig
 
 
 def run(ablation_dir: str | Path, out_dir: str | Path | None = None, figures: bool = True) -> dict:
