@@ -70,7 +70,7 @@ def rollout_fn(env):
         def body(s, a):
             s = jax.vmap(env.step)(s, a)
             return s, (s.obs, s.reward, s.info["final_position"], s.info["final_velocity"],
-                       s.pipeline_state.rotor_thrust, s.info.get("processes"))
+                       s.pipeline_state.rotor_thrust, s.info.get("processes"), s.done)
 
         return states, jax.lax.scan(body, states, actions)[1]
 
@@ -95,10 +95,12 @@ def flights():
             actions[:MOVING_STEPS, i] = moving[:, 0]
     stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[perturbation(**v) for v in CASES.values()])
     env = NavEnv(EnvConfig(scenario="6x6", backend="rigid", episode_steps=400, randomization=STRUCTURE))
-    reset, (obs, reward, pos, vel, thrust, proc) = rollout_fn(env)(layouts, keys, stacked, jnp.asarray(actions))
+    reset, (obs, reward, pos, vel, thrust, proc, done) = rollout_fn(env)(layouts, keys, stacked,
+                                                                         jnp.asarray(actions))
     out = {name: {"obs": np.concatenate([np.asarray(reset.obs[i])[None], np.asarray(obs[:, i])]),
                   "reward": np.asarray(reward[:, i]), "position": np.asarray(pos[:, i]),
                   "velocity": np.asarray(vel[:, i]), "rotor_thrust": np.asarray(thrust[:, i]),
+                  "done": np.asarray(done[:, i]),
                   "processes": jax.tree_util.tree_map(lambda x: np.asarray(x[:, i]), proc),
                   "reset": jax.tree_util.tree_map(lambda x: np.asarray(x[i]), reset)}
            for i, name in enumerate(CASES)}
@@ -128,8 +130,11 @@ def test_zero_perturbation_flies_like_the_nominal_environment(flights):
         np.testing.assert_allclose(obs[others], zero["obs"][t + 1][others], atol=1e-5)
         # A beam that grazes a wall magnifies the rounding of the position by 1 / sin(incidence)
         # (seed 1416326313: one beam of 417 off by 2.9e-5 of the scaled range, 73 um, while
-        # everything else agreed to 1e-5), so the ranges get 2e-4 (0.5 mm).
-        np.testing.assert_allclose(obs[ranges], zero["obs"][t + 1][ranges], atol=2e-4)
+        # everything else agreed to 1e-5), so the ranges get 2e-4 (0.5 mm). A beam that passes
+        # within the rounding of a corner may hit the wall in one program and miss it in the
+        # other, by any amount: up to two beams a step may differ more.
+        off = np.abs(obs[ranges] - zero["obs"][t + 1][ranges]) > 2e-4
+        assert off.sum() <= 2, f"step {t}: beams {np.flatnonzero(off).tolist()} differ by more than 2e-4"
         np.testing.assert_allclose(state.reward, zero["reward"][t], atol=1e-5)
 
 
@@ -201,18 +206,34 @@ def test_start_velocity(flights):
 
 def test_state_estimate_error_enters_the_observation_and_the_velocity_loop(flights):
     est, layout = flights["estimate"], flights["layout"]
-    err_p, err_v = est["processes"].pos_error_m, est["processes"].vel_error_mps
-    goal = np.clip((np.asarray(layout.goal) - (est["position"][:, :2] + err_p)) / 15.0, -1, 1)
-    np.testing.assert_allclose(est["obs"][1:, :2], goal, atol=1e-5)
-    np.testing.assert_allclose(est["obs"][1:, 2:4], np.clip((est["velocity"][:, :2] + err_v) / 5.0, -1, 1),
-                               atol=1e-5)
+    # The biased flight drifts by 1-2 m and may reach the boundary: everything is compared up to
+    # the step where either flight ends (the observation after it is the next episode's).
+    ended = np.cumsum(np.maximum(est["done"], flights["zero"]["done"])) > 0
+    flown = int(np.argmax(ended)) if ended.any() else len(ended)
+    assert flown >= 50, f"flight ended after {flown} steps"
+    err_p, err_v = est["processes"].pos_error_m[:flown], est["processes"].vel_error_mps[:flown]
+    position, velocity, obs = est["position"][:flown, :2], est["velocity"][:flown, :2], est["obs"][1:flown + 1]
+    goal = np.clip((np.asarray(layout.goal) - (position + err_p)) / 15.0, -1, 1)
+    np.testing.assert_allclose(obs[:, :2], goal, atol=1e-5)
+    np.testing.assert_allclose(obs[:, 2:4], np.clip((velocity + err_v) / 5.0, -1, 1), atol=1e-5)
     # The slow biases are random processes (std 0.3 m and 0.2 m/s): small draws happen, zero
     # ones do not.
     assert np.abs(err_p).max() > 0.005 and np.abs(err_v).max() > 0.003
-    # The controller tracks the command with the biased velocity: the flight departs, by about
-    # the velocity error times the 3 s flown.
-    departure = np.abs(est["position"][:, :2] - flights["zero"]["position"][:, :2]).max()
-    assert departure > 0.5 * np.abs(err_v).max()
+    # The controller tracks the command with the biased velocity, so the true velocity is off by
+    # minus the error, and the flight departs from the unbiased one by minus its integral, through
+    # the velocity loop's lag (about 0.25 s). The error may change sign, so the departure is
+    # checked against that integral, not against the error's size.
+    integral = -np.cumsum(err_v, axis=0) * 0.02
+    expected, lagged = np.zeros_like(integral), np.zeros(2, np.float32)
+    for t, target in enumerate(integral):  # a first-order lag of 0.25 s at the 50 Hz step
+        lagged = lagged + 0.02 / (0.25 + 0.02) * (target - lagged)
+        expected[t] = lagged
+    departure = position - flights["zero"]["position"][:flown, :2]
+    # Over 400 fresh seeds the residual stayed under 0.12 of the error's peak (5 of them flights
+    # that ended early). Without the error in the loop it would be the whole expected departure,
+    # 0.22-2.5 times that peak over those seeds, and with the error's sign flipped twice that.
+    peak = np.abs(err_v).max()
+    assert np.abs(departure - expected).max() < 0.2 * peak
 
 
 def test_lidar_noise_and_dropout_statistics():
@@ -250,7 +271,7 @@ def test_gauss_markov_processes_have_the_configured_statistics():
     rng, seed = fresh_rng()
     cfg = RandomizationConfig(gust_time_constant_s=0.5, bias_time_constant_s=0.5)
     p = perturbation(gust_std_mps=0.8, pos_bias_m=0.3, vel_noise_mps=0.1)
-    n, steps, dt = 512, 150, 0.02
+    n, steps, dt = 2048, 150, 0.02  # the lag-25 correlation's spread is then 0.007, a seventh of its bound
 
     def run(key):
         k0, k1 = jax.random.split(key)
@@ -290,11 +311,16 @@ def test_vehicle_perturbations_agree_between_backends(quads):
     rng, seed = fresh_rng()
     n, substeps = 3, 300
     ones, zeros3 = np.ones(n), np.zeros((n, 3))
+    # The force is 0.5-1 N in a random direction: a near-zero draw could be cancelled by the mass
+    # and thrust scales and leave a row within 5 mm of its reference (about 0.3 % of runs with
+    # a force drawn per axis in [-1, 1] N).
+    bearing = rng.uniform(-np.pi, np.pi, n)
+    force = rng.uniform(0.5, 1.0, n)[:, None] * np.c_[np.cos(bearing), np.sin(bearing)]
     disturbance = Disturbance(
         mass_scale=np.r_[rng.uniform(0.8, 1.2, n), ones],
         thrust_scale=np.r_[rng.uniform(0.9, 1.1, n), ones],
         motor_tau_scale=np.r_[rng.uniform(0.7, 1.3, n), ones],
-        force_n=np.r_[np.c_[rng.uniform(-1, 1, (n, 2)), np.zeros(n)], zeros3],
+        force_n=np.r_[np.c_[force, np.zeros(n)], zeros3],
         velocity_error_mps=np.zeros((2 * n, 3)),
     )
     disturbance = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), disturbance)
