@@ -22,8 +22,8 @@ def test_difference_interval_matches_newcombe(k1, n1, k2, n2, expected):
     assert (lo, hi) == pytest.approx(expected, abs=1e-4)
 
 
-def test_difference_interval_is_antisymmetric_and_covers_the_wilson_bounds():
-    rng = np.random.default_rng()
+def test_difference_interval_is_antisymmetric_and_covers_the_wilson_bounds(fresh_seed):
+    rng = np.random.default_rng(fresh_seed)
     for _ in range(20):
         n1, n2 = rng.integers(1, 2000, 2)
         k1, k2 = rng.integers(0, n1 + 1), rng.integers(0, n2 + 1)

@@ -394,5 +394,7 @@ def test_heading_frame_flies_a_turned_arena_as_the_turned_flight(fresh_seed):
         if frame == "heading":
             assert alive.sum() >= 50
             assert np.linalg.norm(xy[-1, 0] - start) > 0.5  # it went somewhere
-    assert gap["heading"] < 1e-3, gap
+    # 1 cm: a beam within the rotation's rounding of a corner may read the wall in one flight and
+    # miss it in the other, which moves an unsaturated action (the world frame's gap is 5 times that).
+    assert gap["heading"] < 1e-2, gap
     assert gap["world"] > 0.05, gap

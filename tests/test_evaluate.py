@@ -225,7 +225,7 @@ def test_failure_classes_of_hand_built_flights():
     assert [evaluate.FAILURE_CLASSES[c] for c in got] == ["timeout_gap_unseen", "timeout_before_gap"]
 
 
-def test_unseen_collisions_by_the_bearing_of_the_contact():
+def test_unseen_collisions_by_the_bearing_of_the_contact(fresh_seed):
     """A collision is unseen when the contact point lies in the LiDAR's rear blind sector (more
     than 135 degrees off the heading), by the recorded heading when the Rollout has one."""
     env1 = _layout("env1")  # cylinders r 0.3 at (0.25, 0), (0.25, 0.6); start heading 0 (+x)
@@ -237,7 +237,7 @@ def test_unseen_collisions_by_the_bearing_of_the_contact():
     rollout = _hand_built(cases)
     assert np.asarray(evaluate.classify(rollout)[1]).tolist() == [False, True, False]
     # Fresh random headings, recorded: unseen iff the contact's bearing off the heading > 135 deg.
-    for heading in np.random.default_rng().uniform(-np.pi, np.pi, 8):
+    for heading in np.random.default_rng(fresh_seed).uniform(-np.pi, np.pi, 8):
         turned = rollout.replace(yaw=np.full(rollout.alive.shape, heading, np.float32))
         off = np.abs(np.angle(np.exp(1j * (np.array([0.0, np.pi]) - heading))))
         want = (off > np.deg2rad(135.0)).tolist() + [False]

@@ -224,10 +224,10 @@ def test_budget_on_another_backend():
         common.get_budget("full", "warp")
 
 
-def test_spearman_and_permutation_p_against_hand_computation():
+def test_spearman_and_permutation_p_against_hand_computation(fresh_seed):
     from experiments import utilization_claim as uc
 
-    rng = np.random.default_rng()
+    rng = np.random.default_rng(fresh_seed)
     x = rng.normal(size=9)
     assert uc.spearman(x, 2 * x + 1) == pytest.approx(1.0)
     assert uc.spearman(x, -x ** 3) == pytest.approx(-1.0)

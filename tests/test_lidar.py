@@ -169,6 +169,15 @@ def test_parity_with_mj_ray(fresh_seed):
             ours = np.asarray(scan(lay, jnp.asarray(xy, jnp.float32), jnp.float32(yaw)))
             ref = _mj_ray_scan(model, data, np.asarray(xy, np.float32), np.float32(yaw), 1.0, body)
             err = np.abs(ours - ref)
+            # A beam within float32 rounding (about 1e-7 m) of a cylinder's tangent or a box's
+            # corner may hit in one and miss in the other: such a beam must agree with mj_ray
+            # turned by 1e-6 rad either way, and there are at most two of them a pose.
+            grazing = np.flatnonzero(err >= 1e-4)
+            if 0 < grazing.size <= 2:
+                turned = [_mj_ray_scan(model, data, np.asarray(xy, np.float32), np.float32(yaw) + s, 1.0, body)
+                          for s in (-1e-6, 1e-6)]
+                near = np.min([np.abs(ours - r) for r in turned], axis=0)
+                err[grazing] = near[grazing]
             worst = max(worst, float(err.max()))
             assert err.max() < 1e-4, (name, xy, yaw, int(err.argmax()), ours[err.argmax()], ref[err.argmax()])
             poses += 1

@@ -40,8 +40,8 @@ def test_default_layout_is_the_papers_423_values():
 
 
 @pytest.mark.parametrize("xp", [np, jnp], ids=["numpy", "jax"])
-def test_encode_decode_split_build_round_trip_on_fresh_inputs(xp):
-    seed = int(np.random.SeedSequence().entropy % 2**32)
+def test_encode_decode_split_build_round_trip_on_fresh_inputs(xp, fresh_seed):
+    seed = fresh_seed
     rng = np.random.default_rng(seed)
     cfg = EnvConfig(goal_scale_m=float(rng.uniform(5, 20)), velocity_scale_mps=float(rng.uniform(1, 6)),
                     lidar=LidarConfig(num_beams=int(rng.integers(3, 500)), range_m=float(rng.uniform(2, 10))))

@@ -17,12 +17,13 @@ from mjxnav.losses import Batch, compute_gae, explained_variance, ppo_loss
 from mjxnav.networks import gaussian_log_prob, make_networks
 from mjxnav.ppo import _strong_types, aggregate_env_metrics, make_train
 from helpers.np_reference import np_mlp
+from helpers.seeds import SEED_VARIABLE, draw_seed
 from helpers.toy_env import ToyEnv
 
 
 def fresh_rng() -> tuple[np.random.Generator, int]:
-    seed = np.random.SeedSequence().entropy
-    print(f"numpy seed {seed}")
+    seed = draw_seed()
+    print(f"seed {seed}; replay with {SEED_VARIABLE}={seed}")
     return np.random.default_rng(seed), seed
 
 
@@ -149,8 +150,15 @@ def test_ppo_loss_matches_numpy(mode, normalize):
     obs = jnp.asarray(rng.uniform(-1, 1, (M, 5)), jnp.float32)
     mean, std = nets.policy(params, obs)
     actions = mean + std * jnp.asarray(rng.standard_normal((M, 2)), jnp.float32)
-    # Old log-probs spread around the current ones, so that some ratios leave [0.8, 1.2].
-    old = gaussian_log_prob(mean, std, actions) + jnp.asarray(rng.normal(0, 0.3, M), jnp.float32)
+    # Old log-probs spread around the current ones, so that some ratios leave [0.8, 1.2]. No
+    # log-ratio lies within 1e-3 of a clip edge: there the clipped objective has a kink that the
+    # central difference below could straddle, and float32 and float64 could count the sample
+    # on different sides (about 0.1 % of draws otherwise).
+    log_ratio = rng.normal(0, 0.3, M)
+    for edge in np.log([1 - cfg.clip_epsilon, 1 + cfg.clip_epsilon]):
+        near = np.abs(log_ratio - edge) < 1e-3
+        log_ratio[near] = edge + np.where(log_ratio[near] < edge, -1e-3, 1e-3)
+    old = gaussian_log_prob(mean, std, actions) - jnp.asarray(log_ratio, jnp.float32)
     batch = Batch(obs=obs, actions=actions, log_probs=old,
                   values=jnp.asarray(rng.normal(size=M), jnp.float32),
                   advantages=jnp.asarray(rng.normal(0.5, 2.0, M), jnp.float32),

@@ -101,7 +101,7 @@ def test_heading_frame_numpy_path_builds_the_env_observation(fresh_seed):
     """obs_frame="heading" at fresh random start headings: C MuJoCo's NumPy path (`sim2sim.fly`)
     builds the env's observation (the same at the start, close along the flights: the goal
     offset and velocity turned by the yaw, the scan at it), and flies the same flights (the
-    action turned into the world frame alike): same lengths, ends within a millimetre."""
+    action turned into the world frame alike): same lengths, ends within a centimetre."""
     rng = np.random.default_rng(fresh_seed)
     policy = load_policy(POLICY)
     config = dataclasses.replace(policy.env_config, arena=ArenaConfig(), episode_steps=60,
@@ -114,7 +114,10 @@ def test_heading_frame_numpy_path_builds_the_env_observation(fresh_seed):
     length = np.where(done.any(axis=0), done.argmax(axis=0) + 1, config.episode_steps)
     np.testing.assert_array_equal(flights.length, length)
     end = position[length - 1, np.arange(n)]
-    assert np.max(np.linalg.norm(flights.final_position - end, axis=-1)) < 1e-3
+    # 1 cm, as in the world-frame test above: a beam that passes within the backends' rounding of
+    # a corner may read the wall in one and miss it in the other, and an unsaturated action then
+    # moves the flight by a few millimetres.
+    assert np.max(np.linalg.norm(flights.final_position - end, axis=-1)) < 1e-2
     # While every trial flies, each step records one observation per trial, in trial order.
     k = int(length.min())
     flown = flights.observations[:k * n].reshape(k, n, -1)
