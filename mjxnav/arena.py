@@ -18,6 +18,8 @@ Scenarios (`scenario(name, key)`; the names live in the registry `mjxnav.scenari
   square of side `open_bounds_m`;
 - `random`: Figure 10's randomized environment: enclosure sides, interior-wall position, gap
   position and width, start, goal and 0..`random_num_cylinders` cylinders all drawn per key;
+  `random-dense` draws the same with `random_num_cylinders`..`max_cylinders` cylinders (for
+  training mixes such as "random:1,random-dense:1": more cylinders in the way);
 - `env1`..`env4`: Table 3's test layouts exactly as printed. The paper flew them indoors and
   does not give the room, so we assume a 6 m x 6 m enclosure around them.
 
@@ -154,14 +156,15 @@ def square_layout(cfg: ArenaConfig, key, side_m: float | None) -> Layout:
                    jnp.array([wall_x, gap_lo, gap_hi]), True)
 
 
-def _place_cylinders(key, cfg: ArenaConfig, half_x, half_y, wall_x, start, goal, count):
+def _place_cylinders(key, cfg: ArenaConfig, half_x, half_y, wall_x, start, goal, count,
+                     n_slots: int):
     """Up to `count` cylinders in the enclosure, sequentially, each at the first of
     `placement_tries` candidates that keeps clear of start, goal, the interior wall (so the
-    gap stays open), the enclosure and the cylinders placed before; otherwise left empty."""
+    gap stays open), the enclosure and the cylinders placed before; otherwise left empty.
+    `n_slots` (static) is the most that `count` can be."""
     r = cfg.cylinder_radius_m
     rv = cfg.vehicle_radius_m
     passage = 2 * rv + 0.1  # a free corridor wider than the vehicle between any two obstacles
-    n_slots = cfg.random_num_cylinders
     c0, r0, v0 = _parked_cylinders(cfg)
     if n_slots == 0:
         return c0, r0, v0
@@ -190,8 +193,11 @@ def _place_cylinders(key, cfg: ArenaConfig, half_x, half_y, wall_x, start, goal,
     return centers, radius, valid
 
 
-def random_layout(cfg: ArenaConfig, key) -> Layout:
-    """Figure 10: random enclosure, interior wall and gap, start, goal and cylinders."""
+def random_layout(cfg: ArenaConfig, key, dense: bool = False) -> Layout:
+    """Figure 10: random enclosure, interior wall and gap, start, goal and cylinders.
+
+    0..`random_num_cylinders` cylinders; with `dense` (the "random-dense" scenario, for
+    training mixes), `random_num_cylinders`..`max_cylinders` of them, all else drawn alike."""
     if key is None:
         key = jax.random.PRNGKey(0)
     k_size, k_wall, k_gw, k_gy, k_pair, k_n, k_cyl = jax.random.split(key, 7)
@@ -207,8 +213,10 @@ def random_layout(cfg: ArenaConfig, key) -> Layout:
     walls = _walls(cfg, half_x, half_y, True, wall_x, gap_lo, gap_hi, half_y)
     start_box, goal_box = _sides(cfg, half_x, half_y, wall_x)
     start, goal = _sample_pair(k_pair, cfg, start_box, goal_box)
-    count = jax.random.randint(k_n, (), 0, cfg.random_num_cylinders + 1)
-    cylinders = _place_cylinders(k_cyl, cfg, half_x, half_y, wall_x, start, goal, count)
+    fewest, most = ((cfg.random_num_cylinders, cfg.max_cylinders) if dense
+                    else (0, cfg.random_num_cylinders))
+    count = jax.random.randint(k_n, (), fewest, most + 1)
+    cylinders = _place_cylinders(k_cyl, cfg, half_x, half_y, wall_x, start, goal, count, most)
     bounds = jnp.stack([jnp.stack([-half_x, -half_y]), jnp.stack([half_x, half_y])])
     return _finish(cfg, walls, cylinders, start, goal, bounds,
                    jnp.stack([wall_x, gap_lo, gap_hi]), True)

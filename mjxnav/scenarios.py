@@ -117,4 +117,8 @@ register_scenario("open", _ARENA + "square_layout", kwargs={"side_m": None},
 for _env, _cyl in (("env1", True), ("env2", False), ("env3", False), ("env4", False)):
     register_scenario(_env, _ARENA + "table3_layout", kwargs={"name": _env}, fixed=True,
                       places_cylinders=_cyl, description=f"Table 3's {_env} as printed")
+register_scenario("random-dense", _ARENA + "random_layout", kwargs={"dense": True},
+                  places_cylinders=True,
+                  description="random's layouts with random_num_cylinders..max_cylinders cylinders "
+                              "(4-8 by default, against 0-4): a training mix's harder share")
 del _side, _env, _cyl

@@ -12,7 +12,7 @@ from mjxnav.config import ArenaConfig
 from mjxnav.scenarios import names as scenario_names
 
 CFG = ArenaConfig()
-RANDOMIZED = ("6x6", "9x9", "12x12", "open", "random")
+RANDOMIZED = ("6x6", "9x9", "12x12", "open", "random", "random-dense")
 
 
 def _batch(name, n, seed):
@@ -67,10 +67,15 @@ def test_placement_rules(name, seed):
     assert np.all(inside | ~np.asarray(lays.wall_valid))
 
 
-def test_random_cylinders_and_sizes(seed):
-    lays = _batch("random", 512, seed + 1)
-    n = lays.cyl_valid.sum(-1)
-    assert n.min() >= 0 and n.max() <= CFG.random_num_cylinders and len(np.unique(n)) > 1
+@pytest.mark.parametrize("name", ("random", "random-dense"))
+def test_random_cylinders_and_sizes(name, seed):
+    lays = _batch(name, 512, seed + 1)
+    n = np.asarray(lays.cyl_valid.sum(-1))
+    if name == "random":
+        assert n.min() >= 0 and n.max() <= CFG.random_num_cylinders and len(np.unique(n)) > 1
+    else:  # every draw asks for random_num_cylinders..max_cylinders; placement may leave a few out
+        assert n.max() <= CFG.max_cylinders and n.max() > CFG.random_num_cylinders
+        assert np.mean(n) > CFG.random_num_cylinders + 1, "dense layouts should hold more cylinders"
     size = lays.bounds[:, 1] - lays.bounds[:, 0]
     lo, hi = CFG.random_size_range_m
     assert np.all(size >= lo - 1e-4) and np.all(size <= hi + 1e-4)
@@ -82,6 +87,15 @@ def test_random_cylinders_and_sizes(seed):
         d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts)) * 1e9
         assert np.all(d >= 2 * CFG.cylinder_radius_m + 2 * CFG.vehicle_radius_m)
         assert np.all(np.abs(pts[:, 0] - lays.gap[i, 0]) > CFG.cylinder_radius_m + 2 * CFG.vehicle_radius_m)
+
+
+def test_dense_layouts_differ_from_random_only_in_cylinders(seed):
+    """random-dense draws the enclosure, wall, gap, start and goal of random's layout of the same
+    key, and more cylinders."""
+    plain, dense = _batch("random", 256, seed), _batch("random-dense", 256, seed)
+    for field in ("wall_center", "wall_half", "wall_valid", "start", "goal", "gap", "bounds"):
+        np.testing.assert_array_equal(getattr(plain, field), getattr(dense, field), err_msg=field)
+    assert dense.cyl_valid.sum() > 2 * plain.cyl_valid.sum()
 
 
 def test_table3_as_printed():

@@ -36,6 +36,9 @@ def test_built_ins_in_order():
     assert scenarios.names()[:len(BUILT_IN)] == BUILT_IN
     assert [n for n in BUILT_IN if scenarios.get(n).fixed] == ["env1", "env2", "env3", "env4"]
     assert [n for n in BUILT_IN if scenarios.get(n).places_cylinders] == ["random", "env1"]
+    # The training mixes' dense share comes after the paper's scenarios.
+    assert scenarios.names()[len(BUILT_IN)] == "random-dense"
+    assert scenarios.get("random-dense").places_cylinders
 
 
 def test_registered_scenario_is_accepted_everywhere(registered, fresh_seed):
