@@ -319,7 +319,8 @@ class EnvConfig:
     physics_dt_s: float = 0.001
     """Physics timestep (1 ms); must match the MJCF's option timestep."""
     max_speed_cmd_mps: float = 3.0
-    """Action scale: each action component in [-1, 1] maps to a velocity command of up to this."""
+    """Action scale: each action component in [-1, 1] maps to a velocity command of up to this
+    (per axis: a diagonal command reaches sqrt(2) times it)."""
     goal_radius_m: float = 1.0
     """Radius of the goal region (Section 3.5: 1 m)."""
     goal_scale_m: float = 15.0
@@ -778,7 +779,7 @@ def _gpu() -> TrainConfig:
     (30 M-step screens over two seeds, then 2e8-step runs of one seed each), then at 2e8 steps
     on one GPU. With a 3 m/s command limit, on one H100 (`experiments/results/recipe/h100_2e8/`):
     92.2 % on 1000 held-out random layouts with MJX (seed 0) and 92.5 % over three rigid seeds,
-    with 6 % collisions. The velocity command is limited to 2 m/s (`EnvConfig.max_speed_cmd_mps`;
+    with 6 % collisions. The velocity command is limited to 2 m/s per axis (`EnvConfig.max_speed_cmd_mps`;
     the paper gives R_v's 3 m/s threshold and no bound on the action): on one H200 at 2e8 steps
     (`experiments/results/recipe/h200_2e8_speed2/`), 93.7 % over three rigid seeds (94 / 94 / 93)
     with 4.0 % collisions, and 93 % with MJX (seed 0). The recipe: 4,096 environments (four times the PPO
