@@ -17,14 +17,8 @@ from mjxnav.losses import Batch, compute_gae, explained_variance, ppo_loss
 from mjxnav.networks import gaussian_log_prob, make_networks
 from mjxnav.ppo import _strong_types, aggregate_env_metrics, make_train
 from helpers.np_reference import np_mlp
-from helpers.seeds import SEED_VARIABLE, draw_seed
+from helpers.seeds import fresh_rng
 from helpers.toy_env import ToyEnv
-
-
-def fresh_rng() -> tuple[np.random.Generator, int]:
-    seed = draw_seed()
-    print(f"seed {seed}; replay with {SEED_VARIABLE}={seed}")
-    return np.random.default_rng(seed), seed
 
 
 # ------------------------------------------------------------------------------------- GAE

@@ -9,8 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from helpers.seeds import SEED_VARIABLE, draw_seed
-
+from helpers.seeds import fresh_rng
 from mjxnav import control, quadrotor
 
 STEPS = 800
@@ -31,9 +30,7 @@ def random_case(quads):
     Commands hold for 10 ms around hover thrust, with one block in seven drawn from
     [-1, f_max + 1] N so the ctrl clamping and the act limits are exercised too.
     """
-    seed = draw_seed()
-    print(f"random rotor commands: seed {seed}; replay with {SEED_VARIABLE}={seed}")
-    rng = np.random.default_rng(seed)
+    rng, _ = fresh_rng()
     params = quads["rigid"].params
     f_max = float(params.f_max_n[0])
     hover = np.asarray(params.hover_thrust_n())

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers.seeds import SEED_VARIABLE, draw_seed
+from helpers.seeds import fresh_rng
 
 from mjxnav import arena, control, lidar, ppo, randomize
 from mjxnav.config import (TRAINING_RANDOMIZATION, ConfigError, EnvConfig, LidarConfig,
@@ -44,14 +44,6 @@ CASES = {
 }
 HOVERING = ("mass", "thrust", "wind")
 """Cases flown with zero commands throughout."""
-
-
-def fresh_rng():
-    """A fresh generator and its seed (`MJXNAV_TEST_SEED` replays one): module fixtures cannot
-    take the function-scoped `fresh_seed`, so the seed is printed for the failure report."""
-    seed = draw_seed()
-    print(f"seed {seed}; replay with {SEED_VARIABLE}={seed}")
-    return np.random.default_rng(seed), seed
 
 
 def perturbation(**values):

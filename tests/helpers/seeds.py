@@ -18,3 +18,11 @@ def draw_seed() -> int:
         except ValueError:
             raise pytest.UsageError(f"{SEED_VARIABLE} must be a whole number (got {fixed!r})") from None
     return int(np.random.default_rng().integers(2**31))
+
+
+def fresh_rng() -> tuple[np.random.Generator, int]:
+    """A fresh NumPy generator and its seed, printed with the command that replays it: for
+    module fixtures and helpers, which cannot take the function-scoped `fresh_seed` fixture."""
+    seed = draw_seed()
+    print(f"seed {seed}; replay with {SEED_VARIABLE}={seed}")
+    return np.random.default_rng(seed), seed
