@@ -157,6 +157,7 @@ def test_recipe_variants_build_on_the_base_with_the_levers_off(capsys):
     base = recipe.base_config("rigid", 64, 1_000_000, 4, 10)
     gpu = preset("gpu")
     assert gpu.env.reward.distance_mode == "path" and gpu.ppo.privileged_critic
+    assert (gpu.env.scenario, base.env.scenario) == ("random:1,random-dense:1", "random")
     assert (base.env.reward.distance_mode, base.env.reward.k_clear, base.env.reward.clear_lookahead_s,
             base.env.goal_scale_m, base.ppo.privileged_critic, base.ppo.lidar_encoder) == (
         "signed", 0.0, 0.0, 15.0, False, "mlp")

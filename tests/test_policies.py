@@ -1,9 +1,9 @@
 """The committed policies load and fly: `policies/gpu/` (the `gpu` preset, 2e8 steps of the rigid
-backend on an H200, 94 % on 1000 held-out random layouts) and `policies/cpu/` (the `cpu`
+backend on an H100, 96 % on 1000 held-out random layouts) and `policies/cpu/` (the `cpu`
 default, 6x6).
 
 Each flies a small batch of fresh held-out layouts on the rigid backend and must succeed far
-more often than chance allows for a broken file: with the measured success rates (about 94 % in
+more often than chance allows for a broken file: with the measured success rates (about 96 % in
 random layouts, 97-100 % in 6x6) the thresholds below fail by bad luck with a probability of
 about 1e-4 (binomial tails: 32 trials at 92 % give fewer than 22 successes with probability
 2e-5; 24 trials at 95 % fewer than 18 with 1.3e-4), while a policy with mixed-up weights or
