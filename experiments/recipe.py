@@ -37,8 +37,8 @@ VARIANTS: dict[str, dict] = {
 }
 """Variant name -> overrides ("section.field" -> value) of the base config."""
 
-BASE_OFF: dict = {"env.scenario": "random", "env.reward.distance_mode": "signed", "env.reward.k_clear": 0.0,
-                  "env.reward.clear_lookahead_s": 0.0,
+BASE_OFF: dict = {"env.scenario": "random", "env.reward.distance_mode": "signed",
+                  "env.reward.k_clear": 0.0, "env.reward.clear_lookahead_s": 0.0,
                   "env.goal_scale_m": 15.0, "ppo.privileged_critic": False,
                   "ppo.lidar_encoder": "mlp", "ppo.hidden_sizes": (64, 64)}
 """What `base_config` turns off in the `gpu` preset: the levers its recipe added

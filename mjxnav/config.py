@@ -800,17 +800,17 @@ def _gpu() -> TrainConfig:
     against 85.7 % on 1000 layouts, two seeds each, `cpu_30M_minpool_w256/`). Only the reward
     and the critic read the layout; the actor reads the paper's observation, pooled.
 
-    Half the training episodes are `random-dense` layouts (4-8 cylinders in place of the
-    random layout's 0-4; not in the paper, whose randomized environment is the training and the
-    test distribution at once):
-    on one H100 at 2e8 steps over six rigid seeds (`experiments/results/recipe/h100_2e8_dense/`),
-    95.0 % against 94.5 % for training on `random` alone (+0.5 [-0.3, +1.3] points) and
-    collisions 3.2 % against 4.0 % (-0.9 [-1.5, -0.2]); the same policies on another 1000
-    layouts, 95.9 % against 94.8 % (+1.2 [+0.4, +1.9]); with MJX, seed 0, 95.3 %.
-    Evaluation stays on `random`.
+    Half the training episodes are `random-dense` layouts: 4-8 cylinders in place of the random
+    layout's 0-4 (not in the paper, whose randomized environment is the training and the test
+    distribution at once). On one H100 at 2e8 steps over six rigid seeds
+    (`experiments/results/recipe/h100_2e8_dense/`): 95.0 % against 94.5 % for training on
+    `random` alone (+0.5 [-0.3, +1.3] points), collisions 3.2 % against 4.0 % (-0.9 [-1.5,
+    -0.2]); the same policies on another 1000 layouts 95.9 % against 94.8 % (+1.2 [+0.4,
+    +1.9]); with MJX, seed 0, 95.3 %. Evaluation stays on `random`.
     """
     return TrainConfig(
-        env=EnvConfig(scenario="random:1,random-dense:1", backend="mjx", goal_scale_m=5.0, max_speed_cmd_mps=2.0,
+        env=EnvConfig(scenario="random:1,random-dense:1", backend="mjx", goal_scale_m=5.0,
+                      max_speed_cmd_mps=2.0,
                       reward=RewardConfig(distance_mode="path", k_clear=-0.3,
                                           clear_lookahead_s=0.3)),
         ppo=PPOConfig(
