@@ -335,6 +335,17 @@ class EnvConfig:
     plus the yaw into the world-frame command. Then the scan and the rest of the observation
     agree whatever the heading: a vehicle off its heading by an angle flies as one on it in
     the arena turned by minus that angle about it (equivariance). Not in the paper."""
+    scan_memory_frames: int = 0
+    """Earlier LiDAR scans the observation also holds (its `scan_memory` field,
+    `mjxnav.observation.ScanMemory`), each pooled to the nearest range of every sector of
+    scan_memory_beams beams. 0 (the default, the paper's observation) holds the present scan
+    only. Not in the paper: the LiDAR does not see its rear 90 degrees, and a memory keeps an
+    obstacle passed at the side in the observation after it has left the scan."""
+    scan_memory_period_steps: int = 5
+    """Control steps between the remembered scans (the newest is this old): 5 steps is 0.1 s."""
+    scan_memory_beams: int = 9
+    """Beams per sector of a remembered scan (9 of the 417 give 47 sectors, 5.8 degrees each,
+    as `PPOConfig.pool_beams` does for the present scan)."""
     exact_final_obs: bool = False
     """Rescan the LiDAR for info["final_obs"] on the step an episode ends, instead of reusing
     the previous step's scan (a second scan per step, for exact truncation bootstraps)."""
@@ -360,8 +371,8 @@ class EnvConfig:
 
     @property
     def observation_size(self) -> int:
-        """dx, dy, vx, vy, the LiDAR ranges and the previous action: the size of
-        `mjxnav.observation.layout(self)`, where each field lies."""
+        """dx, dy, vx, vy, the LiDAR ranges (and the scan memory, when on) and the previous
+        action: the size of `mjxnav.observation.layout(self)`, where each field lies."""
         from mjxnav.observation import layout
 
         return layout(self).size
@@ -668,6 +679,15 @@ def validate_env(cfg: EnvConfig, prefix: str = "env.") -> None:
     _check(0 <= cfg.min_altitude_m < cfg.control.flight_height_m < cfg.max_altitude_m,
            f"{prefix}control.flight_height_m", "between min_altitude_m and max_altitude_m",
            cfg.control.flight_height_m)
+    beams = cfg.lidar.num_beams
+    for name, low, high in (("scan_memory_frames", 0, 16), ("scan_memory_period_steps", 1, 50),
+                            ("scan_memory_beams", 1, beams)):
+        v = getattr(cfg, name)
+        whole = isinstance(v, int) and not isinstance(v, bool)
+        # The sector width matters only with a memory on (then at most the scan's beams).
+        _check(whole and low <= v and (v <= high or name == "scan_memory_beams"
+                                       and not cfg.scan_memory_frames),
+               f"{prefix}{name}", f"a whole number in [{low}, {high}]", v)
     validate_arena(cfg.arena, prefix + "arena.")
     validate_lidar(cfg.lidar, prefix + "lidar.")
     validate_randomization(cfg.randomization, prefix + "randomization.")

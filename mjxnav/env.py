@@ -219,6 +219,9 @@ class NavEnv(Env):
         """Where each field of the observation lies and how it is encoded (mjxnav.observation)."""
         # Chosen at build time: None runs the nominal program, untouched.
         self._randomization = cfg.randomization if cfg.randomization.enabled else None
+        self._memory = (self.obs_layout.field("scan_memory") if cfg.scan_memory_frames
+                        else None)
+        """The observation's `ScanMemory` field, or None (the paper's observation)."""
 
     # --------------------------------------------------------------------- brax interface
 
@@ -257,7 +260,8 @@ class NavEnv(Env):
         k_scan, k_next = jax.random.split(rng)
         phys, kin, info = self._begin(layout, k_next, perturbation)
         ranges = self._scan(layout, kin, k_scan, info)
-        obs = self._observe(layout, kin, info["prev_action"], ranges, info)
+        info, memory = self._remember(info, ranges, jnp.bool_(True))
+        obs = self._observe(layout, kin, info["prev_action"], ranges, info, memory)
         info, obs = self._delay_observation(info, obs, jnp.bool_(True))
         info["final_obs"] = obs
         info["privileged"] = self._privileged(layout, kin, info["step"])
@@ -325,7 +329,9 @@ class NavEnv(Env):
         next_info = {**stepped_info, **pick(fresh_info, {k: stepped_info[k] for k in fresh_info})}
         next_kin = pick(fresh_kin, kin)
         ranges = self._scan(next_info["layout"], next_kin, k_scan, next_info)
-        obs = self._observe(next_info["layout"], next_kin, next_info["prev_action"], ranges, next_info)
+        next_info, memory = self._remember(next_info, ranges, next_info["step"] == 0)
+        obs = self._observe(next_info["layout"], next_kin, next_info["prev_action"], ranges,
+                            next_info, memory)
         next_info, obs = self._delay_observation(next_info, obs, next_info["step"] == 0)
 
         # The ended episode's last observation, for bootstrapping truncations. By default its
@@ -335,8 +341,10 @@ class NavEnv(Env):
             final_ranges = self._scan(layout, kin, k_final, stepped_info)
         else:
             final_ranges = jnp.where(done, self._ranges_of(self._last_sensed(state)), ranges)
+        _, ended_memory = self._remember(stepped_info, final_ranges, False)
         _, ended_obs = self._delay_observation(
-            stepped_info, self._observe(layout, kin, action, final_ranges, stepped_info), False)
+            stepped_info, self._observe(layout, kin, action, final_ranges, stepped_info,
+                                        ended_memory), False)
         final_obs = jnp.where(done, ended_obs, obs)
 
         utilization = info["utilization_sum"] + lidar.utilization(final_ranges, cfg.lidar)
@@ -433,6 +441,9 @@ class NavEnv(Env):
         if rz is not None:
             info["perturbation"] = p
             info["processes"] = randomize.start(k_start, p, rz, self._sensed_size)
+        if self._memory is not None:  # filled from the episode's first scan (_remember)
+            info["scan_history"] = jnp.zeros((self._memory.length, self._memory.sectors),
+                                             jnp.float32)
         return phys, kin, info
 
     # ------------------------------------------------------------- domain randomization
@@ -530,12 +541,24 @@ class NavEnv(Env):
         heading = self._heading(self.vehicle.kinematics(phys))
         return self.obs_layout.command_to_world(action, heading, jnp) * self.config.max_speed_cmd_mps
 
-    def _observe(self, layout, kin, prev_action, ranges, info):
-        """The undelayed observation; with randomization on, of the state estimate."""
+    def _remember(self, info, ranges, fresh):
+        """(info with this scan pushed into the scan memory's history, the remembered scans
+        (frames * sectors,) m before it), or (info, None) without a memory. `fresh` (an
+        episode's first scan) starts the history from `ranges`."""
+        m = self._memory
+        if m is None:
+            return info, None
+        history = jnp.where(fresh, m.start(ranges, jnp), info["scan_history"])
+        return {**info, "scan_history": m.push(history, ranges, jnp)}, m.read(history)
+
+    def _observe(self, layout, kin, prev_action, ranges, info, memory=None):
+        """The undelayed observation; with randomization on, of the state estimate. `memory`:
+        the remembered scans (`_remember`), when the observation holds them."""
         position, velocity = kin.position, kin.velocity
         if self._randomization is not None:
             position, velocity = randomize.estimate(position, velocity, info["processes"])
-        return self.obs_layout.encode({"goal": layout.goal - position[:2],
-                                       "velocity": velocity[:2], "lidar": ranges,
-                                       "prev_action": prev_action}, jnp,
-                                      heading_rad=self._heading(kin))
+        values = {"goal": layout.goal - position[:2], "velocity": velocity[:2], "lidar": ranges,
+                  "prev_action": prev_action}
+        if memory is not None:
+            values["scan_memory"] = memory
+        return self.obs_layout.encode(values, jnp, heading_rad=self._heading(kin))

@@ -68,7 +68,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from mjxnav.config import ConfigError, EnvConfig, PPOConfig, check_lidar_encoder
-from mjxnav.observation import ObservationLayout
+from mjxnav.observation import ObservationLayout, sector_minima
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -165,10 +165,7 @@ Encoder = ConvEncoder | PoolEncoder | None
 def sector_min(ranges: jax.Array, beams: int) -> jax.Array:
     """(..., num_beams) -> (..., ceil(num_beams / beams)): the minimum of each run of `beams`
     adjacent ranges, the last run holding the remainder (padded with its own last range)."""
-    sectors = -(-ranges.shape[-1] // beams)
-    pad = sectors * beams - ranges.shape[-1]
-    x = jnp.pad(ranges, [(0, 0)] * (ranges.ndim - 1) + [(0, pad)], mode="edge")
-    return jnp.min(x.reshape(*ranges.shape[:-1], sectors, beams), axis=-1)
+    return sector_minima(ranges, beams, jnp)
 
 
 def _encode(encoder: Encoder, x: jax.Array) -> jax.Array:

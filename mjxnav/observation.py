@@ -9,9 +9,18 @@ observation, 423 values each in [-1, 1], is
 | `goal` | 2 | (goal - position) / goal_scale_m, x y of the frame |
 | `velocity` | 2 | (vx, vy) / velocity_scale_mps, of the frame |
 | `lidar` | num_beams (417) | ranges r as 2 r / range_m - 1 (-1 contact, +1 nothing in range) |
+| `scan_memory` | frames x sectors (off by default) | past scans, pooled, encoded as `lidar` (below) |
 | `prev_action` | 2 | the previous action (the clipped policy output, zero after a reset) |
 
 and the whole vector is clipped to [-1, 1] (NaN read as 0) after encoding.
+
+`scan_memory` is there only with `EnvConfig.scan_memory_frames` > 0 (not in the paper, whose
+observation holds the present scan only): that many earlier scans, `scan_memory_period_steps`
+control steps apart, each reduced to the nearest range of every sector of
+`scan_memory_beams` beams (`ScanMemory`). The LiDAR does not see its rear 90 degrees, and
+an obstacle passed at the side leaves the scan while it is still close; the memory keeps it in
+the observation for frames x period steps. Whoever builds observations (the env, the C MuJoCo
+flights, a vehicle's onboard code) keeps the history `ScanMemory` describes.
 
 The frame (`EnvConfig.obs_frame`) is the one of the policy's horizontal vectors, in and out:
 "world" (the paper's as printed) has the goal offset, the velocity and the action (a velocity
@@ -134,6 +143,73 @@ class Ranges(Field):
 
     def decode(self, part):
         return (part + 1.0) * (self.range_m / 2)
+
+
+def sector_minima(ranges, beams: int, xp=None):
+    """(..., num_beams) -> (..., ceil(num_beams / beams)): the minimum of each run of `beams`
+    adjacent ranges, the last run holding the remainder (padded with its own last range).
+    NumPy or JAX (the min-pool LiDAR encoder and the scan memory share it)."""
+    xp = xp or _namespace(ranges)
+    n = ranges.shape[-1]
+    sectors = -(-n // beams)
+    pad = sectors * beams - n
+    x = xp.pad(ranges, [(0, 0)] * (ranges.ndim - 1) + [(0, pad)], mode="edge")
+    return xp.min(x.reshape(*ranges.shape[:-1], sectors, beams), axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class ScanMemory(Ranges):
+    """Past LiDAR scans, pooled: `frames` scans, `period_steps` control steps apart (the newest
+    `period_steps` steps old), each as the nearest range of every sector of `beams` adjacent
+    beams (`sector_minima`), newest first, encoded as the ranges are (2 r / range_m - 1).
+
+    The history behind it is a (frames * period_steps, sectors) array of pooled scans, newest
+    first, that the observer keeps from one control step to the next:
+
+        history = memory.start(ranges)            # an episode's first scan: every lag reads it
+        values = memory.read(history)             # (frames * sectors,) m, for encode()
+        history = memory.push(history, ranges)    # then remember this step's scan
+
+    `read` comes before `push`, so the newest remembered scan is `period_steps` steps old; at
+    an episode's start (and until the history fills) the lags read its first scan. The env
+    (JAX) and the C MuJoCo flights (NumPy) run these same methods."""
+
+    frames: int = 1
+    period_steps: int = 5
+    beams: int = 9
+    num_beams: int = 417
+
+    @property
+    def sectors(self) -> int:
+        return -(-self.num_beams // self.beams)
+
+    @property
+    def length(self) -> int:
+        """Rows of the history: the oldest lag, in control steps."""
+        return self.frames * self.period_steps
+
+    def constants(self) -> dict:
+        return {"frames": self.frames, "period_steps": self.period_steps,
+                "sector_beams": self.beams, "sectors": self.sectors,
+                "num_beams": self.num_beams, "fov_deg": self.fov_deg, "range_m": self.range_m}
+
+    def start(self, ranges, xp=None):
+        """The history (..., length, sectors) of an episode whose first scan is `ranges`."""
+        xp = xp or _namespace(ranges)
+        pooled = sector_minima(ranges, self.beams, xp)
+        return xp.broadcast_to(pooled[..., None, :], (*pooled.shape[:-1], self.length, self.sectors))
+
+    def read(self, history):
+        """The remembered scans (..., frames * sectors) m: rows period_steps - 1, 2 period_steps
+        - 1, ... of the history, newest first."""
+        picked = history[..., self.period_steps - 1::self.period_steps, :]
+        return picked.reshape(*history.shape[:-2], self.frames * self.sectors)
+
+    def push(self, history, ranges, xp=None):
+        """The history with this step's scan `ranges` (..., num_beams) m as its newest row."""
+        xp = xp or _namespace(history, ranges)
+        pooled = sector_minima(ranges, self.beams, xp)
+        return xp.concatenate([pooled[..., None, :], history[..., :-1, :]], axis=-2)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -266,7 +342,7 @@ def layout(env_config) -> ObservationLayout:
     frame = cfg.obs_frame
     heading = "heading frame (x along the vehicle's yaw, y to its left)"
     goal_axes, velocity_axes = ("world x y", "world") if frame == "world" else (heading, heading)
-    return ObservationLayout((
+    fields = [
         Scaled("goal", 2, f"(goal - position) / goal_scale_m, {goal_axes}, clipped to [-1, 1]",
                planar=True, scale=cfg.goal_scale_m, scale_name="goal_scale_m"),
         Scaled("velocity", 2, f"(vx, vy) / velocity_scale_mps, {velocity_axes}, clipped to [-1, 1]",
@@ -274,7 +350,18 @@ def layout(env_config) -> ObservationLayout:
         Ranges("lidar", cfg.lidar.num_beams, "ranges r as 2 r / range_m - 1; beam i at "
                "yaw - fov/2 + i fov / (num_beams - 1), counter-clockwise",
                range_m=cfg.lidar.range_m, fov_deg=cfg.lidar.fov_deg),
-        Field("prev_action", 2, "the previous action (the clipped policy output"
-              + ("" if frame == "world" else ", in the heading frame, as the policy emitted it")
-              + "), zero after a reset", sensed=False),
-    ), frame=frame)
+    ]
+    frames, beams = cfg.scan_memory_frames, cfg.scan_memory_beams
+    if frames:
+        period, sectors = cfg.scan_memory_period_steps, -(-cfg.lidar.num_beams // beams)
+        fields.append(ScanMemory(
+            "scan_memory", frames * sectors,
+            f"{frames} past scans, {period} control steps apart (the newest {period} steps old), "
+            f"each as the nearest range of every {beams}-beam sector ({sectors} sectors), encoded "
+            "as lidar; newest first", range_m=cfg.lidar.range_m, fov_deg=cfg.lidar.fov_deg,
+            frames=frames, period_steps=period, beams=beams, num_beams=cfg.lidar.num_beams))
+    fields.append(Field("prev_action", 2, "the previous action (the clipped policy output"
+                        + ("" if frame == "world" else
+                           ", in the heading frame, as the policy emitted it")
+                        + "), zero after a reset", sensed=False))
+    return ObservationLayout(tuple(fields), frame=frame)

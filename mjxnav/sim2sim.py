@@ -230,10 +230,18 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
     ctrl = control_numpy.NumpyControllerState.create(gains, np.stack([lay.start_yaw for lay in trials]))
     prev_action = np.zeros((n, 2))
 
+    memory = obs_layout.field("scan_memory") if cfg.scan_memory_frames else None
+    history: dict[int, np.ndarray] = {}  # flight -> its scan memory's history (NavEnv's)
+
     def observe(i, position, velocity, yaw, action):
         ranges = lidar.scan(models[i], datas[i], position, yaw)
-        return obs_layout.encode({"goal": goal[i] - position[:2], "velocity": velocity[:2],
-                                  "lidar": ranges, "prev_action": action}, np, heading_rad=yaw)
+        values = {"goal": goal[i] - position[:2], "velocity": velocity[:2], "lidar": ranges,
+                  "prev_action": action}
+        if memory is not None:  # read before push, started from the first scan, as NavEnv
+            past = history[i] if i in history else memory.start(ranges, np)
+            values["scan_memory"] = memory.read(past)
+            history[i] = memory.push(past, ranges, np)
+        return obs_layout.encode(values, np, heading_rad=yaw)
 
     def observe_all(alive_idx):
         yaw = control_numpy.quat_yaw(qpos[:, 3:7])

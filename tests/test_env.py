@@ -278,7 +278,8 @@ class WorldFrameAsBefore(NavEnv):
     """The reference for obs_frame="world": NavEnv's observation and command written as they
     were before the option existed (world-frame goal offset and velocity, action * scale)."""
 
-    def _observe(self, layout, kin, prev_action, ranges, info):
+    def _observe(self, layout, kin, prev_action, ranges, info, memory=None):
+        assert memory is None  # the paper's observation: no scan memory
         position, velocity = kin.position, kin.velocity
         if self._randomization is not None:
             position, velocity = randomize.estimate(position, velocity, info["processes"])

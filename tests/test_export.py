@@ -157,13 +157,15 @@ CONV = dict(lidar_encoder="conv", conv_channels=(6, 8, 5), conv_kernels=(7, 5, 3
             conv_strides=(3, 2, 1))
 
 
-def conv_policy(folder: Path, seed: int, privileged: bool = False, encoder: dict = CONV) -> Policy:
+def conv_policy(folder: Path, seed: int, privileged: bool = False, encoder: dict = CONV,
+                env: dict | None = None) -> Policy:
     """A policy of the tiny preset with the LiDAR encoder `encoder` (PPOConfig fields; a conv
     stack by default) on random weights (random biases, output layer scaled so that most actions
-    are not clipped), saved to `folder` and loaded back."""
+    are not clipped), saved to `folder` and loaded back. `env`: EnvConfig fields to change."""
     cfg = preset("tiny")
     cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, privileged_critic=privileged,
-                                                           **encoder))
+                                                           **encoder),
+                              env=dataclasses.replace(cfg.env, **(env or {})))
     obs_layout = layout(cfg.env)
     nets = make_networks(obs_layout.size, 2, cfg.ppo, obs_layout.size + 7 * privileged, obs_layout)
     params = nets.init(jax.random.PRNGKey(seed))
@@ -191,7 +193,7 @@ def assert_runners_match_jax(policy: Policy, model, folder: Path, seed: int) -> 
                "numpy_npz": export.NumpyPolicy.from_npz(folder / "policy.npz"),
                "numpy_policy": export.NumpyPolicy.from_policy(policy)}
     rng = np.random.default_rng(seed)
-    obs = rng.uniform(-1.0, 1.0, (500, 423)).astype(np.float32)
+    obs = rng.uniform(-1.0, 1.0, (500, policy.env_config.observation_size)).astype(np.float32)
     want = jax_actions(policy, obs)
     assert np.mean(np.abs(want) < 1.0) > 0.2, "the actions are nearly all clipped"
     for name, run in runners.items():
@@ -254,6 +256,23 @@ def test_pool_policy_onnx_and_numpy_match_jax(tmp_path, fresh_seed, privileged):
     meta = {p.key: p.value for p in model.metadata_props}
     assert meta["lidar_encoder"] == "minpool"
     assert json.loads(meta["network"])["minpool"] == doc["network"]["minpool"]
+    assert_runners_match_jax(policy, model, tmp_path, fresh_seed)
+
+
+def test_pool_policy_with_a_scan_memory_onnx_and_numpy_match_jax(tmp_path, fresh_seed):
+    """A min-pool actor whose observation also holds a scan memory (2 frames of 47 sectors
+    between the scan and the previous action): the graph pools the scan only and passes the
+    memory through, as the JAX actor does; metadata and policy.json describe the memory."""
+    memory = dict(scan_memory_frames=2, scan_memory_period_steps=5)
+    policy = conv_policy(tmp_path, fresh_seed, False, POOL, memory)
+    assert policy.env_config.observation_size == 423 + 94
+    doc = json.loads((tmp_path / "policy.json").read_text())
+    assert doc["network"]["minpool"]["lidar_slice"] == [4, 421]
+    model = export.to_onnx(policy)
+    meta = {p.key: p.value for p in model.metadata_props}
+    described = json.loads(meta["observation_layout"])["scan_memory"]
+    assert described["slice"] == [421, 515] and described["frames"] == 2
+    assert described["period_steps"] == 5 and described["sector_beams"] == 9
     assert_runners_match_jax(policy, model, tmp_path, fresh_seed)
 
 

@@ -162,3 +162,95 @@ def test_the_frame_is_named_and_checked():
         observation.ObservationLayout(heading.fields, frame="body")
     with pytest.raises(ConfigError, match=r"env\.obs_frame"):
         EnvConfig(obs_frame="body")
+
+
+# ------------------------------------------------------------------------------ scan memory
+
+
+def _plain_sector_minima(ranges, beams):
+    """The minimum of each run of `beams` beams, the last run the remainder: a plain loop."""
+    return np.array([min(ranges[j:j + beams]) for j in range(0, len(ranges), beams)])
+
+
+@pytest.mark.parametrize("xp", [np, jnp], ids=["numpy", "jax"])
+def test_scan_memory_reads_earlier_scans_pooled(xp, fresh_seed):
+    """At a fresh random size, period, frame count and sector width, over a sequence of fresh
+    random scans: after `start` on the first and read-then-push on each, the memory at step t
+    holds, newest first, the sector minima of the scans of steps t - period, t - 2 period, ...
+    (the first scan where that is before the start), each computed by a plain loop."""
+    rng = np.random.default_rng(fresh_seed)
+    beams_total = int(rng.integers(5, 120))
+    frames, period = int(rng.integers(1, 5)), int(rng.integers(1, 7))
+    beams = int(rng.integers(1, beams_total + 1))
+    cfg = EnvConfig(lidar=LidarConfig(num_beams=beams_total), scan_memory_frames=frames,
+                    scan_memory_period_steps=period, scan_memory_beams=beams)
+    memory = observation.layout(cfg).field("scan_memory")
+    assert isinstance(memory, observation.ScanMemory)
+    sectors = -(-beams_total // beams)
+    assert (memory.sectors, memory.size, memory.length) == (sectors, frames * sectors, frames * period)
+    scans = rng.uniform(0.0, 5.0, (3 * frames * period + 2, beams_total)).astype(np.float32)
+    history = memory.start(xp.asarray(scans[0]), xp)
+    for t, scan in enumerate(scans):
+        got = np.asarray(memory.read(history)).reshape(frames, sectors)
+        want = [_plain_sector_minima(scans[max(t - k * period, 0)], beams) for k in range(1, frames + 1)]
+        np.testing.assert_array_equal(got, np.stack(want), err_msg=f"step {t}")
+        history = memory.push(history, xp.asarray(scan), xp)
+    # A batch of scans pools row by row, as one scan does.
+    batch = xp.asarray(scans[:4])
+    np.testing.assert_array_equal(np.asarray(observation.sector_minima(batch, beams)),
+                                  np.stack([_plain_sector_minima(s, beams) for s in scans[:4]]))
+
+
+def test_scan_memory_is_a_sensed_field_after_the_scan_and_off_by_default():
+    assert "scan_memory" not in observation.layout(EnvConfig()).names
+    cfg = EnvConfig(scan_memory_frames=3, scan_memory_period_steps=4)
+    lay = observation.layout(cfg)
+    assert lay.names == ("goal", "velocity", "lidar", "scan_memory", "prev_action")
+    assert lay.slice("scan_memory") == slice(421, 421 + 3 * 47)
+    assert lay.size == cfg.observation_size == 423 + 141 and lay.sensed_size == 421 + 141
+    doc = json.loads(json.dumps(lay.describe()))["scan_memory"]
+    assert {k: doc[k] for k in ("frames", "period_steps", "sector_beams", "sectors", "range_m")} == {
+        "frames": 3, "period_steps": 4, "sector_beams": 9, "sectors": 47, "range_m": 5.0}
+    assert doc["sensed"] and "newest first" in doc["meaning"]
+
+
+@pytest.mark.parametrize("field,value,allowed", [
+    ("scan_memory_frames", -1, r"\[0, 16\]"), ("scan_memory_frames", 2.5, r"\[0, 16\]"),
+    ("scan_memory_period_steps", 0, r"\[1, 50\]"), ("scan_memory_beams", 418, r"\[1, 417\]")])
+def test_scan_memory_config_errors_name_the_field(field, value, allowed):
+    with pytest.raises(ConfigError, match=rf"env\.{field} must be a whole number in {allowed}"):
+        EnvConfig(**{"scan_memory_frames": 1, field: value})
+
+
+def test_the_env_remembers_the_scans_of_its_episode(fresh_seed):
+    """NavEnv with a memory (2 frames, 3 steps apart) flown under fresh random actions through
+    several short episodes: every observation's memory is the pooled scan part of the
+    observations 3 and 6 steps before it within the same episode (its first where that is
+    before the episode's start), read back from the observations themselves; and the ended
+    episodes' final observations remember their own episode."""
+    rng = np.random.default_rng(fresh_seed)
+    cfg = EnvConfig(scenario="6x6", backend="rigid", episode_steps=9, scan_memory_frames=2,
+                    scan_memory_period_steps=3, scan_memory_beams=int(rng.integers(4, 12)))
+    env = NavEnv(cfg)
+    lay = env.obs_layout
+    state = jax.jit(env.reset)(jax.random.PRNGKey(int(rng.integers(1 << 30))))
+    step = jax.jit(env.step)
+    obs, starts, finals = [np.asarray(state.obs)], [0], {}
+    for t in range(1, 25):
+        state = step(state, jnp.asarray(rng.uniform(-1, 1, 2), jnp.float32))
+        obs.append(np.asarray(state.obs))
+        if bool(state.done):
+            starts.append(t)
+            finals[t] = np.asarray(state.info["final_obs"])
+    assert len(starts) >= 3, "the flights should span several episodes"
+    scans = [lay.decode(o, "lidar") for o in obs]
+    beams = cfg.scan_memory_beams
+    for t, o in enumerate(obs):
+        first = max(s for s in starts if s <= t)
+        want = np.stack([_plain_sector_minima(scans[max(t - k, first)], beams) for k in (3, 6)])
+        got = lay.decode(o, "scan_memory").reshape(2, -1)
+        np.testing.assert_allclose(got, want, atol=1e-5, err_msg=f"step {t}")
+    for t, final in finals.items():  # the ended episode's: its scans before step t
+        first = max(s for s in starts if s < t)
+        want = np.stack([_plain_sector_minima(scans[max(t - k, first)], beams) for k in (3, 6)])
+        np.testing.assert_allclose(lay.decode(final, "scan_memory").reshape(2, -1), want, atol=1e-5)

@@ -13,7 +13,7 @@ import pytest
 
 pytest.importorskip("onnxruntime")
 
-from mjxnav import arena, lidar, sim2sim  # noqa: E402
+from mjxnav import arena, lidar, observation, sim2sim  # noqa: E402
 from mjxnav.checkpoint import load_policy  # noqa: E402
 from mjxnav.config import ArenaConfig, LidarConfig  # noqa: E402
 from mjxnav.env import NavEnv  # noqa: E402
@@ -131,6 +131,51 @@ def test_heading_frame_numpy_path_builds_the_env_observation(fresh_seed):
     turned = np.stack([np.cos(yaw) * world_goal[:, 0] + np.sin(yaw) * world_goal[:, 1],
                        -np.sin(yaw) * world_goal[:, 0] + np.cos(yaw) * world_goal[:, 1]], -1)
     np.testing.assert_allclose(flown[0, :, :2], np.clip(turned, -1, 1), atol=1e-5)
+
+
+def test_scan_memory_numpy_path_builds_the_env_observation(fresh_seed):
+    """With a scan memory (3 frames, 4 steps apart), C MuJoCo's NumPy path keeps the history as
+    NavEnv does: flown by a fixed random linear controller of the whole observation (memory
+    included), the recorded memories match the env's (close along the flights, as the scan), and
+    the flights are the same (lengths, ends within a centimetre)."""
+    rng = np.random.default_rng(fresh_seed)
+    policy = load_policy(POLICY)
+    config = dataclasses.replace(policy.env_config, arena=ArenaConfig(), episode_steps=40,
+                                 scan_memory_frames=3, scan_memory_period_steps=4)
+    env = NavEnv(config)
+    memory = env.obs_layout.slice("scan_memory")
+    weights = rng.normal(0.0, 0.05, (config.observation_size, 2))
+    weights[memory] *= 4.0  # the memory matters to the flight
+    bias = rng.uniform(-0.6, 0.6, 2)
+    n = 3
+    layouts = scenario_layouts("6x6", n, int(rng.integers(1000)), config.arena)
+    flights = sim2sim.fly(lambda obs: np.tanh(obs @ weights + bias).astype(np.float32), layouts,
+                          config, record_obs=True)
+
+    def run(layouts):
+        state = jax.vmap(env.reset_to)(layouts, jax.random.split(jax.random.PRNGKey(0), n))
+
+        def body(state, _):
+            action = jnp.tanh(state.obs @ jnp.asarray(weights, jnp.float32) + jnp.asarray(bias, jnp.float32))
+            after = jax.vmap(env.step)(state, action)
+            return after, (state.obs, after.info["final_position"], after.done)
+
+        return jax.lax.scan(body, state, None, length=config.episode_steps)[1]
+
+    obs, position, done = [np.asarray(x) for x in jax.jit(run)(layouts)]
+    length = np.where(done.any(axis=0), done.argmax(axis=0) + 1, config.episode_steps)
+    np.testing.assert_array_equal(flights.length, length)
+    end = position[length - 1, np.arange(n)]
+    assert np.max(np.linalg.norm(flights.final_position - end, axis=-1)) < 1e-2
+    k = int(length.min())
+    assert k > 12, "the flights should outlast the memory's 12 steps"
+    flown = flights.observations[:k * n].reshape(k, n, -1)
+    assert np.max(np.abs(flown[0] - obs[0])) < 1e-4
+    assert np.median(np.abs(flown[:, :, memory] - obs[:k, :, memory])) < 1e-4
+    # The memory is not the present scan (pooled alike; the encoding keeps the order of ranges,
+    # so the minimum of encoded ranges is the encoded minimum): the vehicle moved in between.
+    present = observation.sector_minima(obs[k - 1, :, 4:421], 9)
+    assert np.max(np.abs(obs[k - 1, :, memory][:, :47] - present)) > 0.01
 
 
 def test_cli_writes_the_comparison(tmp_path):
