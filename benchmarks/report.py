@@ -215,10 +215,11 @@ def render_markdown(data: dict) -> str:
         rows = []
         for name, r in e["encoders"].items():
             ppo_cfg = r.get("config", {}).get("ppo", {})
-            stack = ("-" if name == "mlp" else
-                     f"sectors of {ppo_cfg.get('pool_beams', '-')} beams" if name == "minpool" else
-                     f"channels {tuple(ppo_cfg.get('conv_channels', ()))}, kernels "
-                     f"{tuple(ppo_cfg.get('conv_kernels', ()))}, strides {tuple(ppo_cfg.get('conv_strides', ()))}")
+            pooling = f"sectors of {ppo_cfg.get('pool_beams', '-')} beams"
+            conv = (f"channels {tuple(ppo_cfg.get('conv_channels', ()))}, kernels "
+                    f"{tuple(ppo_cfg.get('conv_kernels', ()))}, "
+                    f"strides {tuple(ppo_cfg.get('conv_strides', ()))}")
+            stack = {"mlp": "-", "minpool": pooling, "convpool": f"{pooling}; {conv}"}.get(name, conv)
             rows.append([name, stack, str(ppo_cfg.get("num_envs", "-")), fmt_rate(r.get("steps_per_s")),
                          _s(r.get("compile_s")), _status(r)])
         ratios = []

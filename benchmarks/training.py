@@ -203,19 +203,20 @@ def members_section(settings: Settings, clock: Clock, report: Report, key: jax.A
     return out
 
 
-ENCODERS = ("mlp", "conv", "minpool")
+ENCODERS = ("mlp", "conv", "minpool", "convpool")
 """`PPOConfig.lidar_encoder` values the encoders section times, the default first."""
 
 
 def encoders_section(settings: Settings, clock: Clock, report: Report, key: jax.Array) -> dict:
-    """What the conv LiDAR encoder (`ppo.lidar_encoder="conv"`, its default stack) and the
-    min-pool one ("minpool", its default sectors) cost against the MLP, on the first preset:
+    """What the conv LiDAR encoder (`ppo.lidar_encoder="conv"`, its default stack), the
+    min-pool one ("minpool", its default sectors) and both ("convpool") cost against the MLP,
+    on the first preset:
     the same `measure_mjxnav_training` of each, one after the other in this process; ratio =
     encoder steps/s / mlp steps/s."""
     name, cfg, overrides = training_configs(settings)[0]
     out = {"what": "ppo.make_train with ppo.lidar_encoder = mlp, then conv (conv_channels, "
                    "conv_kernels, conv_strides as recorded), then minpool (pool_beams as "
-                   "recorded); steps/s = steps per chunk / median steady chunk time; ratio = "
+                   "recorded), then convpool (both); steps/s = steps per chunk / median steady chunk time; ratio = "
                    "encoder / mlp",
            "preset": name, "overrides": overrides, "encoders": {}}
     report.data["sections"]["encoders"] = out

@@ -14,11 +14,13 @@ MLP with LeakyReLU (slope 0.01) after each hidden layer, with `lidar_encoder="co
 convolution of the ranges before it (`network.conv`: its strides, where the ranges lie and how
 its features join the MLP's input; `mjxnav.networks`), with `lidar_encoder="minpool"` the
 ranges' sector minima in their place (`network.minpool`; a file without `lidar_encoder` is an
-MLP's), the observation layout (`mjxnav.observation`:
-slices, meanings, scales, and the frame of the goal offset, velocity and action: `obs_frame`),
-the action scale in m/s, and the full environment config (a file written before `obs_frame`
-existed loads as the "world" frame it was trained in). `load_policy` rebuilds the flax networks; on a
-robot, `numpy` alone can evaluate `actor` from these two files.
+MLP's), with `lidar_encoder="convpool"` both (`network.conv`, `network.minpool` and
+`network.mlp_input`: the minima, then the conv features), the observation layout
+(`mjxnav.observation`: slices, meanings, scales, and the frame of the goal offset, velocity
+and action: `obs_frame`), the action scale in m/s, and the full environment config (a file
+written before `obs_frame` existed loads as the "world" frame it was trained in).
+`load_policy` rebuilds the flax networks; on a robot, `numpy` alone can evaluate `actor` from
+these two files.
 
 Every file is written to a temporary name in the same folder and renamed into place, so an
 interrupted write never leaves a half-written checkpoint or policy behind.
@@ -272,8 +274,8 @@ def network_doc(ppo: PPOConfig, obs_layout: observation.ObservationLayout) -> di
         "action_std": ppo.action_std,
         "lidar_encoder": ppo.lidar_encoder,
     }
-    if ppo.lidar_encoder == "conv":
-        lidar = obs_layout.slice("lidar")
+    lidar = obs_layout.slice("lidar") if ppo.lidar_encoder != "mlp" else None
+    if ppo.lidar_encoder in ("conv", "convpool"):
         doc["conv"] = {
             "lidar_slice": [lidar.start, lidar.stop],
             "channels": list(ppo.conv_channels),
@@ -286,8 +288,7 @@ def network_doc(ppo: PPOConfig, obs_layout: observation.ObservationLayout) -> di
             "mlp_input": "concat(obs[:lidar_slice[0]], y of the last layer flattened "
                          "position-major (p * channels[-1] + o), obs[lidar_slice[1]:])",
         }
-    if ppo.lidar_encoder == "minpool":
-        lidar = obs_layout.slice("lidar")
+    if ppo.lidar_encoder in ("minpool", "convpool"):
         doc["minpool"] = {
             "lidar_slice": [lidar.start, lidar.stop],
             "pool_beams": int(ppo.pool_beams),
@@ -296,6 +297,10 @@ def network_doc(ppo: PPOConfig, obs_layout: observation.ObservationLayout) -> di
                          "min(x[s * pool_beams : (s + 1) * pool_beams]), x = obs[lidar_slice], "
                          "s = 0..sectors - 1 (the last sector holds the remainder)",
         }
+    if ppo.lidar_encoder == "convpool":
+        doc["mlp_input"] = ("concat(obs[:lidar_slice[0]], minpool's m, conv's y of the last layer "
+                            "flattened position-major, obs[lidar_slice[1]:]): both read "
+                            "obs[lidar_slice]; their own mlp_input entries describe each alone")
     return doc
 
 

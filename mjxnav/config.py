@@ -415,24 +415,25 @@ class PPOConfig:
     """Normalize advantages per minibatch."""
     hidden_sizes: tuple[int, ...] = (64, 64)
     """Hidden widths of the actor and of the critic (not given by the paper; docs/sources.md)."""
-    lidar_encoder: Literal["mlp", "conv", "minpool"] = "mlp"
+    lidar_encoder: Literal["mlp", "conv", "minpool", "convpool"] = "mlp"
     """How the actor and the critic read the LiDAR ranges: "mlp" (the paper's) feeds the whole
     observation to the MLP; "conv" first passes the ranges through a 1-D conv stack
     (conv_channels, conv_kernels, conv_strides; `mjxnav.networks`), whose features are the
     same filters at every bearing, and feeds those with the rest of the input; "minpool" feeds
     the nearest range of each sector of pool_beams adjacent beams instead of the ranges (no
-    weights). Not in the paper."""
+    weights); "convpool" feeds both, the sector minima then the conv features. Not in the
+    paper."""
     conv_channels: tuple[int, ...] = (16, 32)
-    """Output channels of each conv layer of lidar_encoder="conv"."""
+    """Output channels of each conv layer of lidar_encoder="conv" or "convpool"."""
     conv_kernels: tuple[int, ...] = (8, 4)
-    """Kernel widths (beams) of each conv layer of lidar_encoder="conv" (VALID padding: the
-    270-degree fan is not circular)."""
+    """Kernel widths (beams) of each conv layer of lidar_encoder="conv" or "convpool" (VALID
+    padding: the 270-degree fan is not circular)."""
     conv_strides: tuple[int, ...] = (4, 2)
-    """Strides (beams) of each conv layer of lidar_encoder="conv"."""
+    """Strides (beams) of each conv layer of lidar_encoder="conv" or "convpool"."""
     pool_beams: int = 9
-    """Beams per sector of lidar_encoder="minpool": the scan's ranges in order, cut into sectors
-    of pool_beams beams (the last holds the remainder), each read as its minimum. 9 of the
-    paper's 417 beams span 5.8 degrees: 47 sectors."""
+    """Beams per sector of lidar_encoder="minpool" or "convpool": the scan's ranges in order,
+    cut into sectors of pool_beams beams (the last holds the remainder), each read as its
+    minimum. 9 of the paper's 417 beams span 5.8 degrees: 47 sectors."""
     action_std: Literal["fixed", "learned"] = "fixed"
     """"fixed": covariance action_variance * I (Eq. 1); "learned": a state-independent log-std."""
     privileged_critic: bool = False
@@ -500,13 +501,13 @@ def pool_sectors(num_beams: int, pool_beams: int) -> int:
 
 
 def check_lidar_encoder(ppo: PPOConfig, num_beams: int, prefix: str = "ppo.") -> None:
-    """Raise ConfigError unless a conv encoder (lidar_encoder="conv") leaves at least one output
-    position on `num_beams` ranges, and a min-pool one has sectors no wider than the scan; the
-    "mlp" encoder fits any scan."""
-    if ppo.lidar_encoder == "minpool":
+    """Raise ConfigError unless a conv encoder (lidar_encoder="conv" or "convpool") leaves at
+    least one output position on `num_beams` ranges, and a min-pool one ("minpool" or
+    "convpool") has sectors no wider than the scan; the "mlp" encoder fits any scan."""
+    if ppo.lidar_encoder in ("minpool", "convpool"):
         _check(ppo.pool_beams <= num_beams, f"{prefix}pool_beams",
                f"in [1, {num_beams}] (the LiDAR's beams)", ppo.pool_beams)
-    if ppo.lidar_encoder != "conv":
+    if ppo.lidar_encoder not in ("conv", "convpool"):
         return
     length = conv_output_length(num_beams, ppo.conv_kernels, ppo.conv_strides)
     _check(length >= 1, f"{prefix}conv_kernels", f"a stack (with conv_strides={ppo.conv_strides}) "

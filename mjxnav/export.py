@@ -12,17 +12,18 @@ them to [B, 1, num_beams], run Conv + LeakyRelu per layer to [B, channels, posit
 and Flatten to the position-major features of `mjxnav.networks`, and Concat them between the
 observation's parts before and after the ranges; for the min-pool encoder, "minpool", Slice the
 ranges, Pad them with their last range to whole sectors, Reshape to [B, sectors, pool_beams],
-ReduceMin over the beams and Concat likewise), and its metadata (`metadata_props`) holds
-the observation layout (`ObservationLayout.describe()`), the frame of the goal offset,
-velocity and action (`obs_frame`: "world" or "heading"), the action
-scale (m/s), the control period (s), the LiDAR encoder ("mlp", "conv" or "minpool") with policy.json's
-`network` entry, and the mjxnav version, as strings (JSON for the layout and the network).
+ReduceMin over the beams and Concat likewise; for "convpool" both branches on the same slice,
+the minima first), and its metadata (`metadata_props`) holds the observation layout
+(`ObservationLayout.describe()`), the frame of the goal offset, velocity and action
+(`obs_frame`: "world" or "heading"), the action scale (m/s), the control period (s), the LiDAR
+encoder ("mlp", "conv", "minpool" or "convpool") with policy.json's `network` entry, and the
+mjxnav version, as strings (JSON for the layout and the network).
 
 `NumpyPolicy` runs the same actor from `policy.npz` with NumPy alone (what a robot without
 JAX or onnxruntime runs); a conv actor also reads the strides and the ranges' slice from the
 `network.conv` entry of the policy.json beside it, a min-pool actor (which has no arrays of its
-own) the sector width and the slice from `network.minpool`. Both are tested against the JAX policy
-(`tests/test_export.py`).
+own) the sector width and the slice from `network.minpool`, a convpool actor both. Both are
+tested against the JAX policy (`tests/test_export.py`).
 
 onnx and onnxruntime come with the `export` extra: `pip install -e ".[export]"`.
 """
@@ -41,7 +42,7 @@ from mjxnav import __version__, observation
 from mjxnav.checkpoint import (POLICY_JSON, CheckpointError, Policy, atomic_write, load_policy,
                                network_doc, probe_writable)
 from mjxnav.config import conv_output_length, pool_sectors
-from mjxnav.networks import PoolEncoder
+from mjxnav.networks import ConvPoolEncoder, PoolEncoder
 
 OPSET = 17
 """ONNX opset of the exported graph (onnxruntime has run it since 1.11)."""
@@ -60,7 +61,8 @@ class ExportError(ValueError):
 @dataclasses.dataclass(frozen=True)
 class ActorWeights:
     """The deterministic actor as float32 NumPy arrays, what the ONNX graph and `NumpyPolicy`
-    run: an optional conv stack or min-pool over obs[lidar[0]:lidar[1]], then the dense layers."""
+    run: an optional min-pool and/or conv stack over obs[lidar[0]:lidar[1]] (with both, the
+    sector minima come first), then the dense layers."""
 
     dense: list[tuple[np.ndarray, np.ndarray]]
     """(kernel (in, out), bias (out,)) of each dense layer, input first."""
@@ -69,19 +71,22 @@ class ActorWeights:
     lidar: tuple[int, int] | None = None
     """[start, stop) of the ranges the convolution or the min-pool reads; None for an MLP."""
     pool_beams: int | None = None
-    """Beams per sector of a min-pool actor (`mjxnav.networks.sector_min`); None otherwise."""
+    """Beams per sector of a min-pool or convpool actor (`mjxnav.networks.sector_min`); None
+    otherwise."""
 
     def mlp_input_size(self, obs_size: int) -> int:
         """What the first dense layer must read for observations of `obs_size` values."""
-        if self.pool_beams is not None:
-            start, stop = self.lidar
-            return obs_size - (stop - start) + pool_sectors(stop - start, self.pool_beams)
-        if not self.conv:
+        if self.lidar is None:
             return obs_size
         start, stop = self.lidar
-        positions = conv_output_length(stop - start, tuple(k.shape[0] for k, _, _ in self.conv),
-                                       tuple(s for _, _, s in self.conv))
-        return obs_size - (stop - start) + positions * self.conv[-1][0].shape[2]
+        size = obs_size - (stop - start)
+        if self.pool_beams is not None:
+            size += pool_sectors(stop - start, self.pool_beams)
+        if self.conv:
+            positions = conv_output_length(stop - start, tuple(k.shape[0] for k, _, _ in self.conv),
+                                           tuple(s for _, _, s in self.conv))
+            size += positions * self.conv[-1][0].shape[2]
+        return size
 
 
 def _actor_weights(params_actor, lidar: tuple[int, int] | None = None,
@@ -108,9 +113,12 @@ def _actor_weights(params_actor, lidar: tuple[int, int] | None = None,
                         (int(lidar[0]), int(lidar[1])))
 
 
-def _pool_weights(params_actor, lidar: tuple[int, int], pool_beams: int) -> ActorWeights:
-    """The `ActorWeights` of a min-pool actor's flax variables (dense layers only)."""
-    weights = _actor_weights(params_actor)
+def _pool_weights(params_actor, lidar: tuple[int, int], pool_beams: int,
+                  strides: tuple[int, ...] | None = None) -> ActorWeights:
+    """The `ActorWeights` of a min-pool actor's flax variables (dense layers only), or with
+    `strides` a convpool actor's (its conv layers too)."""
+    weights = (_actor_weights(params_actor) if strides is None
+               else _actor_weights(params_actor, lidar, strides))
     return dataclasses.replace(weights, lidar=(int(lidar[0]), int(lidar[1])),
                                pool_beams=int(pool_beams))
 
@@ -121,6 +129,8 @@ def _policy_weights(policy: Policy) -> ActorWeights:
         return _actor_weights(policy.params.actor)
     if isinstance(encoder, PoolEncoder):
         return _pool_weights(policy.params.actor, encoder.lidar, encoder.beams)
+    if isinstance(encoder, ConvPoolEncoder):
+        return _pool_weights(policy.params.actor, encoder.lidar, encoder.beams, encoder.strides)
     return _actor_weights(policy.params.actor, encoder.lidar, encoder.strides)
 
 
@@ -189,8 +199,8 @@ def to_onnx(policy: Policy):
 
 
 def _encoder_nodes(weights: ActorWeights, obs_size: int, initializers: list, nodes: list) -> str:
-    """Append the conv or min-pool encoder's nodes (module docstring) reading `obs`; return the
-    name of the MLP's input [B, mlp_input_size]."""
+    """Append the min-pool and/or conv encoder's nodes (module docstring) reading `obs`; return
+    the name of the MLP's input [B, mlp_input_size]."""
     from onnx import helper, numpy_helper
 
     def constant(name, values):
@@ -205,9 +215,10 @@ def _encoder_nodes(weights: ActorWeights, obs_size: int, initializers: list, nod
 
     start, stop = weights.lidar
     ranges = obs_slice("lidar", start, stop)
-    features = (_pool_nodes(weights, ranges, constant, nodes) if weights.pool_beams is not None
-                else _conv_nodes(weights, ranges, initializers, nodes))
-    parts = ([obs_slice("obs_before_lidar", 0, start)] if start > 0 else []) + [features]
+    pooled = weights.pool_beams is not None
+    features = [_pool_nodes(weights, ranges, constant, nodes)] if pooled else []
+    features += [_conv_nodes(weights, ranges, initializers, nodes)] if weights.conv else []
+    parts = ([obs_slice("obs_before_lidar", 0, start)] if start > 0 else []) + features
     parts += [obs_slice("obs_after_lidar", stop, obs_size)] if stop < obs_size else []
     nodes.append(helper.make_node("Concat", parts, ["mlp_input"], axis=1))
     return "mlp_input"
@@ -291,8 +302,8 @@ class NumpyPolicy:
     def from_npz(cls, path: str | Path) -> NumpyPolicy:
         """From a policy.npz (no JAX, no flax); a conv actor's strides and LiDAR slice come from
         the `network.conv` entry of the policy.json beside it, a min-pool actor's sector width
-        and slice from its `network.minpool` (a policy.npz without a policy.json beside it is
-        read as an MLP's or a conv actor's)."""
+        and slice from its `network.minpool`, a convpool actor's from both (a policy.npz
+        without a policy.json beside it is read as an MLP's or a conv actor's)."""
         path = Path(path)
         with np.load(path, allow_pickle=False) as z:
             tree: dict = {}
@@ -321,33 +332,39 @@ class NumpyPolicy:
                                   f"to run {path} ({type(e).__name__}: {e})") from None
             return cls(_pool_weights({"params": tree}, lidar, beams))
         try:
-            conv = json.loads(json_path.read_text())["network"]["conv"]
+            network = json.loads(json_path.read_text())["network"]
+            conv = network["conv"]
             lidar, strides = tuple(conv["lidar_slice"]), tuple(conv["strides"])
-        except (OSError, ValueError, KeyError, TypeError) as e:
+            beams = (int(network["minpool"]["pool_beams"])
+                     if network.get("lidar_encoder") == "convpool" else None)
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
             raise ExportError(f"{path} holds a conv LiDAR encoder, whose strides and LiDAR slice "
-                              f"are in {json_path}'s network.conv: cannot read it "
+                              f"are in {json_path}'s network.conv (and a convpool one's sector "
+                              f"width in network.minpool): cannot read it "
                               f"({type(e).__name__}: {e})") from None
+        if beams is not None:
+            return cls(_pool_weights({"params": tree}, lidar, beams, strides))
         return cls(_actor_weights({"params": tree}, lidar, strides))
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions (..., 2) in [-1, 1] for observations (..., observation_size)."""
         x = np.asarray(obs, np.float32)
-        if self.pool_beams is not None:
+        if self.lidar is not None:
             start, stop = self.lidar
             ranges = x[..., start:stop]
-            sectors = pool_sectors(stop - start, self.pool_beams)
-            pad = [(0, 0)] * (ranges.ndim - 1) + [(0, sectors * self.pool_beams - (stop - start))]
-            pooled = np.pad(ranges, pad, mode="edge").reshape(*ranges.shape[:-1], sectors,
-                                                               self.pool_beams).min(axis=-1)
-            x = np.concatenate([x[..., :start], pooled, x[..., stop:]], axis=-1)
-        if self.conv:
-            start, stop = self.lidar
-            y = x[..., start:stop, None]  # (..., num_beams, 1)
-            for kernel, bias, stride in self.conv:
-                y = _numpy_conv1d(y, kernel, bias, stride)
-                y = np.where(y > 0, y, np.float32(LEAKY_SLOPE) * y)
-            features = y.reshape(*y.shape[:-2], -1)  # position-major, as the flax actor
-            x = np.concatenate([x[..., :start], features, x[..., stop:]], axis=-1)
+            features = []
+            if self.pool_beams is not None:
+                sectors = pool_sectors(stop - start, self.pool_beams)
+                pad = [(0, 0)] * (ranges.ndim - 1) + [(0, sectors * self.pool_beams - stop + start)]
+                features.append(np.pad(ranges, pad, mode="edge").reshape(
+                    *ranges.shape[:-1], sectors, self.pool_beams).min(axis=-1))
+            if self.conv:
+                y = ranges[..., None]  # (..., num_beams, 1)
+                for kernel, bias, stride in self.conv:
+                    y = _numpy_conv1d(y, kernel, bias, stride)
+                    y = np.where(y > 0, y, np.float32(LEAKY_SLOPE) * y)
+                features.append(y.reshape(*y.shape[:-2], -1))  # position-major, as the flax actor
+            x = np.concatenate([x[..., :start], *features, x[..., stop:]], axis=-1)
         if x.shape[-1] != self.layers[0][0].shape[0]:
             raise ExportError(f"the actor's first layer reads {self.layers[0][0].shape[0]} values "
                               f"but the observation has {np.shape(obs)[-1]} (a conv or min-pool "

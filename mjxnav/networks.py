@@ -48,6 +48,16 @@ obstacle avoidance needs: a cylinder (0.3 m radius) 3 m away fills some 18 of th
 dip the MLP must otherwise learn to find at every bearing, and is two or three low sectors
 here. The same pooling runs in the actor and in the critic.
 
+With "convpool" the MLP reads both, the sector minima first:
+
+    [input[:lidar.start], sector_min(input[lidar]), flatten(LidarConv(input[lidar])),
+     input[lidar.stop:]]
+
+the nearest return of every sector, which the min-pool policies learn to search with, beside
+the convolution's features of the full-resolution scan (the shape of a cylinder's edge or a
+gap's end within a sector, which the minimum drops). The convolution is the same `LidarConv_0`
+as "conv"'s, so the parameter tree is "conv"'s with a wider first dense layer.
+
 Initialization (the common PPO choice, Andrychowicz et al. 2021, "What matters in on-policy RL"):
 orthogonal hidden and convolution kernels with gain sqrt(2) (LeakyReLU's default slope 0.01
 makes it almost a ReLU; a convolution kernel (width, in, out) is orthogonal as a
@@ -159,7 +169,20 @@ class PoolEncoder:
     """Beams per sector (`PPOConfig.pool_beams`)."""
 
 
-Encoder = ConvEncoder | PoolEncoder | None
+@dataclasses.dataclass(frozen=True)
+class ConvPoolEncoder:
+    """Both encoders on the same ranges: their sector minima, then the conv features (static)."""
+
+    lidar: tuple[int, int]
+    """[start, stop) of the LiDAR ranges in the input."""
+    channels: tuple[int, ...]
+    kernels: tuple[int, ...]
+    strides: tuple[int, ...]
+    beams: int
+    """Beams per sector of the min-pool (`PPOConfig.pool_beams`)."""
+
+
+Encoder = ConvEncoder | PoolEncoder | ConvPoolEncoder | None
 
 
 def sector_min(ranges: jax.Array, beams: int) -> jax.Array:
@@ -169,17 +192,19 @@ def sector_min(ranges: jax.Array, beams: int) -> jax.Array:
 
 
 def _encode(encoder: Encoder, x: jax.Array) -> jax.Array:
-    """The MLP's input: `x` itself, or with the ranges replaced by their conv features or their
-    sector minima (module docstring). Call inside a compact module (a conv encoder creates that
-    module's `LidarConv_0`)."""
+    """The MLP's input: `x` itself, or with the ranges replaced by their conv features, their
+    sector minima or both (module docstring). Call inside a compact module (a conv encoder
+    creates that module's `LidarConv_0`)."""
     if encoder is None:
         return x
     start, stop = encoder.lidar
-    if isinstance(encoder, PoolEncoder):
-        features = sector_min(x[..., start:stop], encoder.beams)
-    else:
-        features = LidarConv(encoder.channels, encoder.kernels, encoder.strides)(x[..., start:stop])
-    return jnp.concatenate([x[..., :start], features, x[..., stop:]], axis=-1)
+    ranges = x[..., start:stop]
+    features = []
+    if isinstance(encoder, (PoolEncoder, ConvPoolEncoder)):
+        features.append(sector_min(ranges, encoder.beams))
+    if isinstance(encoder, (ConvEncoder, ConvPoolEncoder)):
+        features.append(LidarConv(encoder.channels, encoder.kernels, encoder.strides)(ranges))
+    return jnp.concatenate([x[..., :start], *features, x[..., stop:]], axis=-1)
 
 
 class Actor(nn.Module):
@@ -188,8 +213,8 @@ class Actor(nn.Module):
     hidden_sizes: Sequence[int]
     action_size: int
     encoder: Encoder = None
-    """The LiDAR convolution (lidar_encoder="conv") or min-pool ("minpool"), or None: the MLP
-    reads the observation."""
+    """The LiDAR convolution (lidar_encoder="conv"), min-pool ("minpool") or both ("convpool"),
+    or None: the MLP reads the observation."""
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
@@ -217,8 +242,8 @@ class Params:
     actor: Any
     """Flax variables of `Actor`: {"params": {"MLP_0": {"Dense_<i>": {"kernel": (in, out),
     "bias": (out,)}}}}, i = 0 .. len(hidden_sizes); the last layer has out = action_size. With
-    the conv encoder also "LidarConv_0": {"Conv_<j>": {"kernel": (width, in, out), "bias":
-    (out,)}}, j = 0 .. len(conv_channels) - 1, in = 1 for j = 0."""
+    the conv or convpool encoder also "LidarConv_0": {"Conv_<j>": {"kernel": (width, in, out),
+    "bias": (out,)}}, j = 0 .. len(conv_channels) - 1, in = 1 for j = 0."""
     critic: Any
     """Flax variables of `Critic`, laid out as `actor` with a last layer of width 1."""
     log_std: jax.Array
@@ -317,11 +342,15 @@ def make_networks(observation_size: int, action_size: int, ppo_config: PPOConfig
                               f"observation {observation_size}")
         lidar = obs_layout.slice("lidar")
         check_lidar_encoder(ppo_config, lidar.stop - lidar.start)
+        where = (lidar.start, lidar.stop)
+        stack = (tuple(ppo_config.conv_channels), tuple(ppo_config.conv_kernels),
+                 tuple(ppo_config.conv_strides))
         if ppo_config.lidar_encoder == "minpool":
-            encoder = PoolEncoder((lidar.start, lidar.stop), int(ppo_config.pool_beams))
+            encoder = PoolEncoder(where, int(ppo_config.pool_beams))
+        elif ppo_config.lidar_encoder == "convpool":
+            encoder = ConvPoolEncoder(where, *stack, int(ppo_config.pool_beams))
         else:
-            encoder = ConvEncoder((lidar.start, lidar.stop), tuple(ppo_config.conv_channels),
-                                  tuple(ppo_config.conv_kernels), tuple(ppo_config.conv_strides))
+            encoder = ConvEncoder(where, *stack)
     return Networks(
         actor=Actor(hidden, action_size, encoder),
         critic=Critic(hidden, encoder),

@@ -125,15 +125,15 @@ def test_members_section_records(tmp_path):
 
 
 def test_encoders_section_records(tmp_path):
-    """The conv and min-pool encoders against the MLP: each timed with its own config, the
-    ratios are theirs, the markdown shows every row and both ratios."""
+    """The conv, min-pool and convpool encoders against the MLP: each timed with its own
+    config, the ratios are theirs, the markdown shows every row and every ratio."""
     code, path, data = _run(tmp_path, "--sections", "encoders")
     assert code == 0 and data["errors"] == {}
     e = data["sections"]["encoders"]
-    assert set(e["encoders"]) == {"mlp", "conv", "minpool"}
+    assert set(e["encoders"]) == {"mlp", "conv", "minpool", "convpool"}
     mlp = e["encoders"]["mlp"]
     md = path.with_suffix(".md").read_text()
-    for name in ("conv", "minpool"):
+    for name in ("conv", "minpool", "convpool"):
         other = e["encoders"][name]
         assert mlp["status"] == other["status"] == "ok"
         assert other["config"]["ppo"]["lidar_encoder"] == name
@@ -141,6 +141,7 @@ def test_encoders_section_records(tmp_path):
         assert f"{name} / mlp: {e[f'ratio_{name}_over_mlp']:.2f}" in md
     assert mlp["config"]["ppo"]["lidar_encoder"] == "mlp"
     assert "| conv | channels (16, 32)" in md and "| minpool | sectors of 9 beams" in md
+    assert "| convpool | sectors of 9 beams; channels (16, 32)" in md
 
 
 def test_member_splits_flag_is_checked(tmp_path, capsys):

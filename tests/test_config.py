@@ -112,7 +112,7 @@ def test_arena_flag_is_a_deprecated_alias(capsys):
     (lambda: PPOConfig(lr_schedule="cosine"), "ppo.lr_schedule must be one of constant, linear"),
     (lambda: PPOConfig(num_envs=6, unroll_length=5, num_minibatches=4), "ppo.num_minibatches must be a divisor"),
     (lambda: TrainConfig(eval_scenario="moon"), "eval_scenario must be one of random"),
-    (lambda: PPOConfig(lidar_encoder="cnn"), "ppo.lidar_encoder must be one of mlp, conv, minpool"),
+    (lambda: PPOConfig(lidar_encoder="cnn"), "ppo.lidar_encoder must be one of mlp, conv, minpool, convpool"),
     (lambda: PPOConfig(pool_beams=0), "ppo.pool_beams must be a whole number >= 1 (got 0)"),
     (lambda: TrainConfig(ppo=PPOConfig(lidar_encoder="minpool", pool_beams=500)),
      "ppo.pool_beams must be in .1, 417. (the LiDAR's beams) (got 500)"),

@@ -285,3 +285,44 @@ def test_pool_policy_npz_without_its_json_fails_clearly(tmp_path, fresh_seed):
     with pytest.raises(export.ExportError, match="reads 53 values but the observation has 423") as e:
         run(np.zeros((2, 423), np.float32))
     assert len(str(e.value).splitlines()) == 1
+
+
+# ------------------------------------------------------------------------- both: a convpool actor
+
+CONVPOOL = dict(CONV, lidar_encoder="convpool", pool_beams=7)
+
+
+@pytest.mark.parametrize("privileged", [False, True])
+def test_convpool_policy_onnx_and_numpy_match_jax(tmp_path, fresh_seed, privileged):
+    """The convpool actor (60 sectors of 7 beams, the last of 4, then the conv features of the
+    same ranges) run by onnxruntime and by NumPy from its files, against JAX; policy.json and
+    the graph's metadata describe both branches."""
+    policy = conv_policy(tmp_path, fresh_seed, privileged, CONVPOOL)
+    assert set(policy.params.actor["params"]) == {"LidarConv_0", "MLP_0"}
+    doc = json.loads((tmp_path / "policy.json").read_text())["network"]
+    assert doc["lidar_encoder"] == "convpool"
+    assert doc["mlp_input"].index("minpool's m") < doc["mlp_input"].index("conv's y")
+    assert doc["conv"]["lidar_slice"] == doc["minpool"]["lidar_slice"] == [4, 421]
+    assert doc["conv"]["strides"] == [3, 2, 1]
+    assert (doc["minpool"]["pool_beams"], doc["minpool"]["sectors"]) == (7, 60)
+    model = export.to_onnx(policy)
+    ops = {n.op_type for n in model.graph.node}
+    assert {"Conv", "Pad", "ReduceMin", "Flatten", "Concat"} <= ops
+    concat = [n for n in model.graph.node if n.output == ["mlp_input"]][0]
+    assert list(concat.input) == ["obs_before_lidar", "pool_features", "conv_features",
+                                  "obs_after_lidar"]
+    meta = {p.key: p.value for p in model.metadata_props}
+    assert meta["lidar_encoder"] == "convpool" and json.loads(meta["network"]) == doc
+    assert_runners_match_jax(policy, model, tmp_path, fresh_seed)
+
+
+def test_convpool_policy_npz_with_a_broken_json_fails_clearly(tmp_path, fresh_seed):
+    """A convpool policy.json without its network.minpool entry: NumPy cannot know the sector
+    width, and says where it looked, in one line."""
+    conv_policy(tmp_path, fresh_seed, encoder=CONVPOOL)
+    doc = json.loads((tmp_path / "policy.json").read_text())
+    del doc["network"]["minpool"]
+    (tmp_path / "policy.json").write_text(json.dumps(doc))
+    with pytest.raises(export.ExportError, match="sector width in network.minpool") as e:
+        export.NumpyPolicy.from_npz(tmp_path / "policy.npz")
+    assert len(str(e.value).splitlines()) == 1

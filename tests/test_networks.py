@@ -1,5 +1,6 @@
 """Actor, critic and Gaussian policy: shapes, initialization, a numpy forward pass, closed forms;
-the conv LiDAR encoder against a loop reference, and the "mlp" encoder unchanged."""
+the conv, min-pool and convpool LiDAR encoders against loop references, and the "mlp" encoder
+unchanged."""
 
 import dataclasses
 import math
@@ -137,13 +138,30 @@ def test_hidden_sizes_from_config():
 PRIVILEGED = 7
 
 
+def random_encoder_networks(layout, cfg: PPOConfig, seed: int):
+    """Networks of `cfg` on `layout` with a privileged critic, randomized parameters, and 6
+    random observations with the critic's input (privileged features appended)."""
+    nets = make_networks(layout.size, ACT, cfg, layout.size + PRIVILEGED, layout)
+    rng = np.random.default_rng(seed)
+    params = randomized(nets.init(jax.random.PRNGKey(seed)), rng)
+    obs = rng.uniform(-1, 1, (6, layout.size)).astype(np.float32)
+    critic_in = np.concatenate([obs, rng.uniform(-1, 1, (6, PRIVILEGED)).astype(np.float32)], 1)
+    return nets, params, obs, critic_in
+
+
 def loop_conv_network(variables, x, lidar: slice, strides):
     """Independent reference of a conv network (float64): every output position of every conv
     layer computed by its own window sum, LeakyReLU(0.01), the last layer's (position, channel)
     features flattened position-major in the place of the ranges, then the MLP."""
-    convs = variables["params"]["LidarConv_0"]
     x = np.asarray(x, np.float64)
-    y = x[:, lidar][:, :, None]  # (B, beams, 1)
+    features = loop_conv_features(variables, x[:, lidar], strides)
+    return np_mlp(variables, np.concatenate([x[:, :lidar.start], features, x[:, lidar.stop:]], 1))
+
+
+def loop_conv_features(variables, ranges, strides):
+    """(B, beams) -> (B, positions * channels): `loop_conv_network`'s features, float64."""
+    convs = variables["params"]["LidarConv_0"]
+    y = np.asarray(ranges, np.float64)[:, :, None]  # (B, beams, 1)
     for j, stride in enumerate(strides):
         kernel = np.asarray(convs[f"Conv_{j}"]["kernel"], np.float64)  # (width, in, out)
         bias = np.asarray(convs[f"Conv_{j}"]["bias"], np.float64)
@@ -154,8 +172,7 @@ def loop_conv_network(variables, x, lidar: slice, strides):
             window = y[:, p * stride:p * stride + width, :]  # (B, width, in)
             out[:, p, :] = bias + sum(window[:, k, :] @ kernel[k] for k in range(width))
         y = np.where(out > 0, out, 0.01 * out)
-    features = np.stack([y[:, p, c] for p in range(y.shape[1]) for c in range(y.shape[2])], axis=1)
-    return np_mlp(variables, np.concatenate([x[:, :lidar.start], features, x[:, lidar.stop:]], 1))
+    return np.stack([y[:, p, c] for p in range(y.shape[1]) for c in range(y.shape[2])], axis=1)
 
 
 @pytest.mark.parametrize("beams, channels, kernels, strides", [
@@ -164,15 +181,10 @@ def loop_conv_network(variables, x, lidar: slice, strides):
 ])
 def test_conv_networks_match_a_loop_reference(beams, channels, kernels, strides, fresh_seed):
     """The conv actor's mean and the privileged critic's value, on random weights and inputs."""
-    env = EnvConfig(lidar=LidarConfig(num_beams=beams))
-    layout = observation.layout(env)
+    layout = observation.layout(EnvConfig(lidar=LidarConfig(num_beams=beams)))
     cfg = PPOConfig(lidar_encoder="conv", conv_channels=channels, conv_kernels=kernels,
                     conv_strides=strides, hidden_sizes=(24, 16))
-    nets = make_networks(layout.size, ACT, cfg, layout.size + PRIVILEGED, layout)
-    rng = np.random.default_rng(fresh_seed)
-    params = randomized(nets.init(jax.random.PRNGKey(fresh_seed)), rng)
-    obs = rng.uniform(-1, 1, (6, layout.size)).astype(np.float32)
-    critic_in = np.concatenate([obs, rng.uniform(-1, 1, (6, PRIVILEGED)).astype(np.float32)], 1)
+    nets, params, obs, critic_in = random_encoder_networks(layout, cfg, fresh_seed)
     lidar = layout.slice("lidar")
     mean, _ = nets.policy(params, obs)
     np.testing.assert_allclose(mean, loop_conv_network(params.actor, obs, lidar, strides),
@@ -234,9 +246,10 @@ def test_mlp_encoder_is_the_network_of_before(fresh_seed):
         assert set(params.critic["params"]) == {"MLP_0"}
 
 
-def test_conv_encoder_needs_a_lidar_that_fits_the_stack():
-    cfg = PPOConfig(lidar_encoder="conv")
-    with pytest.raises(ConfigError, match='ppo.lidar_encoder="conv" needs an observation with a LiDAR'):
+@pytest.mark.parametrize("encoder", ["conv", "convpool"])
+def test_conv_encoder_needs_a_lidar_that_fits_the_stack(encoder):
+    cfg = PPOConfig(lidar_encoder=encoder)
+    with pytest.raises(ConfigError, match=f'ppo.lidar_encoder="{encoder}" needs an observation with a LiDAR'):
         make_networks(6, ACT, cfg)
     layout = observation.layout(EnvConfig(lidar=LidarConfig(num_beams=10)))
     with pytest.raises(ConfigError, match="ppo.conv_kernels must be a stack .* on the 10 LiDAR beams"):
@@ -253,10 +266,14 @@ def loop_pool_network(variables, x, lidar: slice, pool_beams: int):
     """Independent reference of a min-pool network (float64): each sector's minimum by its own
     slice (the last one shorter), in the place of the ranges, then the MLP."""
     x = np.asarray(x, np.float64)
-    ranges = x[:, lidar]
-    pooled = np.stack([ranges[:, s:s + pool_beams].min(axis=1)
-                       for s in range(0, ranges.shape[1], pool_beams)], axis=1)
+    pooled = loop_pool_features(x[:, lidar], pool_beams)
     return np_mlp(variables, np.concatenate([x[:, :lidar.start], pooled, x[:, lidar.stop:]], 1))
+
+
+def loop_pool_features(ranges, pool_beams: int):
+    """(B, beams) -> (B, sectors): each sector's minimum by its own slice (the last shorter)."""
+    return np.stack([ranges[:, s:s + pool_beams].min(axis=1)
+                     for s in range(0, ranges.shape[1], pool_beams)], axis=1)
 
 
 @pytest.mark.parametrize("beams, pool_beams, sectors", [
@@ -269,14 +286,9 @@ def loop_pool_network(variables, x, lidar: slice, pool_beams: int):
 def test_pool_networks_match_a_loop_reference(beams, pool_beams, sectors, fresh_seed):
     """The min-pool actor's mean and the privileged critic's value, on random weights and
     inputs; the MLPs read the sector minima, the other 6 values (and 7 privileged ones)."""
-    env = EnvConfig(lidar=LidarConfig(num_beams=beams))
-    layout = observation.layout(env)
+    layout = observation.layout(EnvConfig(lidar=LidarConfig(num_beams=beams)))
     cfg = PPOConfig(lidar_encoder="minpool", pool_beams=pool_beams, hidden_sizes=(24, 16))
-    nets = make_networks(layout.size, ACT, cfg, layout.size + PRIVILEGED, layout)
-    rng = np.random.default_rng(fresh_seed)
-    params = randomized(nets.init(jax.random.PRNGKey(fresh_seed)), rng)
-    obs = rng.uniform(-1, 1, (6, layout.size)).astype(np.float32)
-    critic_in = np.concatenate([obs, rng.uniform(-1, 1, (6, PRIVILEGED)).astype(np.float32)], 1)
+    nets, params, obs, critic_in = random_encoder_networks(layout, cfg, fresh_seed)
     lidar = layout.slice("lidar")
     np.testing.assert_allclose(nets.policy(params, obs)[0],
                                loop_pool_network(params.actor, obs, lidar, pool_beams),
@@ -311,3 +323,51 @@ def test_pool_encoder_needs_a_lidar_and_sectors_that_fit():
     layout = observation.layout(EnvConfig(lidar=LidarConfig(num_beams=8)))
     with pytest.raises(ConfigError, match=r"ppo.pool_beams must be in \[1, 8\]"):
         make_networks(layout.size, ACT, cfg, obs_layout=layout)  # 9 beams a sector > 8 beams
+
+
+# ------------------------------------------------------------------------- both: "convpool"
+
+@pytest.mark.parametrize("beams, pool_beams, channels, kernels, strides", [
+    (417, 9, (16, 32), (8, 4), (4, 2)),  # the defaults of both
+    (53, 5, (3, 4), (5, 3), (2, 1)),
+])
+def test_convpool_networks_match_a_loop_reference(beams, pool_beams, channels, kernels, strides,
+                                                  fresh_seed):
+    """lidar_encoder="convpool": the MLPs read the other values, then the sector minima, then
+    the conv features of the same ranges, against the two loop references; its parameter tree is
+    the conv encoder's."""
+    layout = observation.layout(EnvConfig(lidar=LidarConfig(num_beams=beams)))
+    cfg = PPOConfig(lidar_encoder="convpool", pool_beams=pool_beams, conv_channels=channels,
+                    conv_kernels=kernels, conv_strides=strides, hidden_sizes=(24, 16))
+    nets, params, obs, critic_in = random_encoder_networks(layout, cfg, fresh_seed)
+    lidar = layout.slice("lidar")
+
+    def reference(variables, x):
+        x = np.asarray(x, np.float64)
+        ranges = x[:, lidar]
+        return np_mlp(variables, np.concatenate(
+            [x[:, :lidar.start], loop_pool_features(ranges, pool_beams),
+             loop_conv_features(variables, ranges, strides), x[:, lidar.stop:]], 1))
+
+    np.testing.assert_allclose(nets.policy(params, obs)[0], reference(params.actor, obs),
+                               rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(nets.value(params, critic_in), reference(params.critic, critic_in)[:, 0],
+                               rtol=1e-4, atol=1e-4)
+    conv_only = make_networks(layout.size, ACT, dataclasses.replace(cfg, lidar_encoder="conv"),
+                              obs_layout=layout).init(jax.random.PRNGKey(fresh_seed))
+    assert set(params.actor["params"]) == {"LidarConv_0", "MLP_0"}
+    sectors = -(-beams // pool_beams)
+    assert params.actor["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == (
+        conv_only.actor["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] + sectors)
+    assert params.critic["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == (
+        params.actor["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] + PRIVILEGED)
+
+
+def test_convpool_encoder_checks_its_sectors_too():
+    """Sectors wider than the scan fail with the field's name, though the conv stack fits (the
+    stack's own checks: `test_conv_encoder_needs_a_lidar_that_fits_the_stack`)."""
+    cfg = PPOConfig(lidar_encoder="convpool")
+    narrow = observation.layout(EnvConfig(lidar=LidarConfig(num_beams=20)))  # the stack fits
+    with pytest.raises(ConfigError, match=r"ppo.pool_beams must be in \[1, 20\]"):
+        make_networks(narrow.size, ACT, dataclasses.replace(cfg, pool_beams=21), obs_layout=narrow)
+    make_networks(narrow.size, ACT, cfg, obs_layout=narrow)

@@ -118,6 +118,8 @@ def test_resume_of_run_written_before_rename(full_run, tmp_path):
     (["--preset", "tiny", "--ppo.lidar-encoder", "cnn"], "lidar-encoder"),
     (["--preset", "tiny", "--ppo.lidar-encoder", "minpool", "--ppo.pool-beams", "0"],
      "ppo.pool_beams must be a whole number >= 1"),
+    (["--preset", "tiny", "--ppo.lidar-encoder", "convpool", "--ppo.pool-beams", "500"],
+     "ppo.pool_beams must be in [1, 417]"),
     (["--preset", "tiny", "--env.arena.random-num-cylinders", "9"], "random_num_cylinders"),
     (["--preset", "tiny", "--run-dir", "/proc/mjxnav-run"], "is not writable"),
     (["--resume", "/nonexistent/run"], "not a run directory"),
@@ -237,6 +239,24 @@ def test_short_navenv_training_improves_return():
     first, last = mean_return(slice(0, 5)), mean_return(slice(-10, None))
     print(f"mean episode return: first 5 iterations {first:.2f}, last 10 {last:.2f}")
     assert last > first + 2.0, (first, last)
+
+
+def test_convpool_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
+    """`--ppo.lidar-encoder convpool` (42 sectors of 10 beams beside small convolutions): the
+    run finishes, policy.json and the last checkpoint give the same actor, NumPy runs it from its
+    files, and it flies an evaluation."""
+    code, run_dir = _run(tmp_path, "convpool", "--ppo.lidar-encoder", "convpool",
+                         "--ppo.pool-beams", "10", "--ppo.conv-channels", "4", "8",
+                         "--ppo.conv-kernels", "9", "5", "--ppo.conv-strides", "5", "3")
+    assert code == 0
+    config = json.loads((run_dir / "config.json").read_text())["config"]["ppo"]
+    assert (config["lidar_encoder"], config["pool_beams"]) == ("convpool", 10)
+    policy = ckpt.load_policy(run_dir)
+    from_ckpt = ckpt.load_policy(ckpt.list_checkpoints(run_dir)[-1])
+    assert (policy.networks.actor.encoder.beams, policy.networks.actor.encoder.strides) == (10, (5, 3))
+    # 417 beams -> 82 -> 26 positions of 8 channels, beside 42 sectors and the other 6 values
+    assert policy.params.actor["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == 42 + 26 * 8 + 6
+    _assert_same_actor_everywhere_and_it_flies(run_dir, policy, from_ckpt)
 
 
 def test_pool_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
