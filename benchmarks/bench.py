@@ -16,7 +16,8 @@ that their ratios compare like with like (benchmarks/README.md explains every nu
   chunks.
 - `training.members_section`: N sweep members of E envs each in one `jax.vmap(Trainer.chunk)`
   (`mjxnav.sweep`'s program) against one run of N * E envs: what a sweep costs.
-- `training.encoders_section`: the same PPO with the conv LiDAR encoder against the MLP.
+- `training.encoders_section`: the same PPO with the conv, min-pool and convpool LiDAR encoders
+  against the MLP.
 - `training.brax_section`: `brax.training.agents.ppo.train` on the same NavEnv at matched
   settings, timed from its progress callbacks, beside mjxnav's figure for the same preset.
 - `scaling.scaling_section`: the LiDAR scan and the full env step as obstacle slots and beams

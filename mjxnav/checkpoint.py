@@ -297,10 +297,11 @@ def network_doc(ppo: PPOConfig, obs_layout: observation.ObservationLayout) -> di
                          "min(x[s * pool_beams : (s + 1) * pool_beams]), x = obs[lidar_slice], "
                          "s = 0..sectors - 1 (the last sector holds the remainder)",
         }
-    if ppo.lidar_encoder == "convpool":
+    if ppo.lidar_encoder == "convpool":  # their own mlp_input would describe each branch alone
+        del doc["conv"]["mlp_input"], doc["minpool"]["mlp_input"]
         doc["mlp_input"] = ("concat(obs[:lidar_slice[0]], minpool's m, conv's y of the last layer "
                             "flattened position-major, obs[lidar_slice[1]:]): both read "
-                            "obs[lidar_slice]; their own mlp_input entries describe each alone")
+                            "obs[lidar_slice]")
     return doc
 
 

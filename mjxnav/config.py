@@ -496,7 +496,8 @@ def conv_output_length(num_beams: int, kernels: tuple[int, ...], strides: tuple[
 
 
 def pool_sectors(num_beams: int, pool_beams: int) -> int:
-    """Sectors of lidar_encoder="minpool" on `num_beams` ranges: ceil(num_beams / pool_beams)."""
+    """Sectors of lidar_encoder="minpool" or "convpool" on `num_beams` ranges:
+    ceil(num_beams / pool_beams)."""
     return -(-num_beams // pool_beams)
 
 

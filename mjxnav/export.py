@@ -22,8 +22,9 @@ mjxnav version, as strings (JSON for the layout and the network).
 `NumpyPolicy` runs the same actor from `policy.npz` with NumPy alone (what a robot without
 JAX or onnxruntime runs); a conv actor also reads the strides and the ranges' slice from the
 `network.conv` entry of the policy.json beside it, a min-pool actor (which has no arrays of its
-own) the sector width and the slice from `network.minpool`, a convpool actor both. Both are
-tested against the JAX policy (`tests/test_export.py`).
+own) the sector width and the slice from `network.minpool`, a convpool actor the conv's entry
+and the sector width of `network.minpool`. Both are tested against the JAX policy
+(`tests/test_export.py`).
 
 onnx and onnxruntime come with the `export` extra: `pip install -e ".[export]"`.
 """
@@ -302,8 +303,9 @@ class NumpyPolicy:
     def from_npz(cls, path: str | Path) -> NumpyPolicy:
         """From a policy.npz (no JAX, no flax); a conv actor's strides and LiDAR slice come from
         the `network.conv` entry of the policy.json beside it, a min-pool actor's sector width
-        and slice from its `network.minpool`, a convpool actor's from both (a policy.npz
-        without a policy.json beside it is read as an MLP's or a conv actor's)."""
+        and slice from its `network.minpool`, a convpool actor's from both: the strides and
+        slice from `network.conv`, the sector width from `network.minpool` (a policy.npz
+        without a policy.json beside it is read as an MLP's; a conv actor's is refused)."""
         path = Path(path)
         with np.load(path, allow_pickle=False) as z:
             tree: dict = {}
@@ -323,7 +325,11 @@ class NumpyPolicy:
                 return cls(_actor_weights({"params": tree}))
             try:
                 network = json.loads(json_path.read_text())["network"]
-                if network.get("lidar_encoder", "mlp") != "minpool":
+                encoder = network.get("lidar_encoder", "mlp")
+                if encoder in ("conv", "convpool"):
+                    raise ExportError(f'{json_path} says lidar_encoder="{encoder}" but {path} '
+                                      "holds no conv layers (actor/LidarConv_0): not its policy.npz")
+                if encoder != "minpool":
                     return cls(_actor_weights({"params": tree}))
                 pool = network["minpool"]
                 lidar, beams = tuple(pool["lidar_slice"]), int(pool["pool_beams"])
@@ -335,8 +341,14 @@ class NumpyPolicy:
             network = json.loads(json_path.read_text())["network"]
             conv = network["conv"]
             lidar, strides = tuple(conv["lidar_slice"]), tuple(conv["strides"])
-            beams = (int(network["minpool"]["pool_beams"])
-                     if network.get("lidar_encoder") == "convpool" else None)
+            beams = None
+            if network.get("lidar_encoder") == "convpool":
+                pool = network["minpool"]
+                beams = int(pool["pool_beams"])
+                if tuple(pool["lidar_slice"]) != lidar or beams < 1:
+                    raise ValueError(f"network.minpool (slice {pool['lidar_slice']}, pool_beams "
+                                     f"{beams}) must read the conv's slice {list(lidar)} in "
+                                     "sectors of >= 1 beam")
         except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
             raise ExportError(f"{path} holds a conv LiDAR encoder, whose strides and LiDAR slice "
                               f"are in {json_path}'s network.conv (and a convpool one's sector "
@@ -367,8 +379,8 @@ class NumpyPolicy:
             x = np.concatenate([x[..., :start], *features, x[..., stop:]], axis=-1)
         if x.shape[-1] != self.layers[0][0].shape[0]:
             raise ExportError(f"the actor's first layer reads {self.layers[0][0].shape[0]} values "
-                              f"but the observation has {np.shape(obs)[-1]} (a conv or min-pool "
-                              "actor's policy.npz needs the policy.json written beside it)")
+                              f"but the observation has {np.shape(obs)[-1]} (a conv, min-pool or "
+                              "convpool actor's policy.npz needs the policy.json written beside it)")
         for i, (kernel, bias) in enumerate(self.layers):
             x = x @ kernel + bias
             if i < len(self.layers) - 1:

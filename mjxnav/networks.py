@@ -327,9 +327,9 @@ def make_networks(observation_size: int, action_size: int, ppo_config: PPOConfig
     """The actor-critic of `ppo_config` (hidden_sizes, action_std, action_variance, the LiDAR
     encoder); the critic reads `critic_input_size` values (default: the observation).
 
-    `obs_layout` (`mjxnav.observation.layout(env_config)`) says where the ranges lie; the conv
-    encoder needs it (an observation without a LiDAR field has no ranges to convolve) and
-    checks its stack against the beam count. Raises ConfigError with a one-line message."""
+    `obs_layout` (`mjxnav.observation.layout(env_config)`) says where the ranges lie; every
+    encoder but "mlp" needs it (an observation without a LiDAR field has no ranges to encode)
+    and checks its conv stack and sectors against the beam count. Raises ConfigError with a one-line message."""
     hidden = tuple(ppo_config.hidden_sizes)
     encoder = None
     if ppo_config.lidar_encoder != "mlp":

@@ -302,6 +302,7 @@ def test_convpool_policy_onnx_and_numpy_match_jax(tmp_path, fresh_seed, privileg
     doc = json.loads((tmp_path / "policy.json").read_text())["network"]
     assert doc["lidar_encoder"] == "convpool"
     assert doc["mlp_input"].index("minpool's m") < doc["mlp_input"].index("conv's y")
+    assert "mlp_input" not in doc["conv"] and "mlp_input" not in doc["minpool"]
     assert doc["conv"]["lidar_slice"] == doc["minpool"]["lidar_slice"] == [4, 421]
     assert doc["conv"]["strides"] == [3, 2, 1]
     assert (doc["minpool"]["pool_beams"], doc["minpool"]["sectors"]) == (7, 60)
@@ -316,13 +317,36 @@ def test_convpool_policy_onnx_and_numpy_match_jax(tmp_path, fresh_seed, privileg
     assert_runners_match_jax(policy, model, tmp_path, fresh_seed)
 
 
-def test_convpool_policy_npz_with_a_broken_json_fails_clearly(tmp_path, fresh_seed):
-    """A convpool policy.json without its network.minpool entry: NumPy cannot know the sector
-    width, and says where it looked, in one line."""
+def _broken(folder: Path, edit) -> dict:
+    doc = json.loads((folder / "policy.json").read_text())
+    edit(doc["network"])
+    (folder / "policy.json").write_text(json.dumps(doc))
+    return doc
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda n: n.pop("minpool"), "KeyError: 'minpool'"),
+    (lambda n: n["minpool"].update(lidar_slice=[4, 400]), r"must read the conv's slice \[4, 421\]"),
+    (lambda n: n["minpool"].update(pool_beams=0), "in sectors of >= 1 beam"),
+])
+def test_convpool_policy_npz_with_a_broken_json_fails_clearly(tmp_path, fresh_seed, edit, needle):
+    """A convpool policy.json without its network.minpool entry, or one whose minima would read
+    other ranges than the convolution or sectors of no beam: NumPy says what it read, in one
+    line, instead of running another network."""
     conv_policy(tmp_path, fresh_seed, encoder=CONVPOOL)
-    doc = json.loads((tmp_path / "policy.json").read_text())
-    del doc["network"]["minpool"]
-    (tmp_path / "policy.json").write_text(json.dumps(doc))
-    with pytest.raises(export.ExportError, match="sector width in network.minpool") as e:
+    _broken(tmp_path, edit)
+    with pytest.raises(export.ExportError, match=needle) as e:
+        export.NumpyPolicy.from_npz(tmp_path / "policy.npz")
+    assert len(str(e.value).splitlines()) == 1 and "network.conv" in str(e.value)
+
+
+@pytest.mark.parametrize("encoder", ["conv", "convpool"])
+def test_conv_json_beside_arrays_without_conv_layers_is_refused(tmp_path, fresh_seed, encoder):
+    """A min-pool policy.npz beside a policy.json that says conv or convpool (files of two
+    policies mixed up): refused at load, in one line, not run as an MLP."""
+    conv_policy(tmp_path, fresh_seed, encoder=POOL)
+    _broken(tmp_path, lambda n: n.update(lidar_encoder=encoder))
+    with pytest.raises(export.ExportError, match=f'says lidar_encoder="{encoder}" but .* holds no '
+                                                 "conv layers") as e:
         export.NumpyPolicy.from_npz(tmp_path / "policy.npz")
     assert len(str(e.value).splitlines()) == 1
