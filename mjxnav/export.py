@@ -366,10 +366,7 @@ class NumpyPolicy:
             ranges = x[..., start:stop]
             features = []
             if self.pool_beams is not None:
-                sectors = pool_sectors(stop - start, self.pool_beams)
-                pad = [(0, 0)] * (ranges.ndim - 1) + [(0, sectors * self.pool_beams - stop + start)]
-                features.append(np.pad(ranges, pad, mode="edge").reshape(
-                    *ranges.shape[:-1], sectors, self.pool_beams).min(axis=-1))
+                features.append(observation.sector_minima(ranges, self.pool_beams, np))
             if self.conv:
                 y = ranges[..., None]  # (..., num_beams, 1)
                 for kernel, bias, stride in self.conv:
