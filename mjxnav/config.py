@@ -304,6 +304,43 @@ RANDOMIZATION_LIMITS = {
 
 
 @dataclass(frozen=True)
+class CollisionPreventionConfig:
+    """A LiDAR velocity limiter between the policy (or planner) and the cascaded controller,
+    after PX4's Collision Prevention (docs.px4.io, "Collision Prevention": set by the
+    minimum distance CP_DIST, negative to disable; the vehicle slows as it nears an obstacle,
+    stops at CP_DIST from it, and may still move along or away from it). Not in the paper; off
+    by default. `mjxnav.safety.limit_command` is the algorithm: every beam that sees an
+    obstacle at range r bounds the world-frame velocity command's component toward it by
+    min(gain_per_s * d, sqrt(2 * accel_mps2 * d)), d = r - dist_m - delay_s * (the present
+    speed toward it), 0 where d <= 0; most of the component along the obstacle stays (the
+    command slides along a wall). Directions the LiDAR does not see (the rear 90 degrees) are
+    not limited, as PX4 with CP_GO_NO_DATA = 1."""
+
+    dist_m: float = -1.0
+    """Least distance (m) between the LiDAR's centre and an obstacle that the command may close
+    to (PX4's CP_DIST, measured as PX4 measures it, from the sensor: add the vehicle's own
+    0.25 m radius and a margin); negative: off."""
+    accel_mps2: float = 4.0
+    """Braking deceleration (m/s^2) the limit allows for: the sqrt(2 a d) term, the speed
+    from which the vehicle stops within the distance left."""
+    gain_per_s: float = 3.0
+    """Proportional limit (1/s) near the obstacle, where sqrt(2 a d) is steep: the speed that
+    closes the distance left in 1 / gain_per_s seconds."""
+    delay_s: float = 0.4
+    """Sensor and velocity-tracking delay (s, PX4's CP_DELAY): the distance left to each
+    obstacle is first shortened by what the vehicle covers toward it in this time at its
+    present speed, since the cascaded controller follows a lower command only with a lag."""
+    iterations: int = 3
+    """Projections of the command onto the boundary of the most violated beam's limit before
+    the final scaling; each removes the command's excess speed toward that beam's obstacle and
+    keeps the rest (0: the scaling alone, which stops the vehicle instead of letting it slide)."""
+
+    @property
+    def enabled(self) -> bool:
+        return self.dist_m >= 0
+
+
+@dataclass(frozen=True)
 class EnvConfig:
     """The navigation task: arena, sensor, controller, reward and episode."""
 
@@ -360,6 +397,10 @@ class EnvConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     """Per-episode perturbations (sensor, timing, vehicle, wind, state estimate); off by default."""
+    collision_prevention: CollisionPreventionConfig = field(
+        default_factory=CollisionPreventionConfig)
+    """The LiDAR velocity limiter of the flight stack (PX4's Collision Prevention); off by
+    default (`dist_m` < 0)."""
 
     def __post_init__(self):
         validate_env(self)
@@ -608,6 +649,19 @@ def validate_arena(cfg: ArenaConfig, prefix: str = "arena.") -> None:
            f"> open_span_m={cfg.open_span_m}", cfg.open_bounds_m)
 
 
+def validate_collision_prevention(cfg: CollisionPreventionConfig, range_m: float,
+                                  prefix: str = "collision_prevention.") -> None:
+    """Raise ValueError naming the first out-of-range field of a CollisionPreventionConfig."""
+    _finite_fields(cfg, prefix)
+    _check(cfg.dist_m < range_m, f"{prefix}dist_m",
+           f"< 0 (off) or in [0, {range_m:g}) (the LiDAR's range)", cfg.dist_m)
+    _check(0 <= cfg.delay_s <= 2, f"{prefix}delay_s", "in [0, 2] s", cfg.delay_s)
+    _positive(cfg, prefix, "accel_mps2", "gain_per_s")
+    whole = isinstance(cfg.iterations, int) and not isinstance(cfg.iterations, bool)
+    _check(whole and 0 <= cfg.iterations <= 16, f"{prefix}iterations", "a whole number in [0, 16]",
+           cfg.iterations)
+
+
 def validate_lidar(cfg: LidarConfig, prefix: str = "lidar.") -> None:
     """Raise ValueError naming the first out-of-range field of a LidarConfig."""
     _finite_fields(cfg, prefix)
@@ -693,6 +747,8 @@ def validate_env(cfg: EnvConfig, prefix: str = "env.") -> None:
     validate_arena(cfg.arena, prefix + "arena.")
     validate_lidar(cfg.lidar, prefix + "lidar.")
     validate_randomization(cfg.randomization, prefix + "randomization.")
+    validate_collision_prevention(cfg.collision_prevention, cfg.lidar.range_m,
+                                  prefix + "collision_prevention.")
     validate_control(cfg.control, cfg.physics_dt_s, prefix + "control.")
     for name in ("velocity_rate_hz", "attitude_rate_hz"):
         period = (1.0 / getattr(cfg.control, name)) / cfg.physics_dt_s

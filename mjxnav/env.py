@@ -61,7 +61,7 @@ import jax.numpy as jnp
 import mujoco
 from brax.envs.base import Env, State
 
-from mjxnav import arena, lidar, observation, randomize, rewards
+from mjxnav import arena, lidar, observation, randomize, rewards, safety
 from mjxnav.config import EnvConfig, validate_env
 from mjxnav.rotations import quat_yaw
 from mjxnav.quadrotor import Quadrotor
@@ -287,7 +287,8 @@ class NavEnv(Env):
 
         action = jnp.clip(jnp.nan_to_num(jnp.asarray(action, jnp.float32), nan=0.0), -1.0, 1.0)
         info, flown = self._delay_action(info, action)
-        command = self._command(state.pipeline_state, flown)
+        command = self._command(state.pipeline_state, flown,
+                                self._ranges_of(self._last_sensed(state)))
         phys, ctrl = self.vehicle.control_period(state.pipeline_state, info["ctrl"], command,
                                                  self.physics_model(layout), self._disturbance(info))
         kin = self.vehicle.kinematics(phys)
@@ -535,11 +536,17 @@ class NavEnv(Env):
         estimate is exact; the LiDAR's mounting offset is an error the vehicle does not know)."""
         return quat_yaw(kin.quat)
 
-    def _command(self, phys, action):
+    def _command(self, phys, action, ranges):
         """The world-frame velocity command (2,) m/s of an action (2,) in the observation's
-        frame, turned by the yaw at the start of the control period (physics state `phys`)."""
-        heading = self._heading(self.vehicle.kinematics(phys))
-        return self.obs_layout.command_to_world(action, heading, jnp) * self.config.max_speed_cmd_mps
+        frame, turned by the yaw at the start of the control period (physics state `phys`),
+        and with `EnvConfig.collision_prevention` on, limited by the newest scan `ranges`
+        (`mjxnav.safety`: the flight stack reads the sensor, not the policy's delayed copy)."""
+        cfg = self.config
+        kin = self.vehicle.kinematics(phys)
+        heading = self._heading(kin)
+        command = self.obs_layout.command_to_world(action, heading, jnp) * cfg.max_speed_cmd_mps
+        return safety.limit_command(cfg.collision_prevention, cfg.lidar, command, ranges, heading,
+                                    kin.velocity[:2], jnp)
 
     def _remember(self, info, ranges, fresh):
         """(info with this scan pushed into the scan memory's history, the remembered scans

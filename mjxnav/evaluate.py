@@ -43,6 +43,12 @@ experiments.robustness` sweeps the magnitudes.
 its own (goal offset, velocity and action in the world or the vehicle's heading frame): a
 world-frame policy flown in the heading frame sees and does the same at yaw 0, and becomes
 indifferent to a heading offset (`--perturb yaw_offset_deg=20`).
+
+`--collision-prevention DIST_M[:DELAY_S]` flies it (or a planner) through the LiDAR velocity
+limiter of `mjxnav.safety` (`EnvConfig.collision_prevention`, after PX4's Collision
+Prevention): the command's speed toward what the scan sees is limited so that the vehicle
+stops DIST_M from it, allowing DELAY_S (default 0.4 s) for the controller's lag; `off` flies a
+policy trained with the limiter without it.
 """
 
 from __future__ import annotations
@@ -68,8 +74,8 @@ from mjxnav import rollout as rollout_lib
 from mjxnav import scenarios as registry
 from mjxnav.checkpoint import (CheckpointError, Policy, atomic_write, atomic_write_json, device_info,
                                load_policy, probe_writable, versions)
-from mjxnav.config import (RANDOMIZATION_LIMITS, ArenaConfig, EnvConfig,
-                           RandomizationConfig, check_randomization_range, to_dict)
+from mjxnav.config import (RANDOMIZATION_LIMITS, ArenaConfig, CollisionPreventionConfig, EnvConfig,
+                           LidarConfig, RandomizationConfig, check_randomization_range, to_dict)
 from mjxnav.observation import FRAMES
 
 
@@ -606,6 +612,11 @@ def _parse(argv):
     p.add_argument("--obs-frame", choices=FRAMES, default=None,
                    help="frame of the goal offset, velocity and action (EnvConfig.obs_frame; "
                    "default: the policy's own, world for a planner)")
+    p.add_argument("--collision-prevention", default=None, metavar="DIST_M[:DELAY_S]",
+                   help="fly through the LiDAR velocity limiter of mjxnav.safety (PX4's Collision "
+                   "Prevention) stopping DIST_M from obstacles (measured from the LiDAR; "
+                   "DELAY_S its CP_DELAY, default 0.4), or 'off' (default: the policy's own "
+                   "setting, off for a planner)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     args = p.parse_args(argv)
     scenarios = parse_scenarios(args.scenarios)
@@ -614,7 +625,29 @@ def _parse(argv):
     if not (args.jitter_m >= 0 and math.isfinite(args.jitter_m)):
         raise ValueError(f"--jitter-m must be a finite number >= 0 (got {args.jitter_m})")
     args.randomization = parse_perturbations(args.perturb)
+    args.collision_prevention = parse_collision_prevention(args.collision_prevention)
     return args, scenarios
+
+
+def parse_collision_prevention(text: str | None) -> CollisionPreventionConfig | None:
+    """--collision-prevention's value: None (not given), the limiter off ("off"), or on at
+    "DIST_M" or "DIST_M:DELAY_S" with the other fields at their defaults. Raises a ValueError
+    naming the option and the allowed values."""
+    if text is None:
+        return None
+    if text.strip().lower() == "off":
+        return CollisionPreventionConfig()
+    dist_text, _, delay_text = text.partition(":")
+    try:
+        dist = float(dist_text)
+        delay = float(delay_text) if delay_text else CollisionPreventionConfig.delay_s
+    except ValueError:
+        dist = delay = math.nan
+    limit = LidarConfig().range_m
+    if not (0 <= dist < limit and 0 <= delay <= 2):
+        raise ValueError(f"--collision-prevention must be 'off', DIST_M or DIST_M:DELAY_S with "
+                         f"DIST_M in [0, {limit:g}) m and DELAY_S in [0, 2] s (got {text!r})")
+    return CollisionPreventionConfig(dist_m=dist, delay_s=delay)
 
 
 def parse_perturbations(specs, base: RandomizationConfig | None = None) -> RandomizationConfig:
@@ -676,9 +709,10 @@ def main(argv=None) -> int:
         if args.planner:
             from mjxnav import planners
 
-            policy = planners.make(args.planner, EnvConfig(backend=args.backend or "mjx",
-                                                           randomization=args.randomization,
-                                                           obs_frame=args.obs_frame or "world"))
+            policy = planners.make(args.planner, EnvConfig(
+                backend=args.backend or "mjx", randomization=args.randomization,
+                obs_frame=args.obs_frame or "world",
+                collision_prevention=args.collision_prevention or CollisionPreventionConfig()))
             out = Path(args.out or f"eval-{args.planner}")
         else:
             policy = load_policy(args.policy)
@@ -693,6 +727,9 @@ def main(argv=None) -> int:
             if args.obs_frame:
                 policy = dataclasses.replace(policy, env_config=dataclasses.replace(
                     policy.env_config, obs_frame=args.obs_frame))
+            if args.collision_prevention is not None:
+                policy = dataclasses.replace(policy, env_config=dataclasses.replace(
+                    policy.env_config, collision_prevention=args.collision_prevention))
             source = Path(args.policy)
             out = Path(args.out) if args.out else _default_out(source if source.is_dir() else source.parent)
         _check_writable(out)
@@ -705,6 +742,7 @@ def main(argv=None) -> int:
     summaries, rollouts = evaluate(policy, scenarios, args.trials, args.seed, deterministic, args.jitter_m)
     extra = {"jitter_m": args.jitter_m, "backend": policy.env_config.backend,
              "obs_frame": policy.env_config.obs_frame,
+             "collision_prevention": to_dict(policy.env_config.collision_prevention),
              "perturbation": to_dict(args.randomization)}
     if args.planner:
         extra["planner"] = policy.describe()

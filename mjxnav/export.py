@@ -15,7 +15,9 @@ ranges, Pad them with their last range to whole sectors, Reshape to [B, sectors,
 ReduceMin over the beams and Concat likewise; for "convpool" both branches on the same slice,
 the minima first), and its metadata (`metadata_props`) holds the observation layout
 (`ObservationLayout.describe()`), the frame of the goal offset, velocity and action
-(`obs_frame`: "world" or "heading"), the action scale (m/s), the control period (s), the LiDAR
+(`obs_frame`: "world" or "heading"), the action scale (m/s), the control period (s), the
+LiDAR velocity limiter the policy was trained with (`collision_prevention`, JSON of
+`EnvConfig.collision_prevention`; `mjxnav.safety`, off when its dist_m < 0), the LiDAR
 encoder ("mlp", "conv", "minpool" or "convpool") with policy.json's `network` entry, and the
 mjxnav version, as strings (JSON for the layout and the network).
 
@@ -42,7 +44,7 @@ import numpy as np
 from mjxnav import __version__, observation
 from mjxnav.checkpoint import (POLICY_JSON, CheckpointError, Policy, atomic_write, load_policy,
                                network_doc, probe_writable)
-from mjxnav.config import conv_output_length, pool_sectors
+from mjxnav.config import conv_output_length, pool_sectors, to_dict
 from mjxnav.networks import ConvPoolEncoder, PoolEncoder
 
 OPSET = 17
@@ -151,6 +153,9 @@ def metadata(policy: Policy) -> dict[str, str]:
         "action_scale_mps": repr(float(env.max_speed_cmd_mps)),
         "action_meaning": obs_layout.action_meaning(scale="action_scale_mps"),
         "control_period_s": repr(float(env.control_period_s)),
+        # The velocity limiter the policy was trained with (mjxnav.safety; dist_m < 0: none):
+        # the flight stack applies it to the command (PX4: CP_DIST with the LiDAR as its sensor).
+        "collision_prevention": json.dumps(to_dict(env.collision_prevention)),
         "lidar_encoder": policy.ppo_config.lidar_encoder,
         "network": json.dumps(network_doc(policy.ppo_config, obs_layout)),
         "mjxnav_version": __version__,

@@ -48,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mjxnav import arena, control_numpy, observation
+from mjxnav import arena, control_numpy, observation, safety
 from mjxnav.checkpoint import (POLICY_ARRAYS, CheckpointError, Policy, atomic_write,
                                atomic_write_json, device_info, load_policy, save_policy, versions)
 from mjxnav import scenarios as registry
@@ -274,6 +274,11 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
         # of the control period (in the "world" frame it is the command's direction itself).
         heading = control_numpy.quat_yaw(qpos[:, 3:7])
         command = obs_layout.command_to_world(action, heading, np) * cfg.max_speed_cmd_mps
+        if cfg.collision_prevention.enabled:  # as NavEnv._command, from this period's scan
+            ranges = np.full((n, cfg.lidar.num_beams), cfg.lidar.range_m)
+            ranges[idx] = obs_layout.decode(obs.astype(np.float64), "lidar")
+            command = safety.limit_command(cfg.collision_prevention, cfg.lidar, command, ranges,
+                                           heading, qvel[:, :2], np)
         for k in range(cfg.substeps):
             if k % gains.velocity_period == 0:
                 ctrl = control_numpy.velocity_stage(gains, ctrl, qpos[:, :3], qvel[:, :3], command)

@@ -121,8 +121,29 @@ def test_cli_bad_input(policy_dir, tmp_path, capsys):
     assert evaluate.main(["--policy", str(policy_dir), "--scenarios", "moon"]) == 2
     assert evaluate.main(["--policy", str(policy_dir), "--trials", "0"]) == 2
     assert evaluate.main(["--policy", str(tmp_path / "missing")]) == 2
+    assert evaluate.main(["--policy", str(policy_dir), "--collision-prevention", "near"]) == 2
     err = capsys.readouterr().err
-    assert err.count("error:") == 3
+    assert err.count("error:") == 4 and len(err.strip().splitlines()) == 4
+    assert "--collision-prevention must be 'off', DIST_M or DIST_M:DELAY_S" in err
+
+
+def test_cli_flies_through_collision_prevention(policy_dir, tmp_path):
+    """--collision-prevention puts the LiDAR velocity limiter under a policy or a planner and
+    records it in results.json; 'off' removes it again."""
+    out = tmp_path / "cp"
+    assert evaluate.main(["--policy", str(policy_dir), "--scenarios", "6x6", "--trials", "2",
+                          "--collision-prevention", "0.3", "--out", str(out), "--no-figures"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["collision_prevention"]["dist_m"] == 0.3
+    out = tmp_path / "lidar"
+    assert evaluate.main(["--planner", "lidar", "--backend", "rigid", "--scenarios", "env2",
+                          "--trials", "1", "--collision-prevention", "0.3", "--out", str(out),
+                          "--no-figures"]) == 0
+    assert json.loads((out / "results.json").read_text())["collision_prevention"]["dist_m"] == 0.3
+    out = tmp_path / "off"
+    assert evaluate.main(["--policy", str(policy_dir), "--scenarios", "6x6", "--trials", "2",
+                          "--collision-prevention", "off", "--out", str(out), "--no-figures"]) == 0
+    assert json.loads((out / "results.json").read_text())["collision_prevention"]["dist_m"] < 0
 
 
 def test_cli_flies_the_other_frame(policy_dir, tmp_path, capsys):

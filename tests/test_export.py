@@ -83,6 +83,7 @@ def test_graph_has_a_symbolic_batch_no_randomness_and_metadata(policy, onnx_path
     assert float(meta["control_period_s"]) == policy.env_config.control_period_s == 0.02
     assert meta["mjxnav_version"]
     assert meta["lidar_encoder"] == "mlp" and "conv" not in json.loads(meta["network"])
+    assert json.loads(meta["collision_prevention"])["dist_m"] < 0  # trained without the limiter
     layout = json.loads(meta["observation_layout"])
     assert layout["lidar"]["slice"] == [4, 421] and layout["prev_action"]["slice"] == [421, 423]
     session = export.onnx_session(onnx_path)

@@ -15,7 +15,7 @@ pytest.importorskip("onnxruntime")
 
 from mjxnav import arena, lidar, observation, sim2sim  # noqa: E402
 from mjxnav.checkpoint import load_policy  # noqa: E402
-from mjxnav.config import ArenaConfig, LidarConfig  # noqa: E402
+from mjxnav.config import ArenaConfig, CollisionPreventionConfig, LidarConfig  # noqa: E402
 from mjxnav.env import NavEnv  # noqa: E402
 from mjxnav.evaluate import run_trials, scenario_layouts  # noqa: E402
 from mjxnav.export import NumpyPolicy  # noqa: E402
@@ -225,3 +225,47 @@ def test_cli_flies_a_conv_policy_from_a_checkpoint(tmp_path):
     for runtime in ("onnxruntime", "numpy"):
         assert 0 < doc["latency_per_action"][runtime]["median_s"] < 1e-2
     assert json.loads((out / "policy.json").read_text())["network"]["lidar_encoder"] == "conv"
+
+
+def test_collision_prevention_numpy_path_flies_the_env_flights(fresh_seed):
+    """With the LiDAR velocity limiter on (`mjxnav.safety`), C MuJoCo's NumPy path limits the
+    command as NavEnv does: flown by a fixed random linear controller biased into the walls,
+    the same flights (lengths, ends within a centimetre), and the limiter did act (without it
+    the same controller collides where with it it does not, or flies elsewhere)."""
+    rng = np.random.default_rng(fresh_seed)
+    policy = load_policy(POLICY)
+    on = dataclasses.replace(policy.env_config, arena=ArenaConfig(), episode_steps=80,
+                             collision_prevention=CollisionPreventionConfig(dist_m=0.35))
+    weights = rng.normal(0.0, 0.05, (on.observation_size, 2))
+    bias = rng.uniform(-1.0, 1.0, 2)
+    bias *= 1.5 / np.abs(bias).max()  # saturating: full speed toward a wall or corner
+    n = 3
+    layouts = scenario_layouts("6x6", n, int(rng.integers(1000)), on.arena)
+
+    def act(obs):
+        return np.tanh(obs @ weights + bias).astype(np.float32)
+
+    def env_run(config):
+        env = NavEnv(config)
+
+        def run(layouts):
+            state = jax.vmap(env.reset_to)(layouts, jax.random.split(jax.random.PRNGKey(0), n))
+
+            def body(state, _):
+                action = jnp.tanh(state.obs @ jnp.asarray(weights, jnp.float32)
+                                  + jnp.asarray(bias, jnp.float32))
+                after = jax.vmap(env.step)(state, action)
+                return after, (after.info["final_position"], after.done)
+
+            return jax.lax.scan(body, state, None, length=config.episode_steps)[1]
+
+        position, done = [np.asarray(x) for x in jax.jit(run)(layouts)]
+        length = np.where(done.any(axis=0), done.argmax(axis=0) + 1, config.episode_steps)
+        return length, position[length - 1, np.arange(n)]
+
+    flights = sim2sim.fly(act, layouts, on)
+    length, end = env_run(on)
+    np.testing.assert_array_equal(flights.length, length)
+    assert np.max(np.linalg.norm(flights.final_position - end, axis=-1)) < 1e-2
+    off_length, off_end = env_run(dataclasses.replace(on, collision_prevention=CollisionPreventionConfig()))
+    assert np.any(off_length != length) or np.max(np.linalg.norm(off_end - end, axis=-1)) > 0.05
