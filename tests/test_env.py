@@ -287,7 +287,7 @@ class WorldFrameAsBefore(NavEnv):
                                        "velocity": velocity[:2], "lidar": ranges,
                                        "prev_action": prev_action}, jnp)
 
-    def _command(self, phys, action):
+    def _command(self, phys, action, ranges):  # the limiter is off (the default) in both
         return action * self.config.max_speed_cmd_mps
 
 
