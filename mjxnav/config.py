@@ -94,6 +94,17 @@ class LidarConfig:
     def __post_init__(self):
         validate_lidar(self, "env.lidar.")
 
+    def beam_angles(self, xp: Any = None):
+        """Beam directions relative to the body's forward axis (rad), (num_beams,): beam i at
+        -fov/2 + i fov / (num_beams - 1). The one formula of the JAX LiDAR (`xp=jax.numpy`),
+        the C MuJoCo LiDAR and the velocity limiter (NumPy, the default)."""
+        if xp is None:
+            import numpy as xp
+        fov = xp.deg2rad(self.fov_deg)
+        if self.num_beams == 1:
+            return xp.zeros((1,))
+        return -fov / 2 + xp.arange(self.num_beams) * (fov / (self.num_beams - 1))
+
 
 @dataclass(frozen=True)
 class ControlConfig:

@@ -25,11 +25,7 @@ _TINY = 1e-12
 
 def beam_angles(config: LidarConfig | None = None) -> jax.Array:
     """Beam directions relative to the body's forward axis (rad), shape (num_beams,)."""
-    cfg = config or LidarConfig()
-    fov = jnp.deg2rad(cfg.fov_deg)
-    if cfg.num_beams == 1:
-        return jnp.zeros((1,))
-    return -fov / 2 + jnp.arange(cfg.num_beams) * (fov / (cfg.num_beams - 1))
+    return (config or LidarConfig()).beam_angles(jnp)
 
 
 def _safe_inv(x):

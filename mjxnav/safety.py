@@ -42,11 +42,8 @@ from mjxnav.config import CollisionPreventionConfig, LidarConfig
 
 def beam_directions(lidar: LidarConfig, yaw, xp: Any = np):
     """World-frame unit vectors (..., num_beams, 2) of the beams of a vehicle at `yaw` (...,)
-    rad: beam i at yaw - fov/2 + i * fov / (num_beams - 1), as `mjxnav.lidar.beam_angles`."""
-    fov = np.deg2rad(lidar.fov_deg)
-    n = lidar.num_beams
-    relative = -fov / 2 + np.arange(n) * (fov / (n - 1)) if n > 1 else np.zeros(1)
-    angle = xp.asarray(yaw)[..., None] + relative
+    rad: beam i at yaw - fov/2 + i * fov / (num_beams - 1), as `LidarConfig.beam_angles`."""
+    angle = xp.asarray(yaw)[..., None] + lidar.beam_angles()
     return xp.stack([xp.cos(angle), xp.sin(angle)], axis=-1)
 
 

@@ -121,9 +121,8 @@ class Lidar:
     def __init__(self, lidar_config, vehicle_body: int, rng: np.random.Generator | None = None):
         cfg = lidar_config
         self.config = cfg
-        fov = np.deg2rad(cfg.fov_deg)
         n = cfg.num_beams
-        self.fan = np.zeros(1) if n == 1 else -fov / 2 + np.arange(n) * (fov / (n - 1))
+        self.fan = cfg.beam_angles()
         self.body = vehicle_body
         self.groups = np.zeros(6, np.uint8)
         self.groups[arena.OBSTACLE_GROUP] = 1
