@@ -23,7 +23,8 @@ onto the most violated constraint's boundary `iterations` times, which removes i
 speed toward that obstacle and keeps the rest (the vehicle slides along a wall instead of
 stopping, as PX4's guidance does within CP_GUIDE_ANG; not the least change that satisfies all
 constraints, which would need a small quadratic program per step), then scaled by the largest
-factor in [0, 1] that satisfies every constraint, which it then does exactly: a component
+factor in [0, 1] that satisfies every constraint, which it then does (to within SLACK_MPS,
+10 um/s, above float32 rounding): a component
 u_i . c <= 0 stays so under scaling. With the defaults a vehicle commanded at 3 m/s straight at
 a wall stops short of it (`tests/test_safety.py`).
 
@@ -38,6 +39,12 @@ from typing import Any
 import numpy as np
 
 from mjxnav.config import CollisionPreventionConfig, LidarConfig
+
+
+SLACK_MPS = 1e-5
+"""How far (m/s) the projected command may exceed a limit before the final scaling acts on it.
+A projection onto a limit leaves a float32 rounding residue (~1e-7 m/s) toward that beam; were
+it scaled against, a limit of 0 (an obstacle within dist_m) would zero the whole command."""
 
 
 def beam_directions(lidar: LidarConfig, yaw, xp: Any = np):
@@ -75,5 +82,6 @@ def limit_command(cfg: CollisionPreventionConfig, lidar: LidarConfig, command, r
         u = xp.take_along_axis(directions, worst[..., None], axis=-2)[..., 0, :]
         command = command - xp.maximum(most, 0.0) * u
     toward = xp.sum(directions * command[..., None, :], axis=-1)
-    ratio = xp.where(toward > 1e-9, limits / xp.maximum(toward, 1e-9), xp.inf)
+    over = toward > limits + SLACK_MPS
+    ratio = xp.where(over, limits / xp.where(over, toward, 1.0), xp.inf)
     return command * xp.clip(xp.min(ratio, axis=-1), 0.0, 1.0)[..., None]

@@ -43,7 +43,7 @@ def loop_reference(cfg, lidar, command, ranges, yaw, velocity):
     scale = 1.0
     for i in range(n):
         toward = u[i][0] * cx + u[i][1] * cy
-        if toward > 1e-9:
+        if toward > limit[i] + safety.SLACK_MPS:
             scale = min(scale, limit[i] / toward)
     return np.array([cx, cy]) * max(scale, 0.0)
 
@@ -89,7 +89,7 @@ def test_the_limited_command_keeps_every_limit_and_passes_free_commands(fresh_se
     toward = np.einsum("bnk,bk->bn", directions, out)
     closing = np.einsum("bnk,bk->bn", directions, velocity)
     limits = safety.speed_limits(ON, LIDAR, ranges, closing, np)
-    assert np.all(toward <= limits + 1e-9)
+    assert np.all(toward <= limits + safety.SLACK_MPS + 1e-9)
     assert np.all(np.linalg.norm(out, axis=-1) <= np.linalg.norm(command, axis=-1) + 1e-9)
     # Nothing in range: the command passes unchanged; so does everything with the limiter off.
     empty = np.full_like(ranges, LIDAR.range_m)
@@ -129,7 +129,7 @@ def test_hand_computed_limits_and_a_wall_ahead():
     # Within dist_m of it, nothing may close on it.
     for command in ([2.0, 0.0], [2.0, 2.0]):
         assert safety.limit_command(HAND, LIDAR, np.array(command), plane(0.3), 0.0, hover,
-                                     np)[0] <= 1e-9
+                                     np)[0] <= safety.SLACK_MPS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,3 +176,22 @@ def test_bad_settings_get_one_line_errors():
     for bad in ("-1", "nan", "5", "near", "0.3:3", "0.3:x", "0.3:-1"):
         with pytest.raises(ValueError, match="--collision-prevention"):
             parse_collision_prevention(bad)
+
+
+def test_a_projection_onto_a_zero_limit_keeps_the_rest_in_float32(fresh_seed):
+    """One beam sees an obstacle within dist_m (its limit is 0), nothing else is in range: the
+    command loses its speed toward that beam and keeps the rest. In float32 the projection
+    leaves a rounding residue toward the beam; the final scaling must not read it as a
+    violation (that zeroed the whole command)."""
+    rng = np.random.default_rng(fresh_seed)
+    batch = 512
+    beam = rng.integers(0, LIDAR.num_beams, batch)
+    ranges = np.full((batch, LIDAR.num_beams), LIDAR.range_m)
+    ranges[np.arange(batch), beam] = rng.uniform(0.05, ON.dist_m, batch)
+    yaw = rng.uniform(-np.pi, np.pi, batch)
+    u = safety.beam_directions(LIDAR, yaw, np)[np.arange(batch), beam]  # (batch, 2)
+    side = np.stack([-u[:, 1], u[:, 0]], axis=-1) * rng.uniform(-3, 3, (batch, 1))
+    command = u * rng.uniform(0.1, 3, (batch, 1)) + side
+    got = jax.jit(lambda *a: safety.limit_command(ON, LIDAR, *a, jnp))(
+        *(jnp.asarray(x, jnp.float32) for x in (command, ranges, yaw, np.zeros((batch, 2)))))
+    np.testing.assert_allclose(np.asarray(got), side, atol=1e-4)
