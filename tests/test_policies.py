@@ -1,6 +1,7 @@
 """The committed policies load and fly: `policies/gpu/` (the `gpu` preset, 2e8 steps of the rigid
-backend on an H100, 96 % on 1000 held-out random layouts) and `policies/cpu/` (the `cpu`
-default, 6x6).
+backend on an H100, 96 % on 1000 held-out random layouts), `policies/gpu-cp/` (the same preset
+trained and flown with the LiDAR velocity limiter at 0.28 m, H200, 97 %) and `policies/cpu/`
+(the `cpu` default, 6x6).
 
 Each flies a small batch of fresh held-out layouts on the rigid backend and must succeed far
 more often than chance allows for a broken file: with the measured success rates (about 96 % in
@@ -28,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.mark.parametrize("name, scenario, trials, at_least", [
     ("gpu", "random", 32, 22),
+    ("gpu-cp", "random", 32, 22),
     ("cpu", "6x6", 24, 18),
 ])
 def test_committed_policy_flies_fresh_layouts(name, scenario, trials, at_least, fresh_seed):
@@ -51,4 +53,16 @@ def test_gpu_policy_is_the_preset():
     cfg = preset("gpu")
     assert policy.env_config.backend in ("mjx", "rigid")
     assert policy.env_config == dataclasses.replace(cfg.env, backend=policy.env_config.backend)
+    assert policy.ppo_config == cfg.ppo
+
+
+def test_gpu_cp_policy_is_the_preset_with_the_limiter():
+    """policies/gpu-cp is the `gpu` preset with `--env.collision-prevention.dist-m 0.28` and
+    nothing else changed, so that evaluating or exporting it flies it through the limiter."""
+    policy = load_policy(ROOT / "policies" / "gpu-cp")
+    cfg = preset("gpu")
+    limiter = dataclasses.replace(cfg.env.collision_prevention, dist_m=0.28)
+    assert policy.env_config.collision_prevention.enabled
+    assert policy.env_config == dataclasses.replace(
+        cfg.env, backend=policy.env_config.backend, collision_prevention=limiter)
     assert policy.ppo_config == cfg.ppo
