@@ -122,11 +122,10 @@ def draw_layout(ax, layout, goal_radius_m: float = 1.0, *, show_start: bool = Tr
 
 
 def beam_angles_rad(num_beams: int, fov_deg: float = 270.0) -> np.ndarray:
-    """(B,) beam directions relative to the heading, rad: `mjxnav.lidar.beam_angles` as numpy."""
-    from mjxnav import lidar
+    """(B,) beam directions relative to the heading, rad (`LidarConfig.beam_angles`, float64)."""
     from mjxnav.config import LidarConfig
 
-    return np.asarray(lidar.beam_angles(LidarConfig(num_beams=num_beams, fov_deg=fov_deg)), np.float64)
+    return LidarConfig(num_beams=num_beams, fov_deg=fov_deg).beam_angles()
 
 
 def beam_endpoints(position_xy, yaw_rad: float, ranges_m, fov_deg: float = 270.0) -> np.ndarray:

@@ -23,10 +23,10 @@ onto the most violated constraint's boundary `iterations` times, which removes i
 speed toward that obstacle and keeps the rest (the vehicle slides along a wall instead of
 stopping, as PX4's guidance does within CP_GUIDE_ANG; not the least change that satisfies all
 constraints, which would need a small quadratic program per step), then scaled by the largest
-factor in [0, 1] that satisfies every constraint, which it then does (to within SLACK_MPS,
-10 um/s, above float32 rounding): a component
-u_i . c <= 0 stays so under scaling. With the defaults a vehicle commanded at 3 m/s straight at
-a wall stops short of it (`tests/test_safety.py`).
+factor in [0, 1] that satisfies every constraint, which it then does to within SLACK_MPS (10
+um/s, above float32 rounding): a component u_i . c <= 0 stays so under scaling. With the
+defaults a vehicle commanded at 3 m/s straight at a wall stops short of it
+(`tests/test_safety.py`).
 
 Fixed-size array code with no branch on values, so it jits, vmaps and runs in NumPy alike
 (`xp` is `jax.numpy` or `numpy`).
