@@ -48,7 +48,7 @@ from benchmarks.report import Report, points_with_status
 from benchmarks.scaling import scaling_section
 from benchmarks.stages import stages_section
 from benchmarks.training import brax_section, encoders_section, members_section, ppo_section
-from mjxnav import checkpoint
+from mjxnav.learn import checkpoint
 from mjxnav.config import to_dict
 
 

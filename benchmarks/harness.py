@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from mjxnav.config import ArenaConfig, EnvConfig, LidarConfig
-from mjxnav.env import NavEnv
+from mjxnav.task.env import NavEnv
 
 SECTIONS = ("env", "stages", "ppo", "members", "encoders", "brax", "scaling")
 """Section names, in the order a run measures them."""

@@ -15,7 +15,7 @@ from typing import Any
 import jax
 
 from benchmarks.harness import Clock, Settings, fmt_rate
-from mjxnav import checkpoint
+from mjxnav.learn import checkpoint
 from mjxnav.config import EnvConfig, to_dict
 
 SCHEMA = 1

@@ -9,7 +9,8 @@ import numpy as np
 from benchmarks.harness import (Clock, Settings, env_config, fmt_rate, guarded, log, make_env,
                                 measure, measure_env_step, skipped)
 from benchmarks.report import Report, env_point
-from mjxnav import arena, lidar
+from mjxnav.sim import arena
+from mjxnav.sim import lidar
 from mjxnav.config import ArenaConfig, LidarConfig
 
 

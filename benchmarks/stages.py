@@ -3,8 +3,8 @@
 One builder per stage, `build(inputs: StageInputs) -> (body, carry, xs)` for
 `harness.measure`; `stage_table` lists them with their backend and a description, in the order
 they are measured. Where a stage is a piece of the step, the builder times the library's own
-function for it, the one `NavEnv.step` calls (`mjxnav.env.step_outcome`,
-`mjxnav.env.lidar_ranges`, `NavEnv.physics_model`, `Quadrotor.control_period`), so that the
+function for it, the one `NavEnv.step` calls (`mjxnav.task.env.step_outcome`,
+`mjxnav.task.env.lidar_ranges`, `NavEnv.physics_model`, `Quadrotor.control_period`), so that the
 benchmark holds no copy of the environment's logic. Two stages need the vehicle held still
 instead, and get it from the stubs below (`_FrozenQuadrotor`, `_HoveringQuadrotor`).
 """
@@ -24,12 +24,12 @@ import numpy as np
 from benchmarks.harness import (Clock, Settings, env_config, fmt_rate, guarded, log, make_env,
                                 measure, random_actions, reset_batch, skipped, strong)
 from benchmarks.report import Report, env_point
-from mjxnav import arena
-from mjxnav import env as navenv
+from mjxnav.sim import arena
+from mjxnav.task import env as navenv
 from mjxnav.config import EnvConfig, to_dict
-from mjxnav.env import NavEnv
-from mjxnav.quadrotor import Quadrotor
-from mjxnav.rotations import quat_from_yaw
+from mjxnav.task.env import NavEnv
+from mjxnav.sim.quadrotor import Quadrotor
+from mjxnav.sim.rotations import quat_from_yaw
 
 # ------------------------------------------------------------------------- vehicle stubs
 
@@ -197,7 +197,7 @@ def controller(inp: StageInputs):
 
 
 def lidar_scan(inp: StageInputs):
-    """mjxnav.env.lidar_ranges (the scan NavEnv.step observes) at random headings; the pose
+    """mjxnav.task.env.lidar_ranges (the scan NavEnv.step observes) at random headings; the pose
     drifts with each result."""
     cfg = inp.config
     st = inp.state()
@@ -240,11 +240,11 @@ def env_reset(inp: StageInputs):
 
 
 OUTCOME_INFO = ("prev_dist", "prev_velocity", "inside", "reached", "step", "reward_weights")
-"""The keys of info that mjxnav.env.step_outcome reads."""
+"""The keys of info that mjxnav.task.env.step_outcome reads."""
 
 
 def reward_and_collision(inp: StageInputs):
-    """mjxnav.env.step_outcome (goal events, collision and time-limit tests, reward) at
+    """mjxnav.task.env.step_outcome (goal events, collision and time-limit tests, reward) at
     positions that move with random velocities, the episode's bookkeeping carried on."""
     cfg = inp.config
     st = inp.state()

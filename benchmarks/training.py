@@ -20,7 +20,7 @@ from benchmarks.harness import Clock, Settings, fmt_rate, guarded, log, skipped
 from benchmarks.report import Report
 from mjxnav.config import ConfigError, TrainConfig, preset, to_dict
 from mjxnav.config import validate as validate_config
-from mjxnav.env import NavEnv
+from mjxnav.task.env import NavEnv
 
 
 def training_configs(settings: Settings, brax_matched: bool = False) -> list[tuple[str, TrainConfig, dict]]:
@@ -67,7 +67,7 @@ def training_configs(settings: Settings, brax_matched: bool = False) -> list[tup
 
 def measure_mjxnav_training(cfg: TrainConfig, settings: Settings, clock: Clock) -> dict:
     """ppo.make_train on NavEnv: init, the first train_chunk (compile + run), steady chunks."""
-    from mjxnav import ppo
+    from mjxnav.learn import ppo
 
     t = time.perf_counter()
     trainer = ppo.make_train(cfg, NavEnv(cfg.env))
@@ -144,7 +144,7 @@ def measure_members(cfg: TrainConfig, members: int, envs: int, settings: Setting
     """`members` trainers of `envs` envs each in one `jax.vmap(Trainer.chunk)` (as
     `mjxnav.sweep` runs them: every member its own seed and Hyperparams), then one trainer of
     members * envs envs (`train_chunk`); env steps/s over all environments of each."""
-    from mjxnav import ppo
+    from mjxnav.learn import ppo
 
     split = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=envs))
     trainer = ppo.make_train(split, NavEnv(split.env))

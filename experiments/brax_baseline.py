@@ -89,10 +89,11 @@ def main(argv=None) -> int:
     from brax.training.agents.ppo import train as brax_ppo
 
     from benchmarks.brax_compat import device_put_replicated_shim
-    from mjxnav import brax_training, evaluate
-    from mjxnav.checkpoint import atomic_write, atomic_write_json, device_info, jsonable, versions
+    from mjxnav.deploy import brax_training
+    from mjxnav import evaluation
+    from mjxnav.learn.checkpoint import atomic_write, atomic_write_json, device_info, jsonable, versions
     from mjxnav.config import ConfigError, preset, validate
-    from mjxnav.env import NavEnv
+    from mjxnav.task.env import NavEnv
 
     args = parse_args(sys.argv[1:] if argv is None else argv)
     settings = dict(PLAYGROUND, num_envs=args.num_envs, batch_size=args.batch_size,
@@ -118,7 +119,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
 
     env = NavEnv(cfg.env)
-    layouts = evaluate.scenario_layouts(cfg.eval_scenario, cfg.eval_trials, cfg.eval_seed,
+    layouts = evaluation.scenario_layouts(cfg.eval_scenario, cfg.eval_trials, cfg.eval_seed,
                                         env.config.arena)
     curve = {"env_steps": [], "wall_s": [], "success": [], "collision": [], "timeout": []}
     finals: dict = {}
@@ -127,8 +128,8 @@ def main(argv=None) -> int:
 
     def on_params(step, make_policy, params):
         t = time.time()
-        rollout = evaluate.run_trials(BraxActor(make_policy), env, layouts, cfg.eval_seed, params=params)
-        summary = evaluate.summarize(rollout.outcome)
+        rollout = evaluation.run_trials(BraxActor(make_policy), env, layouts, cfg.eval_seed, params=params)
+        summary = evaluation.summarize(rollout.outcome)
         summary["episode_length_s"] *= cfg.env.control_period_s
         eval_s[0] += time.time() - t
         curve["env_steps"].append(int(step))

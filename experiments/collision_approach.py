@@ -34,12 +34,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxnav import evaluate as ev
-from mjxnav.checkpoint import CheckpointError, atomic_write, atomic_write_json, load_policy
+from mjxnav import evaluation
+from mjxnav.cli import evaluate as evaluate_cli
+from mjxnav.learn.checkpoint import CheckpointError, atomic_write, atomic_write_json, load_policy
 from mjxnav.config import ArenaConfig
-from mjxnav.layout import _box_sdf, obstacle_distances
+from mjxnav.sim.layout import _box_sdf, obstacle_distances
 
-COLLISION_CLASSES = tuple(c for c in ev.FAILURE_CLASSES if c.startswith("collision_"))
+COLLISION_CLASSES = tuple(c for c in evaluation.FAILURE_CLASSES if c.startswith("collision_"))
 WARN_M = 1.0
 
 
@@ -85,7 +86,7 @@ def _approach(layouts, position, velocity, alive, vehicle_radius_m, warn_m, dt_s
     return jax.vmap(one, in_axes=(0, 1, 1, 1))(layouts, position, velocity, alive)
 
 
-def approach_stats(rollout: ev.Rollout, env_config, warn_m: float = WARN_M) -> dict:
+def approach_stats(rollout: evaluation.Rollout, env_config, warn_m: float = WARN_M) -> dict:
     """{class: figures} over the rollout's collisions (see the module docstring); `rollout`
     from `mjxnav.evaluate.run_trials` (its outcome holds `failure_class`), or hand-built with
     outcome collision, reached and failure_class."""
@@ -100,7 +101,7 @@ def approach_stats(rollout: ev.Rollout, env_config, warn_m: float = WARN_M) -> d
         if cls == "all":
             mask = o["collision"] > 0
         else:
-            mask = o["failure_class"] == ev.FAILURE_CLASSES.index(cls)
+            mask = o["failure_class"] == evaluation.FAILURE_CLASSES.index(cls)
         k = int(mask.sum())
         if k == 0:
             out[cls] = {"collisions": 0, "share_of_trials": 0.0}
@@ -153,11 +154,11 @@ def main(argv=None) -> int:
         if not 0 < a.warn_m <= 5:
             raise ValueError(f"--warn-m must be in (0, 5] m (got {a.warn_m})")
         policy = load_policy(a.policy)
-        ev.parse_scenarios(a.scenario)
+        evaluate_cli.parse_scenarios(a.scenario)
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    summaries, rollouts = ev.evaluate(policy, scenarios=(a.scenario,), trials=a.trials, seed=a.seed)
+    summaries, rollouts = evaluation.evaluate(policy, scenarios=(a.scenario,), trials=a.trials, seed=a.seed)
     # the environment `evaluate` flew: the policy's own, on the standard arena settings
     env_config = dataclasses.replace(policy.env_config, arena=ArenaConfig())
     stats = approach_stats(rollouts[a.scenario], env_config, a.warn_m)
@@ -170,7 +171,7 @@ def main(argv=None) -> int:
         "policy": str(a.policy), "scenario": a.scenario, "trials": a.trials, "seed": a.seed,
         "warn_m": a.warn_m, "success_rate": s["success_rate"],
         "collision_rate": s["collision_rate"], "classes": stats,
-        "versions": ev.versions(), "device": ev.device_info()})
+        "versions": evaluation.versions(), "device": evaluation.device_info()})
     atomic_write(out / "results.md", (head + markdown(stats, a.warn_m)).encode())
     print(head + markdown(stats, a.warn_m))
     return 0

@@ -176,7 +176,7 @@ def load_policies(policies_dir: str | Path, arena: str, seeds: Sequence[int]) ->
       its members `seed<s>/` (a sweep of seeds only, as the GPU runs of `--budget full` are);
     - `policies_dir/<arena>-seed<s>/` policy folders (as `train_sweep` saves them).
     """
-    from mjxnav.checkpoint import POLICY_JSON, load_policy
+    from mjxnav.learn.checkpoint import POLICY_JSON, load_policy
 
     root = Path(policies_dir)
     if (root / POLICY_JSON).is_file():
@@ -242,7 +242,7 @@ class Sweep:
     config: TrainConfig
     """The training config (its `seed` field is the first seed's)."""
     policies: list
-    """mjxnav.checkpoint.Policy per seed."""
+    """mjxnav.learn.checkpoint.Policy per seed."""
     env_steps: int
     """Steps per seed."""
     compile_s: float
@@ -271,7 +271,8 @@ def train_sweep(config: TrainConfig, seeds: Sequence[int], run_dir: str | Path |
     import jax
     import jax.numpy as jnp
 
-    from mjxnav import checkpoint, sweep
+    from mjxnav.learn import checkpoint
+    from mjxnav.runs import sweep
 
     seeds = list(seeds)
     members = sweep.make_members(seeds, {})
@@ -346,7 +347,7 @@ def evaluation_env(env_config):
 
 @functools.lru_cache(maxsize=4)
 def _evaluation_env(env_config):
-    from mjxnav.env import NavEnv
+    from mjxnav.task.env import NavEnv
 
     return NavEnv(env_config)
 
@@ -358,12 +359,12 @@ def evaluate_sweep(sweep: Sweep, scenarios: Sequence[str], trials: int, seed: in
     Returns (per_seed, rollouts): per_seed[i][scenario] is `mjxnav.evaluate.summarize`'s dict
     for seed i; rollouts[scenario] holds the first `keep_rollouts` seeds' Rollouts.
     """
-    from mjxnav import evaluate
+    from mjxnav import evaluation
 
     env = env or evaluation_env(sweep.config.env)
     per_seed, rollouts = [], {name: [] for name in scenarios}
     for i, policy in enumerate(sweep.policies):
-        summaries, rolls = evaluate.evaluate(policy, tuple(scenarios), trials, seed, True, jitter_m, env=env)
+        summaries, rolls = evaluation.evaluate(policy, tuple(scenarios), trials, seed, True, jitter_m, env=env)
         per_seed.append(summaries)
         if i < keep_rollouts:
             for name in scenarios:
@@ -376,7 +377,7 @@ def stack_trials(rollouts: Sequence) -> object:
     record (trial 0's) is the first rollout's."""
     import jax
 
-    from mjxnav.evaluate import Rollout
+    from mjxnav.evaluation.outcomes import Rollout
 
     cat = lambda axis: (lambda *xs: np.concatenate([np.asarray(x) for x in xs], axis=axis))  # noqa: E731
     first = rollouts[0]
@@ -404,7 +405,7 @@ def aggregate(per_seed: Sequence[dict]) -> dict:
     seed mean (seed-to-seed spread; None for one seed). Other figures: the mean over seeds
     (of the seeds where defined) and `<name>_seeds`.
     """
-    from mjxnav.evaluate import wilson_interval
+    from mjxnav.evaluation.stats import wilson_interval
 
     n = int(per_seed[0]["trials"])
     s = len(per_seed)
@@ -445,7 +446,7 @@ def pct(rate: float | None, ci=None) -> str:
 
 def run_record(budget: Budget, seeds: Sequence[int], argv: Sequence[str] | None = None) -> dict:
     """Budget, seeds, machine, versions and command of an experiment run."""
-    from mjxnav.checkpoint import device_info, versions
+    from mjxnav.learn.checkpoint import device_info, versions
 
     return {
         "budget": budget.describe(),
@@ -468,7 +469,7 @@ def config_record(config: TrainConfig) -> dict:
 def write_outputs(out_dir: str | Path, doc: dict, markdown: str) -> list[Path]:
     """results.json and results.md in out_dir, created if missing (atomic writes); returns their
     paths."""
-    from mjxnav.checkpoint import atomic_write, atomic_write_json, jsonable
+    from mjxnav.learn.checkpoint import atomic_write, atomic_write_json, jsonable
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -483,8 +484,8 @@ def save_paths(path: str | Path, rollouts: dict, max_trials: int = 12, every: in
     2 timeout), `<name>/start` and `<name>/goal` (n, 2), for the first `max_trials` trials.
     The layouts themselves are not stored: `mjxnav.evaluate.scenario_layouts` rebuilds them
     from the scenario, trial count and seed recorded in results.json."""
-    from mjxnav.checkpoint import atomic_write
-    from mjxnav.plots import trial_outcomes
+    from mjxnav.learn.checkpoint import atomic_write
+    from mjxnav.viz.plots import trial_outcomes
 
     import io
 

@@ -73,7 +73,7 @@ def common_points(docs: list[dict]) -> list[tuple[str, str, float | None]]:
 def compare(sweeps: list[tuple[str, Path, dict]]) -> dict:
     """The comparison.json document of `sweeps` [(label, folder, results.json)], the first the
     reference."""
-    from mjxnav.evaluate import difference_interval, wilson_interval
+    from mjxnav.evaluation.stats import difference_interval, wilson_interval
 
     docs = [d for *_, d in sweeps]
     held = {(d["scenario"], d["trials_per_point"], d["seed"]) for d in docs}
@@ -151,7 +151,7 @@ def markdown(doc: dict) -> str:
 
 def figure(doc: dict, path: Path) -> Path:
     """comparison.png: success against magnitude per perturbation, one line per policy."""
-    from mjxnav import plots
+    from mjxnav.viz import plots
 
     families = list(dict.fromkeys(r["family"] for r in doc["points"] if r["magnitude"] is not None))
     names = list(doc["sweeps"])
@@ -208,7 +208,7 @@ def main(argv=None) -> int:
         return 2
     doc["command"] = " ".join(["python -m experiments.compare_robustness",
                                *(sys.argv[1:] if argv is None else argv)])
-    from mjxnav.checkpoint import atomic_write, atomic_write_json, jsonable
+    from mjxnav.learn.checkpoint import atomic_write, atomic_write_json, jsonable
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

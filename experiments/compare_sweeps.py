@@ -65,7 +65,7 @@ def load_members(folder: Path, member: str | None) -> list[dict]:
 
 def summarize(variants: dict[str, list[dict]]) -> dict:
     """Per variant: pooled success and interval, per-member rates, mean failure classes."""
-    from mjxnav.evaluate import wilson_interval
+    from mjxnav.evaluation.stats import wilson_interval
 
     out = {}
     for variant, members in variants.items():
@@ -106,7 +106,7 @@ def markdown(summary: dict, held_out) -> str:
 
 
 def figure(variants: dict[str, list[dict]], path: Path) -> Path:
-    from mjxnav import plots
+    from mjxnav.viz import plots
 
     fig = plots.new_figure(11.0, 4.2)
     axes = fig.subplots(1, 2)

@@ -17,7 +17,7 @@ per layout, so the rates of a row pool 2 x trials flights):
   "turned arena" end alike (success, collision or timeout).
 
 The offset is the layout's start heading (`Layout.start_yaw`), which is what the
-`yaw_offset_deg` perturbation of `mjxnav.randomize` sets; randomization stays off.
+`yaw_offset_deg` perturbation of `mjxnav.task.randomize` sets; randomization stays off.
 
 Writes results.json (each row's `mjxnav.evaluate.summarize` figures, the command, versions,
 machine, timing) and results.md (the table).
@@ -49,7 +49,7 @@ def starts(layouts, offsets_rad):
     import jax
     import jax.numpy as jnp
 
-    from mjxnav import arena
+    from mjxnav.sim import arena
 
     n = int(layouts.start.shape[0])
     angle = jnp.repeat(jnp.asarray(offsets_rad, jnp.float32), n)
@@ -64,16 +64,16 @@ def run(policy_path: str, scenario: str = "6x6", trials: int = 100, seed: int = 
         out_dir: str | Path | None = None, offsets_deg=OFFSETS_DEG, argv=None) -> dict:
     """Fly every variant at every offset (see the module docstring), write the outputs and
     return results.json."""
-    from mjxnav import evaluate
-    from mjxnav.checkpoint import device_info, load_policy, versions
+    from mjxnav import evaluation
+    from mjxnav.learn.checkpoint import device_info, load_policy, versions
     from mjxnav.config import to_dict
-    from mjxnav.env import NavEnv
+    from mjxnav.task.env import NavEnv
 
     t_start = time.time()
     policy = load_policy(policy_path)
     base = policy.env_config
     out = Path(out_dir) if out_dir else common.RESULTS_DIR / "robustness" / NAME
-    layouts = evaluate.scenario_layouts(scenario, trials, seed, base.arena)
+    layouts = evaluation.scenario_layouts(scenario, trials, seed, base.arena)
     signed = [s * np.deg2rad(d) for d in offsets_deg for s in (1.0, -1.0)]
     offset, turned = starts(layouts, signed)
     flights = {"world": ("world", offset), "heading": ("heading", offset),
@@ -82,13 +82,13 @@ def run(policy_path: str, scenario: str = "6x6", trials: int = 100, seed: int = 
     for variant, (frame, lays) in flights.items():
         t0 = time.time()
         env = NavEnv(dataclasses.replace(base, obs_frame=frame))
-        rollout = evaluate.run_trials(policy, env, lays, seed)
+        rollout = evaluation.run_trials(policy, env, lays, seed)
         outcomes[variant] = {k: np.asarray(v) for k, v in rollout.outcome.items()}
         common.log(f"{variant}: {len(signed) * trials} flights in {time.time() - t0:.0f} s")
     rows = {}
     for i, deg in enumerate(offsets_deg):
         idx = np.arange(2 * i * trials, 2 * (i + 1) * trials)  # both signs of this offset
-        row = {v: evaluate.summarize({k: x[idx] for k, x in outcomes[v].items()}) for v in VARIANTS}
+        row = {v: evaluation.summarize({k: x[idx] for k, x in outcomes[v].items()}) for v in VARIANTS}
         for s in row.values():
             s["episode_length_s"] *= base.control_period_s
         ends = lambda o: (o["success"][idx] > 0, o["collision"][idx] > 0)  # noqa: E731
@@ -145,7 +145,7 @@ def main(argv=None) -> int:
         args = p.parse_args(argv)
     except SystemExit as e:
         return int(e.code or 0)
-    from mjxnav.checkpoint import CheckpointError, load_policy
+    from mjxnav.learn.checkpoint import CheckpointError, load_policy
 
     try:
         common.check_scenario(args.scenario)

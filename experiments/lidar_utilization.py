@@ -4,7 +4,7 @@
     python -m experiments.lidar_utilization --policies experiments/results/wall_size_ablation/runs
 
 Utilization is the share of the 417 beams that return within the 5 m range
-(`mjxnav.lidar.utilization`). The paper reports about 100 % in 6x6, 70-90 % in 9x9 and about
+(`mjxnav.sim.lidar.utilization`). The paper reports about 100 % in 6x6, 70-90 % in 9x9 and about
 50 % in 12x12. It is measured here three ways, reported separately:
 
 1. **reference** flights, independent of any policy: a scripted flight from the start to a
@@ -96,7 +96,8 @@ def _fly_fn(env, act):
     import jax
     import jax.numpy as jnp
 
-    from mjxnav import lidar, rollout
+    from mjxnav.sim import lidar
+    from mjxnav.learn import rollout
 
     cfg = env.config
     scripted = isinstance(act, str)
@@ -197,7 +198,7 @@ def run(budget_name: str = "small", seeds=(0,), out_dir: str | Path | None = Non
     """Measure utilization per arena (see the module docstring); returns results.json."""
     import jax
 
-    from mjxnav import evaluate
+    from mjxnav import evaluation
 
     budget = common.get_budget(budget_name, backend)
     trials = trials or budget.config().eval_trials
@@ -210,7 +211,7 @@ def run(budget_name: str = "small", seeds=(0,), out_dir: str | Path | None = Non
     results, traces, training = {}, {}, {}
     for arena in arenas:
         t0 = time.time()
-        layouts = evaluate.scenario_layouts(arena, trials, EVAL_SEED, env.config.arena)
+        layouts = evaluation.scenario_layouts(arena, trials, EVAL_SEED, env.config.arena)
         key = jax.random.PRNGKey(EVAL_SEED)
         reference = fly(env, layouts, "scripted", key)
         entry = {"reference": flight_statistics(reference)}
@@ -327,7 +328,7 @@ def tables(doc: dict) -> str:
 
 
 def write_figures(doc: dict, traces: dict, out: Path, dt_s: float) -> list[Path]:
-    from mjxnav import plots
+    from mjxnav.viz import plots
 
     res = ordered(doc)
     arenas = list(res)

@@ -9,7 +9,11 @@ trials, layout seed, start jitter: checked), so the runs differ only by who flew
 argument is the reference.
 
 Per variant: success, collisions and timeouts pooled over its runs, with the 95 % Wilson
-interval, and each run's own rates. For every other variant, the pooled rates minus the
+interval, each run's own rates, and the mean over runs with its Student t interval (the
+seed-level interval: a retrained seed is the replicate, and seeds that fly the same layouts
+leave seed-to-seed variance out of the pooled one). Differences between variants with two or
+more runs each are also given over runs, Welch's t interval
+(`mjxnav.evaluation.stats.seed_difference_interval`). For every other variant, the pooled rates minus the
 reference's and each run's success minus the reference's, with 95 % intervals
 (`mjxnav.evaluate.difference_interval`, Newcombe's hybrid score interval). Two caveats, both
 written into the table: the runs fly the same layouts, so the trials are paired, which the
@@ -63,7 +67,8 @@ def load_run(folder: Path, scenario: str) -> dict:
 
 def pool(variants: dict[str, list[dict]]) -> dict:
     """Pooled rates per variant and every variant's differences from the first (reference)."""
-    from mjxnav.evaluate import difference_interval, wilson_interval
+    from mjxnav.evaluation.stats import (difference_interval, seed_difference_interval,
+                                         seed_interval, wilson_interval)
 
     out, reference = {}, next(iter(variants))
     for label, runs in variants.items():
@@ -72,6 +77,8 @@ def pool(variants: dict[str, list[dict]]) -> dict:
         for rate in RATES:
             k = sum(r["counts"][rate] for r in runs)
             entry[rate] = {"count": k, "rate": k / n, "ci95": list(wilson_interval(k, n))}
+            per_run = [r["counts"][rate] / r["trials"] for r in runs]
+            entry[rate]["seed_level"] = dict(zip(("mean", "low", "high"), seed_interval(per_run)))
         out[label] = entry
     ref = out[reference]
     for label, entry in out.items():
@@ -81,6 +88,11 @@ def pool(variants: dict[str, list[dict]]) -> dict:
             rate: dict(zip(("difference", "low", "high"), difference_interval(
                 entry[rate]["count"], entry["trials"], ref[rate]["count"], ref["trials"])))
             for rate in RATES}
+        runs_of = lambda e, rate: [r["counts"][rate] / r["trials"] for r in e["runs"]]  # noqa: E731
+        if len(entry["runs"]) >= 2 and len(ref["runs"]) >= 2:
+            entry["seed_level_minus_reference"] = {
+                rate: dict(zip(("difference", "low", "high"), seed_difference_interval(
+                    runs_of(entry, rate), runs_of(ref, rate)))) for rate in RATES}
         entry["per_run_success_minus_reference"] = [
             dict(zip(("difference", "low", "high"), difference_interval(
                 r["counts"]["success"], r["trials"], ref["success"]["count"], ref["trials"])))
@@ -104,24 +116,29 @@ def markdown(summary: dict, layouts: tuple) -> str:
              "are the variant minus the reference with 95 % Newcombe intervals (paired trials "
              "treated as independent: conservative; a variant's runs share the layouts, so its "
              "pooled interval counts layouts once per run).", "",
-             "| variant | runs | success (pooled) [95 % CI] | per run | collision | timeout "
-             "| time to goal s | success - ref | collision - ref | timeout - ref "
-             "| per run success - ref |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| variant | runs | success (pooled) [95 % CI] | per run | success over seeds "
+             "[95 % t] | collision | timeout | time to goal s | success - ref | collision - ref "
+             "| timeout - ref | success - ref over seeds [95 % Welch] | per run success - ref |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for label, v in summary["variants"].items():
         lo, hi = v["success"]["ci95"]
         per_run = " / ".join(f"{100 * r['counts']['success'] / r['trials']:.2f}"
                              for r in v["runs"])
         times = [r["time_to_goal_s"] for r in v["runs"] if r["time_to_goal_s"] is not None]
         time = f"{sum(times) / len(times):.2f}" if times else "-"
+        sl = v["success"]["seed_level"]
+        over_seeds = (f"{100 * sl['mean']:.2f} [{100 * sl['low']:.1f}, {100 * sl['high']:.1f}]"
+                      if len(v["runs"]) >= 2 else "(one run)")
         if "minus_reference" in v:
             m = v["minus_reference"]
+            seed_diff = v.get("seed_level_minus_reference", {}).get("success")
             diffs = [_diff(m["success"]), _diff(m["collision"]), _diff(m["timeout"]),
+                     _diff(seed_diff) if seed_diff else "(needs >= 2 runs a side)",
                      "; ".join(_diff(d) for d in v["per_run_success_minus_reference"])]
         else:
-            diffs = ["(reference)", "", "", ""]
+            diffs = ["(reference)", "", "", "", ""]
         lines.append(f"| {label} | {len(v['runs'])} | {_pct(v['success']['rate'])} "
-                     f"[{100 * lo:.1f}, {100 * hi:.1f}] | {per_run} | "
+                     f"[{100 * lo:.1f}, {100 * hi:.1f}] | {per_run} | {over_seeds} | "
                      f"{_pct(v['collision']['rate'])} | {_pct(v['timeout']['rate'])} | {time} | "
                      + " | ".join(diffs) + " |")
     return "\n".join(lines) + "\n"

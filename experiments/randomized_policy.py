@@ -167,7 +167,7 @@ def best_seed(doc: dict) -> int:
 def write_figures(doc: dict, table3: dict, random_rollout, out: Path, env_config) -> list[Path]:
     """table3_trajectories.png (every seed's flight), table3_position / _velocity.png (the best
     seed's), random_trajectories.png and training.png."""
-    from mjxnav import plots
+    from mjxnav.viz import plots
 
     r, dt = env_config.goal_radius_m, env_config.control_period_s
     best = best_seed(doc)

@@ -65,8 +65,11 @@ def apply(cfg, overrides: dict):
 def main(argv=None) -> int:
     import numpy as np
 
-    from mjxnav import plots, sweep
-    from mjxnav.checkpoint import atomic_write, atomic_write_json, jsonable
+    from mjxnav.viz import plots
+    from mjxnav.cli import sweep as sweep_cli
+    from mjxnav.runs import sweep
+    from mjxnav.runs import sweep_report
+    from mjxnav.learn.checkpoint import atomic_write, atomic_write_json, jsonable
     from mjxnav.config import ConfigError, validate
 
     p = argparse.ArgumentParser(prog="python -m experiments.recipe", description=__doc__.split("\n\n")[0])
@@ -84,7 +87,7 @@ def main(argv=None) -> int:
         unknown = [v for v in names if v not in VARIANTS]
         if unknown or not names:
             raise ConfigError(f"--variants must name some of {', '.join(VARIANTS)} (got {args.variants!r})")
-        seeds = sweep.parse_seeds(args.seeds)
+        seeds = sweep_cli.parse_seeds(args.seeds)
         base = base_config(args.backend, args.num_envs, args.steps, args.eval_every, args.trials)
         configs = {v: validate(apply(base, VARIANTS[v])) for v in names}
     except ConfigError as e:
@@ -96,8 +99,8 @@ def main(argv=None) -> int:
         members = sweep.make_members(seeds, {})
         sweep_log = lambda msg, n=name: print(f"[{n}] {msg}", file=sys.stderr, flush=True)  # noqa: E731
         result = sweep.run_sweep(cfg, members, sweep_log)
-        sweep.write_outputs(out / name, cfg, result, ["python -m experiments.recipe", *(argv or sys.argv[1:])])
-        group = sweep.aggregate(result.members, result.finals)["base"]
+        sweep_report.write_outputs(out / name, cfg, result, ["python -m experiments.recipe", *(argv or sys.argv[1:])])
+        group = sweep_report.aggregate(result.members, result.finals)["base"]
         rows[name] = {"overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in VARIANTS[name].items()},
                       **group, "timing": result.timing,
                       "curve_steps": result.curves["eval"]["env_steps"],

@@ -113,7 +113,7 @@ def points(sweep=SWEEP):
 def drift_table(outcome: dict, bins=DRIFT_BINS) -> list[dict]:
     """Success and collision rates (95 % Wilson intervals) of the trials grouped by their largest
     heading drift (`max_heading_drift_deg` of `mjxnav.evaluate`), one row per bin [lo, hi)."""
-    from mjxnav.evaluate import wilson_interval
+    from mjxnav.evaluation.stats import wilson_interval
 
     drift = np.asarray(outcome["max_heading_drift_deg"], np.float64)
     rows = []
@@ -135,9 +135,10 @@ def fly_points(policy, env_config, layouts, pts, seed: int, batch: int, progress
     import jax
     import jax.numpy as jnp
 
-    from mjxnav import evaluate, randomize
+    from mjxnav import evaluation
+    from mjxnav.task import randomize
     from mjxnav.config import RandomizationConfig
-    from mjxnav.env import NavEnv
+    from mjxnav.task.env import NavEnv
 
     trials = int(layouts.start.shape[0])
     keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 15), trials)
@@ -156,7 +157,7 @@ def fly_points(policy, env_config, layouts, pts, seed: int, batch: int, progress
             idx = np.arange(start, start + size) % total  # the last batch wraps round: one shape
             take = lambda x, idx=idx: jnp.asarray(x[idx])  # noqa: E731
             t0 = time.time()
-            rollout = evaluate.run_trials(policy, env, jax.tree_util.tree_map(take, tiled), seed,
+            rollout = evaluation.run_trials(policy, env, jax.tree_util.tree_map(take, tiled), seed,
                                           True, perturbations=jax.tree_util.tree_map(take, stacked))
             n_new = min(size, total - start)
             chunks.append({k: np.asarray(v)[:n_new] for k, v in rollout.outcome.items()})
@@ -175,10 +176,10 @@ def run(policy_path: str, scenario: str = "6x6", trials: int = 100, seed: int = 
     `obs_frame` overrides the policy's `EnvConfig.obs_frame`."""
     import jax
 
-    from mjxnav import evaluate
-    from mjxnav.checkpoint import device_info, load_policy, versions
+    from mjxnav import evaluation
+    from mjxnav.learn.checkpoint import device_info, load_policy, versions
     from mjxnav.config import to_dict
-    from mjxnav.env import NavEnv
+    from mjxnav.task.env import NavEnv
 
     t_start = time.time()
     policy = load_policy(policy_path)
@@ -186,15 +187,15 @@ def run(policy_path: str, scenario: str = "6x6", trials: int = 100, seed: int = 
     if obs_frame is not None:
         env_config = dataclasses.replace(env_config, obs_frame=obs_frame)
     out = Path(out_dir) if out_dir else common.RESULTS_DIR / NAME
-    layouts = evaluate.scenario_layouts(scenario, trials, seed, env_config.arena)
+    layouts = evaluation.scenario_layouts(scenario, trials, seed, env_config.arena)
     common.log(f"{policy_path}: {scenario}, {trials} trials per point, {env_config.obs_frame} frame")
     nominal_env = NavEnv(dataclasses.replace(env_config, randomization=point_config(None)))
-    nominal = evaluate.run_trials(policy, nominal_env, layouts, seed).outcome
-    summaries = {"nominal": evaluate.summarize({k: np.asarray(v) for k, v in nominal.items()})}
+    nominal = evaluation.run_trials(policy, nominal_env, layouts, seed).outcome
+    summaries = {"nominal": evaluation.summarize({k: np.asarray(v) for k, v in nominal.items()})}
     pts = points(sweep)
     outcomes = fly_points(policy, env_config, layouts, pts, seed, batch)
     for label, *_rest in pts:
-        summaries[label] = evaluate.summarize(outcomes[label])
+        summaries[label] = evaluation.summarize(outcomes[label])
     for s in summaries.values():
         s["episode_length_s"] *= env_config.control_period_s
     doc = {
@@ -271,7 +272,7 @@ def markdown(doc: dict) -> str:
 
 def figure(doc: dict, path: Path) -> Path:
     """success.png: success vs magnitude per perturbation, 95 % Wilson intervals."""
-    from mjxnav import plots
+    from mjxnav.viz import plots
 
     s = doc["summaries"]
     names = list(doc["sweep"])
@@ -319,7 +320,7 @@ def main(argv=None) -> int:
         args = p.parse_args(argv)
     except SystemExit as e:
         return int(e.code or 0)
-    from mjxnav.checkpoint import CheckpointError, load_policy
+    from mjxnav.learn.checkpoint import CheckpointError, load_policy
 
     try:
         common.check_scenario(args.scenario)

@@ -116,7 +116,7 @@ def correlation(rows: list[dict]) -> dict:
 
 def arena_ordering(ablation: dict, rows: list[dict]) -> list[dict]:
     """Adjacent arenas by mean training utilization (highest first) and the success difference."""
-    from mjxnav.evaluate import difference_interval
+    from mjxnav.evaluation.stats import difference_interval
 
     arenas = sorted(ablation["train_arenas"], key=lambda a: -np.mean(
         [r["train_utilization"] for r in rows if r["arena"] == a]))
@@ -190,14 +190,14 @@ def tables(doc: dict) -> str:
 
 
 def write_figure(doc: dict, out: Path) -> Path:
-    from mjxnav import plots
+    from mjxnav.viz import plots
 
     return plots.save(claim_figure(doc), out / "claim.png")
 
 
 def claim_figure(doc: dict):
     """Success on the random layouts against training utilization, one point per policy."""
-    from mjxnav import plots
+    from mjxnav.viz import plots
 
     fig = plots.new_figure(5.0, 3.6)
     ax = fig.add_subplot()

@@ -197,7 +197,7 @@ def tables(doc: dict) -> str:
 
 def write_figures(doc: dict, rollouts_by_arena: dict, out: Path, env_config) -> list[Path]:
     """success.png (ours beside the paper), transfer.png, training.png, trajectories_<arena>.png."""
-    from mjxnav import plots
+    from mjxnav.viz import plots
 
     res = ordered(doc)
     arenas = list(res)

@@ -16,7 +16,32 @@ The package's layers, bottom up (no module imports one above it):
   `brax_training`: what users run.
 """
 
+import contextlib
+import importlib.util
+import io
+import sys
+
 __version__ = "0.1.0"
+
+
+def _import_mjx_quietly() -> None:
+    """Import `mujoco.mjx` with its Warp probe's two lines dropped.
+
+    mujoco-mjx 3.17 tries its optional Warp backend on import and, where warp-lang is not
+    installed (every CPU machine), prints "Failed to import warp: ..." and "Failed to import
+    mujoco_warp: ..." to stdout: not an error, since mjxnav runs MJX's JAX implementation. Any
+    other line the import prints is passed on."""
+    if "mujoco.mjx" in sys.modules or importlib.util.find_spec("warp") is not None:
+        return
+    buffer = io.StringIO()
+    with contextlib.redirect_stdout(buffer):
+        import mujoco.mjx  # noqa: F401
+    for line in buffer.getvalue().splitlines():
+        if not line.startswith(("Failed to import warp:", "Failed to import mujoco_warp:")):
+            print(line)
+
+
+_import_mjx_quietly()
 
 __all__ = ["NavEnv", "brax_training_wrap", "__version__"]
 
@@ -24,11 +49,11 @@ __all__ = ["NavEnv", "brax_training_wrap", "__version__"]
 def __getattr__(name):
     # NavEnv pulls in mujoco and jax; keep `import mjxnav.config` light.
     if name == "NavEnv":
-        from mjxnav.env import NavEnv
+        from mjxnav.task.env import NavEnv
 
         return NavEnv
     if name == "brax_training_wrap":
-        from mjxnav.brax_training import wrap
+        from mjxnav.deploy.brax_training import wrap
 
         return wrap
     raise AttributeError(f"module 'mjxnav' has no attribute {name!r}")

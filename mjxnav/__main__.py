@@ -2,6 +2,6 @@
 
 import sys
 
-from mjxnav.train import main
+from mjxnav.cli.train import main
 
 sys.exit(main())

@@ -3,20 +3,20 @@
 A scenario is a layout generator `fn(config: ArenaConfig, key: jax.Array | None) -> Layout`
 registered under a name with `register_scenario`. `EnvConfig.scenario` and `TrainConfig.eval_scenario`
 store names (or a weighted mix of them), validation asks this registry, and
-`mjxnav.arena.scenario(name, key)` looks the generator up here, so a new arena generator is one
+`mjxnav.sim.arena.scenario(name, key)` looks the generator up here, so a new arena generator is one
 function and one `register_scenario` call:
 
     from mjxnav.scenarios import register_scenario
 
     def corridor(cfg, key):
-        ...  # build and return a mjxnav.layout.Layout with cfg.max_walls / max_cylinders slots
+        ...  # build and return a mjxnav.sim.layout.Layout with cfg.max_walls / max_cylinders slots
 
     register_scenario("corridor", corridor, description="a 2 m corridor with one turn")
 
-The built-in generators live in `mjxnav.arena`; they are registered below by entry point
+The built-in generators live in `mjxnav.sim.arena`; they are registered below by entry point
 ("module:function", as Gymnasium registers environments), so that this module imports nothing of
 mjxnav: `mjxnav.config` validates names against it without importing the generators, and
-`mjxnav.arena` stands above both. A generator is imported on its first `get(name).generate` call.
+`mjxnav.sim.arena` stands above both. A generator is imported on its first `get(name).generate` call.
 """
 
 from __future__ import annotations
@@ -105,7 +105,7 @@ def is_registered(name: str) -> bool:
 
 # ------------------------------------------------------------------------------------ built-in
 
-_ARENA = "mjxnav.arena:"
+_ARENA = "mjxnav.sim.arena:"
 # Registration order is the order of evaluate's default list and of its tables.
 register_scenario("random", _ARENA + "random_layout", places_cylinders=True,
                   description="Figure 10: enclosure, wall, gap, start, goal and cylinders drawn per key")

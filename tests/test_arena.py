@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from mjxnav import arena
+from mjxnav.sim import arena
 from mjxnav.config import ArenaConfig
 from mjxnav.scenarios import names as scenario_names
 

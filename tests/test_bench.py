@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from benchmarks import bench, brax_compat, harness, report, training
-from mjxnav import checkpoint as ckpt
+from mjxnav.learn import checkpoint as ckpt
 from mjxnav.config import ConfigError
 
 

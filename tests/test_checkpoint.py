@@ -1,4 +1,4 @@
-"""mjxnav.checkpoint on its own: atomic writes, the JSON cleaner, run folders, unreadable files.
+"""mjxnav.learn.checkpoint on its own: atomic writes, the JSON cleaner, run folders, unreadable files.
 (Resume, the saved policy and damaged checkpoints in a real run: test_train and test_reliability.)"""
 
 import json
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from mjxnav import checkpoint as ckpt
+from mjxnav.learn import checkpoint as ckpt
 
 
 def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from experiments import collision_approach as ca
-from mjxnav import arena
-from mjxnav import evaluate as ev
+from mjxnav.sim import arena
+from mjxnav import evaluation
 from mjxnav.config import EnvConfig
 
 CFG = EnvConfig()
@@ -36,10 +36,10 @@ def rollout_of(layout, flights):
     alive = np.stack([f[2] for f in flights], axis=1)
     n = len(flights)
     outcome = {"success": np.zeros(n), "collision": np.ones(n), "reached": np.zeros(n)}
-    ro = ev.Rollout(layouts=layouts, position=jnp.asarray(pos, jnp.float32),
+    ro = evaluation.Rollout(layouts=layouts, position=jnp.asarray(pos, jnp.float32),
                     velocity=jnp.asarray(vel, jnp.float32), alive=jnp.asarray(alive),
                     ranges=jnp.zeros((pos.shape[0], 417)), outcome=outcome)
-    classes, _ = ev.classify(ro, CFG)
+    classes, _ = evaluation.classify(ro, CFG)
     return ro.replace(outcome={**outcome, "failure_class": np.asarray(classes)})
 
 

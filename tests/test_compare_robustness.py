@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from experiments import compare_robustness
-from mjxnav.evaluate import difference_interval, wilson_interval
+from mjxnav.evaluation.stats import difference_interval, wilson_interval
 
 
 @pytest.mark.parametrize("k1,n1,k2,n2,expected", [

@@ -8,8 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from mjxnav import checkpoint as ckpt
-from mjxnav import train
+from mjxnav.learn import checkpoint as ckpt
+from mjxnav import errors
+from mjxnav.cli import train as train_cli
+from mjxnav.runs import rundir
 from mjxnav.config import (PRESETS, ArenaConfig, ConfigError, ControlConfig, EnvConfig, LidarConfig,
                            PPOConfig, RandomizationConfig, RewardConfig, TrainConfig, from_dict, override,
                            preset, to_dict)
@@ -79,24 +81,24 @@ def test_committed_run_configs_load(path):
 
 def test_resume_compares_after_renaming():
     current = to_dict(preset("tiny"))
-    assert train._same_run(old_keys(current), current)
+    assert rundir._same_run(old_keys(current), current)
     other = old_keys(current)
     other["env"]["arena"] = "9x9"
-    assert not train._same_run(other, current)
+    assert not rundir._same_run(other, current)
 
 
 def test_arena_flag_is_a_deprecated_alias(capsys):
-    cfg, name, _ = train.parse_args(["--preset", "tiny", "--arena", "9x9"])
+    cfg, name, _ = train_cli.parse_args(["--preset", "tiny", "--arena", "9x9"])
     assert name == "tiny" and cfg.env.scenario == "9x9"
     err = capsys.readouterr().err
     assert "--arena is deprecated" in err and len(err.strip().splitlines()) == 1
-    cfg, _, _ = train.parse_args(["--preset", "tiny", "--scenario", "9x9"])
+    cfg, _, _ = train_cli.parse_args(["--preset", "tiny", "--scenario", "9x9"])
     assert cfg.env.scenario == "9x9" and "deprecated" not in capsys.readouterr().err
-    cfg, _, _ = train.parse_args(["--preset", "tiny", "--env.scenario", "12x12",
+    cfg, _, _ = train_cli.parse_args(["--preset", "tiny", "--env.scenario", "12x12",
                                   "--eval-scenario", "9x9", "--env.arena.max-walls", "7"])
     assert (cfg.env.scenario, cfg.eval_scenario, cfg.env.arena.max_walls) == ("12x12", "9x9", 7)
-    with pytest.raises(train.UsageError, match="disagree"):
-        train.parse_args(["--preset", "tiny", "--arena", "9x9", "--scenario", "6x6"])
+    with pytest.raises(errors.UsageError, match="disagree"):
+        train_cli.parse_args(["--preset", "tiny", "--arena", "9x9", "--scenario", "6x6"])
 
 
 # ------------------------------------------------------------------------- configs check themselves
@@ -174,16 +176,16 @@ def test_conv_encoder_round_trips_and_old_files_load_as_mlp(tmp_path):
 
 
 def test_conv_encoder_on_the_command_lines():
-    from mjxnav import sweep
+    from mjxnav.cli import sweep
 
     args = ["--preset", "tiny", "--ppo.lidar-encoder", "conv", "--ppo.conv-channels", "8", "16",
             "--ppo.conv-kernels", "6", "3", "--ppo.conv-strides", "3", "1"]
-    cfg, _, _ = train.parse_args(args)
+    cfg, _, _ = train_cli.parse_args(args)
     assert (cfg.ppo.lidar_encoder, cfg.ppo.conv_channels, cfg.ppo.conv_kernels,
             cfg.ppo.conv_strides) == ("conv", (8, 16), (6, 3), (3, 1))
     swept, members, _ = sweep.parse_args([*args, "--seeds", "0,1"])
     assert swept.ppo == cfg.ppo and len(members) == 2
-    assert train.parse_args(["--preset", "tiny"])[0].ppo.lidar_encoder == "mlp"
+    assert train_cli.parse_args(["--preset", "tiny"])[0].ppo.lidar_encoder == "mlp"
 
 
 def test_override_replaces_dotted_fields_and_checks_them():

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxnav import control
+from mjxnav.sim import control
 from mjxnav.config import ControlConfig
 
 G = 9.81

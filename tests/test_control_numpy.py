@@ -1,13 +1,14 @@
-"""The NumPy cascade (mjxnav.control_numpy) against the JAX one (mjxnav.control), stage by stage."""
+"""The NumPy cascade (mjxnav.deploy.control_numpy) against the JAX one (mjxnav.sim.control), stage by stage."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxnav import control, control_numpy
+from mjxnav.sim import control
+from mjxnav.deploy import control_numpy
 from mjxnav.config import ControlConfig
-from mjxnav.quadrotor import VehicleParams
+from mjxnav.sim.vehicle import VehicleParams
 
 
 @pytest.fixture(scope="module")

@@ -9,11 +9,13 @@ import pytest
 from brax.envs.wrappers.training import EpisodeWrapper, VmapWrapper
 from brax.training import acting
 
-from mjxnav import arena, lidar, randomize
-from mjxnav.checkpoint import load_policy
+from mjxnav.sim import arena
+from mjxnav.sim import lidar
+from mjxnav.task import randomize
+from mjxnav.learn.checkpoint import load_policy
 from mjxnav.config import EnvConfig, RandomizationConfig, RewardConfig
-from mjxnav.env import EPISODE_METRICS, NavEnv
-from mjxnav.evaluate import run_trials, scenario_layouts
+from mjxnav.task.env import EPISODE_METRICS, NavEnv
+from mjxnav.evaluation.trials import run_trials, scenario_layouts
 
 
 @functools.lru_cache(maxsize=None)

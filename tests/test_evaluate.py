@@ -8,9 +8,14 @@ import jax
 import numpy as np
 import pytest
 
-from mjxnav import checkpoint, evaluate, ppo, render
+from mjxnav.learn import checkpoint
+from mjxnav import evaluation
+from mjxnav.evaluation import trials
+from mjxnav.cli import evaluate as evaluate_cli
+from mjxnav.learn import ppo
+from mjxnav.cli import render
 from mjxnav.config import ArenaConfig, preset
-from mjxnav.env import NavEnv
+from mjxnav.task.env import NavEnv
 
 SCENARIOS = ("6x6", "random", "env1")
 TRIALS = 3
@@ -32,7 +37,7 @@ def policy_dir(tmp_path_factory):
 @pytest.fixture(scope="module")
 def cli_run(policy_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("eval")
-    code = evaluate.main(["--policy", str(policy_dir), "--scenarios", ",".join(SCENARIOS),
+    code = evaluate_cli.main(["--policy", str(policy_dir), "--scenarios", ",".join(SCENARIOS),
                           "--trials", str(TRIALS), "--seed", "7", "--out", str(out)])
     assert code == 0
     return out
@@ -81,10 +86,10 @@ def test_every_metric_in_range(cli_run):
         assert _in(s["heading_drift_p90_deg"], 0, s["heading_drift_max_deg"] + 1e-6), name
         assert _in(s["heading_drift_max_deg"], 0, 180), name
         # Every failed trial has exactly one class: the shares add up to the failure rate.
-        shares = [s[f"failure/{c}_rate"] for c in evaluate.FAILURE_CLASSES]
+        shares = [s[f"failure/{c}_rate"] for c in evaluation.FAILURE_CLASSES]
         assert sum(shares) == pytest.approx(1 - s["success_rate"]), name
         if name == "env1":  # no interior wall: no gap classes
-            assert all(s[f"failure/{c}_rate"] == 0 for c in evaluate.FAILURE_CLASSES
+            assert all(s[f"failure/{c}_rate"] == 0 for c in evaluation.FAILURE_CLASSES
                        if "gap" in c and c != "timeout_no_gap"), name
 
 
@@ -103,25 +108,25 @@ def test_markdown_and_figures(cli_run, capsys):
 def test_reproducible_and_seeded(policy_dir):
     policy = checkpoint.load_policy(policy_dir)
     env = NavEnv(policy.env_config)
-    a, ra = evaluate.evaluate(policy, ("random",), TRIALS, seed=3, env=env)
-    b, rb = evaluate.evaluate(policy, ("random",), TRIALS, seed=3, env=env)
+    a, ra = evaluation.evaluate(policy, ("random",), TRIALS, seed=3, env=env)
+    b, rb = evaluation.evaluate(policy, ("random",), TRIALS, seed=3, env=env)
     assert a == b
     np.testing.assert_array_equal(np.asarray(ra["random"].position), np.asarray(rb["random"].position))
-    c, rc = evaluate.evaluate(policy, ("random",), TRIALS, seed=4, env=env)
+    c, rc = evaluation.evaluate(policy, ("random",), TRIALS, seed=4, env=env)
     assert not np.allclose(np.asarray(ra["random"].layouts.goal), np.asarray(rc["random"].layouts.goal))
     # Stochastic actions: reproducible for a seed, and not the mean's flight.
-    s1, r1 = evaluate.evaluate(policy, ("6x6",), TRIALS, seed=3, deterministic=False, env=env)
-    s2, r2 = evaluate.evaluate(policy, ("6x6",), TRIALS, seed=3, deterministic=False, env=env)
-    m, rm = evaluate.evaluate(policy, ("6x6",), TRIALS, seed=3, deterministic=True, env=env)
+    s1, r1 = evaluation.evaluate(policy, ("6x6",), TRIALS, seed=3, deterministic=False, env=env)
+    s2, r2 = evaluation.evaluate(policy, ("6x6",), TRIALS, seed=3, deterministic=False, env=env)
+    m, rm = evaluation.evaluate(policy, ("6x6",), TRIALS, seed=3, deterministic=True, env=env)
     np.testing.assert_array_equal(np.asarray(r1["6x6"].position), np.asarray(r2["6x6"].position))
     assert not np.allclose(np.asarray(r1["6x6"].position), np.asarray(rm["6x6"].position))
 
 
 def test_cli_bad_input(policy_dir, tmp_path, capsys):
-    assert evaluate.main(["--policy", str(policy_dir), "--scenarios", "moon"]) == 2
-    assert evaluate.main(["--policy", str(policy_dir), "--trials", "0"]) == 2
-    assert evaluate.main(["--policy", str(tmp_path / "missing")]) == 2
-    assert evaluate.main(["--policy", str(policy_dir), "--collision-prevention", "near"]) == 2
+    assert evaluate_cli.main(["--policy", str(policy_dir), "--scenarios", "moon"]) == 2
+    assert evaluate_cli.main(["--policy", str(policy_dir), "--trials", "0"]) == 2
+    assert evaluate_cli.main(["--policy", str(tmp_path / "missing")]) == 2
+    assert evaluate_cli.main(["--policy", str(policy_dir), "--collision-prevention", "near"]) == 2
     err = capsys.readouterr().err
     assert err.count("error:") == 4 and len(err.strip().splitlines()) == 4
     assert "--collision-prevention must be 'off', DIST_M or DIST_M:DELAY_S" in err
@@ -131,17 +136,17 @@ def test_cli_flies_through_collision_prevention(policy_dir, tmp_path):
     """--collision-prevention puts the LiDAR velocity limiter under a policy or a planner and
     records it in results.json; 'off' removes it again."""
     out = tmp_path / "cp"
-    assert evaluate.main(["--policy", str(policy_dir), "--scenarios", "6x6", "--trials", "2",
+    assert evaluate_cli.main(["--policy", str(policy_dir), "--scenarios", "6x6", "--trials", "2",
                           "--collision-prevention", "0.3", "--out", str(out), "--no-figures"]) == 0
     doc = json.loads((out / "results.json").read_text())
     assert doc["collision_prevention"]["dist_m"] == 0.3
     out = tmp_path / "lidar"
-    assert evaluate.main(["--planner", "lidar", "--backend", "rigid", "--scenarios", "env2",
+    assert evaluate_cli.main(["--planner", "lidar", "--backend", "rigid", "--scenarios", "env2",
                           "--trials", "1", "--collision-prevention", "0.3", "--out", str(out),
                           "--no-figures"]) == 0
     assert json.loads((out / "results.json").read_text())["collision_prevention"]["dist_m"] == 0.3
     out = tmp_path / "off"
-    assert evaluate.main(["--policy", str(policy_dir), "--scenarios", "6x6", "--trials", "2",
+    assert evaluate_cli.main(["--policy", str(policy_dir), "--scenarios", "6x6", "--trials", "2",
                           "--collision-prevention", "off", "--out", str(out), "--no-figures"]) == 0
     assert json.loads((out / "results.json").read_text())["collision_prevention"]["dist_m"] < 0
 
@@ -150,20 +155,20 @@ def test_cli_flies_the_other_frame(policy_dir, tmp_path, capsys):
     """--obs-frame flies a (world-frame) policy or a planner in the heading frame, and says so;
     the privileged planner, which steers on the world map, refuses it in one line."""
     out = tmp_path / "heading"
-    assert evaluate.main(["--policy", str(policy_dir), "--scenarios", "6x6", "--trials", "2",
+    assert evaluate_cli.main(["--policy", str(policy_dir), "--scenarios", "6x6", "--trials", "2",
                           "--obs-frame", "heading", "--perturb", "yaw_offset_deg=20",
                           "--out", str(out), "--no-figures"]) == 0
     doc = json.loads((out / "results.json").read_text())
     assert doc["obs_frame"] == "heading" and doc["scenarios"]["6x6"]["trials"] == 2
     assert doc["perturbation"]["yaw_offset_deg"] == [20.0, 20.0]
     out = tmp_path / "lidar"
-    assert evaluate.main(["--planner", "lidar", "--backend", "rigid", "--scenarios", "env2",
+    assert evaluate_cli.main(["--planner", "lidar", "--backend", "rigid", "--scenarios", "env2",
                           "--trials", "1", "--obs-frame", "heading", "--out", str(out),
                           "--no-figures"]) == 0
     assert json.loads((out / "results.json").read_text())["obs_frame"] == "heading"
     capsys.readouterr()
-    assert evaluate.main(["--planner", "privileged", "--obs-frame", "heading"]) == 2
-    assert evaluate.main(["--policy", str(policy_dir), "--obs-frame", "body"]) == 2
+    assert evaluate_cli.main(["--planner", "privileged", "--obs-frame", "heading"]) == 2
+    assert evaluate_cli.main(["--policy", str(policy_dir), "--obs-frame", "body"]) == 2
     err = capsys.readouterr().err
     assert "error: the privileged planner commands world-frame velocities" in err
 
@@ -180,7 +185,7 @@ def test_render_cli(policy_dir, tmp_path, capsys):
 
 
 def _layout(name, **changes):
-    lay = jax.tree_util.tree_map(lambda a: a[0], evaluate.scenario_layouts(name, 1, 0, ArenaConfig()))
+    lay = jax.tree_util.tree_map(lambda a: a[0], evaluation.scenario_layouts(name, 1, 0, ArenaConfig()))
     return lay.replace(**{k: jax.numpy.asarray(v, getattr(lay, k).dtype) for k, v in changes.items()})
 
 
@@ -197,7 +202,7 @@ def _hand_built(cases, steps=40):
         position[:, n, 1] = np.interp(s, seg, w[:, 1])
     outcome = {k: np.array([float(k in c[2]) for c in cases])
                for k in ("success", "collision", "timeout", "reached")}
-    return evaluate.Rollout(layouts=layouts, position=position,
+    return evaluation.Rollout(layouts=layouts, position=position,
                             velocity=np.zeros_like(position), alive=np.ones((steps, len(cases)), bool),
                             ranges=np.zeros((steps, 417)), outcome=outcome)
 
@@ -230,9 +235,9 @@ def test_failure_classes_of_hand_built_flights():
     }
     rollout = _hand_built(list(cases.values()))
     rollout.position[-1, 5, 2] = 0.1  # "collision_bounds": it dropped below min_altitude_m
-    got = np.asarray(evaluate.failure_classes(rollout, preset("tiny").env))
-    names = ["success" if c < 0 else evaluate.FAILURE_CLASSES[c] for c in got]
-    want = [n if n in evaluate.FAILURE_CLASSES or n == "success" else None for n in cases]
+    got = np.asarray(evaluation.failure_classes(rollout, preset("tiny").env))
+    names = ["success" if c < 0 else evaluation.FAILURE_CLASSES[c] for c in got]
+    want = [n if n in evaluation.FAILURE_CLASSES or n == "success" else None for n in cases]
     want[list(cases).index("occluded")] = "timeout_gap_unseen"
     want[list(cases).index("collision_after_reach")] = "collision_enclosure"
     assert names == want
@@ -242,8 +247,8 @@ def test_failure_classes_of_hand_built_flights():
     yaw0 = env2.replace(start=jax.numpy.array([-1.5, 0.25]))
     rollout = _hand_built([(facing_back, [[-1.5, 0.25], [-1.6, 0.25]], ("timeout",)),
                            (yaw0, [[-1.5, 0.25], [-1.6, 0.25]], ("timeout",))])
-    got = np.asarray(evaluate.failure_classes(rollout))
-    assert [evaluate.FAILURE_CLASSES[c] for c in got] == ["timeout_gap_unseen", "timeout_before_gap"]
+    got = np.asarray(evaluation.failure_classes(rollout))
+    assert [evaluation.FAILURE_CLASSES[c] for c in got] == ["timeout_gap_unseen", "timeout_before_gap"]
 
 
 def test_unseen_collisions_by_the_bearing_of_the_contact(fresh_seed):
@@ -256,17 +261,17 @@ def test_unseen_collisions_by_the_bearing_of_the_contact(fresh_seed):
         (env1, [[2.0, 0.0], [1.5, -1.5]], ("timeout",)),  # no collision, never unseen
     ]
     rollout = _hand_built(cases)
-    assert np.asarray(evaluate.classify(rollout)[1]).tolist() == [False, True, False]
+    assert np.asarray(evaluation.classify(rollout)[1]).tolist() == [False, True, False]
     # Fresh random headings, recorded: unseen iff the contact's bearing off the heading > 135 deg.
     for heading in np.random.default_rng(fresh_seed).uniform(-np.pi, np.pi, 8):
         turned = rollout.replace(yaw=np.full(rollout.alive.shape, heading, np.float32))
         off = np.abs(np.angle(np.exp(1j * (np.array([0.0, np.pi]) - heading))))
         want = (off > np.deg2rad(135.0)).tolist() + [False]
-        assert np.asarray(evaluate.classify(turned)[1]).tolist() == want, np.rad2deg(heading)
+        assert np.asarray(evaluation.classify(turned)[1]).tolist() == want, np.rad2deg(heading)
     # Either side of the fan's edge for the backing case (its contact at 180 deg): 44 / 46 deg.
     for deg, want in ((44.0, True), (46.0, False)):
         turned = rollout.replace(yaw=np.full(rollout.alive.shape, np.deg2rad(deg), np.float32))
-        assert bool(np.asarray(evaluate.classify(turned)[1])[1]) is want
+        assert bool(np.asarray(evaluation.classify(turned)[1])[1]) is want
 
 
 def test_heading_drift_against_the_recorded_headings(policy_dir, fresh_seed):
@@ -274,10 +279,10 @@ def test_heading_drift_against_the_recorded_headings(policy_dir, fresh_seed):
     away from its start heading (random start headings), over its own steps only."""
     policy = checkpoint.load_policy(policy_dir)
     env = NavEnv(policy.env_config)
-    layouts = evaluate.scenario_layouts("random", 8, fresh_seed % 1000, env.config.arena)
+    layouts = evaluation.scenario_layouts("random", 8, fresh_seed % 1000, env.config.arena)
     rng = np.random.default_rng(fresh_seed)
     layouts = layouts.replace(start_yaw=jax.numpy.asarray(rng.uniform(-np.pi, np.pi, 8), np.float32))
-    rollout = evaluate.run_trials(policy, env, layouts, seed=1, deterministic=False)
+    rollout = evaluation.run_trials(policy, env, layouts, seed=1, deterministic=False)
     yaw, alive = np.asarray(rollout.yaw, np.float64), np.asarray(rollout.alive)
     start = np.asarray(layouts.start_yaw, np.float64)
     turn = np.degrees(np.abs(np.angle(np.exp(1j * (yaw - start)))))
@@ -285,7 +290,7 @@ def test_heading_drift_against_the_recorded_headings(policy_dir, fresh_seed):
     np.testing.assert_allclose(np.asarray(rollout.outcome["max_heading_drift_deg"]), want,
                                rtol=1e-4, atol=1e-3)
     assert (want > 0).all()
-    hand = evaluate.heading_drift_deg(np.array([[0.1, 3.1], [-0.3, -3.1], [2.0, 3.12]], np.float32),
+    hand = evaluation.heading_drift_deg(np.array([[0.1, 3.1], [-0.3, -3.1], [2.0, 3.12]], np.float32),
                                       np.array([[1, 1], [1, 1], [0, 1]], bool),
                                       np.array([0.0, 3.1], np.float32))
     np.testing.assert_allclose(np.asarray(hand), np.degrees([0.3, 2 * np.pi - 6.2]), rtol=1e-4)
@@ -294,18 +299,18 @@ def test_heading_drift_against_the_recorded_headings(policy_dir, fresh_seed):
 def test_failure_shares_in_summaries():
     rollout = _hand_built([(_layout("env2"), [[-1.5, -1.0], [0.17, 1.2]], ("collision",))] * 3
                           + [(_layout("env2"), [[-1.5, -1.0], [-1.2, -0.9]], ("timeout",))])
-    outcome = {**rollout.outcome, "failure_class": evaluate.failure_classes(rollout)}
+    outcome = {**rollout.outcome, "failure_class": evaluation.failure_classes(rollout)}
     for k in ("return", "length", "time_to_goal_s", "path_length_m", "mean_speed_mps",
               "max_speed_mps", "min_clearance_m", "lidar_utilization"):
         outcome[k] = np.zeros(4)
     outcome["collision_unseen"] = np.array([1.0, 0.0, 0.0, 0.0])
-    s = evaluate.summarize(outcome)
+    s = evaluation.summarize(outcome)
     assert s["failure/collision_gap_end_rate"] == 0.75 and s["failure/timeout_before_gap_rate"] == 0.25
     assert s["collision_unseen_rate"] == 0.25
-    assert s["collision_unseen_ci95"] == pytest.approx(evaluate.wilson_interval(1, 4))
+    assert s["collision_unseen_ci95"] == pytest.approx(evaluation.wilson_interval(1, 4))
     lo, hi = s["failure/collision_gap_end_ci95"]
-    assert (lo, hi) == pytest.approx(evaluate.wilson_interval(3, 4))
-    table = evaluate.markdown_table({"env2": s})
+    assert (lo, hi) == pytest.approx(evaluation.wilson_interval(3, 4))
+    table = evaluation.markdown_table({"env2": s})
     assert "| scenario | failed | collision gap end | timeout before gap |" in table
     assert "Unseen collisions: env2 25.0 % [" in table and "(33 % of its collisions)" in table
 
@@ -318,7 +323,7 @@ def test_actor_params_are_a_jit_argument(policy_dir):
 
     policy = checkpoint.load_policy(policy_dir)
     env = NavEnv(policy.env_config)
-    layouts = evaluate.scenario_layouts("random", TRIALS, 5, env.config.arena)
+    layouts = evaluation.scenario_layouts("random", TRIALS, 5, env.config.arena)
 
     @dataclasses.dataclass(frozen=True)
     class Foreign:
@@ -331,10 +336,10 @@ def test_actor_params_are_a_jit_argument(policy_dir):
             return self.networks.act(params, obs, key, True), carry
 
     actor = Foreign(policy.networks)
-    a = evaluate.run_trials(actor, env, layouts, seed=2, params=policy.params)
-    b = evaluate.run_trials(policy, env, layouts, seed=2)
+    a = evaluation.run_trials(actor, env, layouts, seed=2, params=policy.params)
+    b = evaluation.run_trials(policy, env, layouts, seed=2)
     np.testing.assert_array_equal(np.asarray(a.position), np.asarray(b.position))
     other = jax.tree.map(lambda x: x * 0.5, policy.params)
-    c = evaluate.run_trials(actor, env, layouts, seed=2, params=other)
+    c = evaluation.run_trials(actor, env, layouts, seed=2, params=other)
     assert not np.allclose(np.asarray(a.position), np.asarray(c.position))
-    assert evaluate._rollout_fn(env, actor)._cache_size() == 1
+    assert trials._rollout_fn(env, actor)._cache_size() == 1

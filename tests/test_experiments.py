@@ -14,7 +14,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from experiments import common, lidar_utilization, randomized_policy, wall_size_ablation  # noqa: E402
-from mjxnav import evaluate  # noqa: E402
+from mjxnav import evaluation
 
 
 def test_budgets_build_valid_configs():
@@ -51,7 +51,7 @@ def test_aggregate_pools_seeds():
     assert agg["success_rate"] == pytest.approx(0.2)
     assert agg["success_rate_seeds"] == [0.2, 0.4, 0.0]
     lo, hi = agg["success_ci95"]
-    assert (lo, hi) == pytest.approx(evaluate.wilson_interval(6, 30))
+    assert (lo, hi) == pytest.approx(evaluation.wilson_interval(6, 30))
     t_lo, t_hi = agg["success_ci95_seeds"]
     assert t_lo == 0.0 and 0.2 < t_hi < 1.0  # a t interval with 2 degrees of freedom is wide
     assert agg["time_to_goal_s"] == 2.0 and agg["time_to_goal_s_seeds"] == [2.0, 2.0, None]
@@ -65,7 +65,7 @@ def test_reference_flight_reproduces_figure8_ordering():
     env = common.evaluation_env(common.train_config(common.BUDGETS["small"], "6x6").env)
     stats = {}
     for arena in ("6x6", "9x9", "12x12"):
-        layouts = evaluate.scenario_layouts(arena, 3, 0, env.config.arena)
+        layouts = evaluation.scenario_layouts(arena, 3, 0, env.config.arena)
         flights = lidar_utilization.fly(env, layouts, "scripted", jax.random.PRNGKey(0))
         stats[arena] = lidar_utilization.flight_statistics(flights)
         assert stats[arena]["reached_rate"] == 1.0 and stats[arena]["collision_rate"] == 0.0, arena
@@ -177,7 +177,7 @@ def test_recipe_variants_build_on_the_base_with_the_levers_off(capsys):
 def sweep_folder(tmp_path_factory):
     """A finished `python -m mjxnav.sweep` of two seeds in 6x6 (tiny), as the GPU runs of the
     full budget are saved: config.json, curves.json (with periodic evaluations), members/."""
-    from mjxnav import sweep
+    from mjxnav.cli import sweep
 
     root = tmp_path_factory.mktemp("sweeps")
     out = root / "6x6"
@@ -249,7 +249,7 @@ def _ablation_doc(success: dict, utilization: dict, seeds=(0, 1, 2), trials=1000
         s = success[arena]
         random = {"success_rate": float(np.mean(s)), "success_rate_seeds": list(s), "seeds": len(s),
                   "trials_per_seed": trials,
-                  "success_ci95": list(evaluate.wilson_interval(round(np.mean(s) * trials * len(s)), trials * len(s)))}
+                  "success_ci95": list(evaluation.wilson_interval(round(np.mean(s) * trials * len(s)), trials * len(s)))}
         results[arena] = {"random": random, arena: {"lidar_utilization_seeds": list(utilization[arena])}}
         u = np.asarray(utilization[arena], float)
         # Two chunks with different episode counts: the weighted mean per seed is u.

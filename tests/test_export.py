@@ -18,12 +18,13 @@ pytest.importorskip("onnxruntime")
 
 import onnx  # noqa: E402
 
-from mjxnav import export, sim2sim  # noqa: E402
-from mjxnav.checkpoint import load_policy, save_policy  # noqa: E402
+from mjxnav.deploy import export
+from mjxnav.deploy import sim2sim
+from mjxnav.learn.checkpoint import load_policy, save_policy  # noqa: E402
 from mjxnav.config import ArenaConfig, TrainConfig, preset  # noqa: E402
-from mjxnav.evaluate import scenario_layouts  # noqa: E402
-from mjxnav.networks import Policy, make_networks  # noqa: E402
-from mjxnav.observation import layout  # noqa: E402
+from mjxnav.evaluation.trials import scenario_layouts  # noqa: E402
+from mjxnav.learn.networks import Policy, make_networks  # noqa: E402
+from mjxnav.task.observation import layout  # noqa: E402
 
 POLICY = "policies/cpu"
 TOLERANCE = 1e-5

@@ -8,9 +8,9 @@ gymnasium = pytest.importorskip("gymnasium")
 
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-from mjxnav import arena  # noqa: E402
+from mjxnav.sim import arena
 from mjxnav.config import EnvConfig  # noqa: E402
-from mjxnav.gym import NavGymEnv, NavVectorEnv  # noqa: E402
+from mjxnav.deploy.gym import NavGymEnv, NavVectorEnv  # noqa: E402
 
 CONFIG = EnvConfig(scenario="6x6", backend="rigid", episode_steps=20)
 

@@ -6,7 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjxnav import arena, lidar
+from mjxnav.sim import arena
+from mjxnav.sim import lidar
 from mjxnav.config import ArenaConfig, LidarConfig
 
 CFG = ArenaConfig()

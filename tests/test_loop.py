@@ -1,4 +1,4 @@
-"""mjxnav.loop: the host loop's schedule, hook order, timing and stopping (no trainer needed)."""
+"""mjxnav.learn.loop: the host loop's schedule, hook order, timing and stopping (no trainer needed)."""
 
 import dataclasses
 import os
@@ -7,7 +7,7 @@ import signal
 import numpy as np
 import pytest
 
-from mjxnav import loop
+from mjxnav.learn import loop
 
 
 def counting_chunk(state):

@@ -13,11 +13,9 @@ from scipy import stats
 
 import flax.linen as nn
 
-from mjxnav import observation
+from mjxnav.task import observation
 from mjxnav.config import ConfigError, EnvConfig, LidarConfig, PPOConfig
-from mjxnav.networks import (
-    MLP, Params, gaussian_entropy, gaussian_log_prob, gaussian_sample, make_networks,
-)
+from mjxnav.learn.networks import MLP, Params, gaussian_entropy, gaussian_log_prob, gaussian_sample, make_networks
 from helpers.np_reference import np_mlp
 
 OBS, ACT = 423, 2
@@ -304,7 +302,7 @@ def test_pool_networks_match_a_loop_reference(beams, pool_beams, sectors, fresh_
 def test_pool_keeps_the_nearest_return_of_each_sector(fresh_seed):
     """A scan with nothing in range but one narrow obstacle: exactly the sectors its beams fall
     in read it, the others read +1 (nothing in range)."""
-    from mjxnav.networks import sector_min
+    from mjxnav.learn.networks import sector_min
 
     rng = np.random.default_rng(fresh_seed)
     ranges = np.ones((417,), np.float32)

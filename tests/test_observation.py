@@ -1,4 +1,4 @@
-"""mjxnav.observation: the one layout the env builds and every consumer decodes."""
+"""mjxnav.task.observation: the one layout the env builds and every consumer decodes."""
 
 import dataclasses
 import json
@@ -9,9 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxnav import arena, lidar, observation
+from mjxnav.sim import arena
+from mjxnav.sim import lidar
+from mjxnav.task import observation
 from mjxnav.config import ConfigError, EnvConfig, LidarConfig, ObsFrame
-from mjxnav.env import NavEnv
+from mjxnav.task.env import NavEnv
 
 
 def _fresh_values(layout, rng, batch):
@@ -28,7 +30,7 @@ def _fresh_values(layout, rng, batch):
 def test_default_layout_is_the_papers_423_values():
     lay = observation.layout(EnvConfig())
     assert lay.names == ("goal", "velocity", "lidar", "prev_action")
-    assert lay.size == 423 == EnvConfig().observation_size
+    assert lay.size == 423 == observation.layout(EnvConfig()).size
     assert [lay.slice(n) for n in lay.names] == [slice(0, 2), slice(2, 4), slice(4, 421),
                                                  slice(421, 423)]
     assert lay.sensed_size == 421
@@ -46,7 +48,7 @@ def test_encode_decode_split_build_round_trip_on_fresh_inputs(xp, fresh_seed):
     cfg = EnvConfig(goal_scale_m=float(rng.uniform(5, 20)), velocity_scale_mps=float(rng.uniform(1, 6)),
                     lidar=LidarConfig(num_beams=int(rng.integers(3, 500)), range_m=float(rng.uniform(2, 10))))
     lay = observation.layout(cfg)
-    assert lay.size == cfg.observation_size == 6 + cfg.lidar.num_beams
+    assert lay.size == observation.layout(cfg).size == 6 + cfg.lidar.num_beams
     values = {k: xp.asarray(v, xp.float32) for k, v in _fresh_values(lay, rng, 64).items()}
     obs = lay.encode(values)
     assert obs.shape == (64, lay.size) and float(obs.min()) >= -1 and float(obs.max()) <= 1
@@ -106,7 +108,7 @@ def test_the_env_builds_its_observation_with_the_layout_of_its_config():
     np.testing.assert_allclose(env.obs_layout.decode(obs, "lidar"),
                                lidar.scan(lay, lay.start, lay.start_yaw, cfg.lidar), atol=1e-5)
     np.testing.assert_array_equal(decoded["prev_action"], 0.0)
-    assert dataclasses.replace(cfg, lidar=LidarConfig()).observation_size == 423
+    assert observation.layout(dataclasses.replace(cfg, lidar=LidarConfig())).size == 423
 
 
 def _turn(angle, vectors):
@@ -207,7 +209,7 @@ def test_scan_memory_is_a_sensed_field_after_the_scan_and_off_by_default():
     lay = observation.layout(cfg)
     assert lay.names == ("goal", "velocity", "lidar", "scan_memory", "prev_action")
     assert lay.slice("scan_memory") == slice(421, 421 + 3 * 47)
-    assert lay.size == cfg.observation_size == 423 + 141 and lay.sensed_size == 421 + 141
+    assert lay.size == observation.layout(cfg).size == 423 + 141 and lay.sensed_size == 421 + 141
     doc = json.loads(json.dumps(lay.describe()))["scan_memory"]
     assert {k: doc[k] for k in ("frames", "period_steps", "sector_beams", "sectors", "range_m")} == {
         "frames": 3, "period_steps": 4, "sector_beams": 9, "sectors": 47, "range_m": 5.0}

@@ -1,4 +1,4 @@
-"""The reference planners of mjxnav.planners: the distance field against a plain-Python
+"""The reference planners of mjxnav.evaluation.planners: the distance field against a plain-Python
 Dijkstra, the privileged planner flying random layouts, the LiDAR planner's blindness to the
 layout, and `python -m mjxnav.evaluate --planner` end to end (rigid backend, tiny sizes)."""
 
@@ -11,9 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxnav import evaluate, planners
+from mjxnav import evaluation
+from mjxnav.cli import evaluate as evaluate_cli
+from mjxnav.evaluation import planners
 from mjxnav.config import ArenaConfig, EnvConfig
-from mjxnav.env import NavEnv
+from mjxnav.task.env import NavEnv
 
 CFG = EnvConfig(backend="rigid")
 
@@ -63,7 +65,7 @@ def test_distance_field_matches_dijkstra(fresh_seed):
 
 
 def test_occupancy_grid_blocks_obstacles_and_the_outside():
-    layout = evaluate.scenario_layouts("env1", 1, 0, ArenaConfig())
+    layout = evaluation.scenario_layouts("env1", 1, 0, ArenaConfig())
     layout = jax.tree_util.tree_map(lambda a: a[0], layout)
     grid = planners.occupancy_grid(layout, 61, 0.3, 0.4, 5.0)  # 0.1 m cells over the 6 m room
     centers = np.asarray(planners.cell_centers(grid.origin, grid.cell_m, 61))
@@ -75,9 +77,9 @@ def test_occupancy_grid_blocks_obstacles_and_the_outside():
 
 
 def test_privileged_planner_reaches_the_goal():
-    layouts = evaluate.scenario_layouts("random", 6, 11, ArenaConfig())
+    layouts = evaluation.scenario_layouts("random", 6, 11, ArenaConfig())
     env = NavEnv(CFG)
-    summaries, rollouts = evaluate.evaluate(planners.make("privileged", CFG), ("random",), 6, 11,
+    summaries, rollouts = evaluation.evaluate(planners.make("privileged", CFG), ("random",), 6, 11,
                                             env=env)
     s = summaries["random"]
     assert s["success_rate"] == 1.0, np.asarray(rollouts["random"].outcome["failure_class"])
@@ -87,7 +89,7 @@ def test_privileged_planner_reaches_the_goal():
 
 def test_lidar_planner_never_reads_the_layout():
     env = NavEnv(CFG)
-    layouts = evaluate.scenario_layouts("random", 4, 2, ArenaConfig())
+    layouts = evaluation.scenario_layouts("random", 4, 2, ArenaConfig())
     state = jax.jit(jax.vmap(env.reset_to))(layouts, jax.random.split(jax.random.PRNGKey(0), 4))
     # A few steps in, so that the scans see walls and the mode may have changed.
     planner = planners.make("lidar", CFG)
@@ -124,7 +126,7 @@ def test_free_distances_of_a_wall():
 
 def test_planner_cli(tmp_path):
     out = tmp_path / "lidar"
-    code = evaluate.main(["--planner", "lidar", "--backend", "rigid", "--scenarios", "env2,env1",
+    code = evaluate_cli.main(["--planner", "lidar", "--backend", "rigid", "--scenarios", "env2,env1",
                           "--trials", "2", "--jitter-m", "0.3", "--out", str(out), "--no-figures"])
     assert code == 0
     doc = json.loads((out / "results.json").read_text())
@@ -133,4 +135,4 @@ def test_planner_cli(tmp_path):
     for s in doc["scenarios"].values():
         failed = sum(v for k, v in s.items() if k.startswith("failure/") and k.endswith("_rate"))
         assert failed == pytest.approx(1 - s["success_rate"])
-    assert evaluate.main(["--planner", "moon"]) == 2
+    assert evaluate_cli.main(["--planner", "moon"]) == 2

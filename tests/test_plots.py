@@ -1,10 +1,12 @@
-"""Figures of mjxnav.plots, on synthetic data (no training)."""
+"""Figures of mjxnav.viz.plots, on synthetic data (no training)."""
 
 import jax
 import numpy as np
 import pytest
 
-from mjxnav import arena, evaluate, plots
+from mjxnav.sim import arena
+from mjxnav import evaluation
+from mjxnav.viz import plots
 from helpers.images import assert_png
 from mjxnav.config import ArenaConfig, EnvConfig
 from mjxnav.scenarios import names as scenario_names
@@ -12,9 +14,9 @@ from mjxnav.scenarios import names as scenario_names
 T, N = 24, 3
 
 
-def _synthetic_rollout(scenario: str, trials: int = N) -> evaluate.Rollout:
+def _synthetic_rollout(scenario: str, trials: int = N) -> evaluation.Rollout:
     """Straight flights from start toward goal; trial 1 ends early (a collision)."""
-    layouts = evaluate.scenario_layouts(scenario, trials, 0, ArenaConfig())
+    layouts = evaluation.scenario_layouts(scenario, trials, 0, ArenaConfig())
     start = np.asarray(layouts.start)
     goal = np.asarray(layouts.goal)
     frac = (np.arange(1, T + 1) / T)[:, None, None]
@@ -27,7 +29,7 @@ def _synthetic_rollout(scenario: str, trials: int = N) -> evaluate.Rollout:
     ranges[:, ::3] = 5.0
     outcome = {"success": np.array([1.0, 0.0, 0.0][:trials] + [0.0] * max(0, trials - 3)),
                "collision": np.array([0.0, 1.0, 0.0][:trials] + [0.0] * max(0, trials - 3))}
-    return evaluate.Rollout(layouts=layouts, position=position, velocity=velocity, alive=alive,
+    return evaluation.Rollout(layouts=layouts, position=position, velocity=velocity, alive=alive,
                             ranges=ranges, outcome=outcome)
 
 
@@ -42,13 +44,13 @@ def test_draw_layout_every_scenario():
         assert len(ax.patches) == lay.wall_valid.sum() + lay.cyl_valid.sum() + 2, name
         (x0, y0), (x1, y1) = lay.bounds
         assert ax.get_xlim()[0] < x0 and ax.get_xlim()[1] > x1
-    batch = evaluate.scenario_layouts("6x6", 2, 0, ArenaConfig())
+    batch = evaluation.scenario_layouts("6x6", 2, 0, ArenaConfig())
     with pytest.raises(ValueError, match="one layout"):
         plots.draw_layout(plots.new_figure().add_subplot(), batch)
 
 
 def test_layout_figure_with_scan(tmp_path):
-    from mjxnav import lidar
+    from mjxnav.sim import lidar
 
     layout = arena.scenario("random", jax.random.PRNGKey(1))
     ranges = lidar.scan(layout, layout.start, layout.start_yaw)
@@ -57,7 +59,7 @@ def test_layout_figure_with_scan(tmp_path):
 
 
 def test_beam_endpoints_match_lidar_angles():
-    from mjxnav import lidar
+    from mjxnav.sim import lidar
 
     angles = plots.beam_angles_rad(417, 270.0)
     np.testing.assert_allclose(angles, np.asarray(lidar.beam_angles()), atol=1e-6)

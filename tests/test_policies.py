@@ -19,10 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjxnav.checkpoint import load_policy
+from mjxnav.learn.checkpoint import load_policy
 from mjxnav.config import preset
-from mjxnav.env import NavEnv
-from mjxnav.evaluate import run_trials, scenario_layouts, summarize
+from mjxnav.task.env import NavEnv
+from mjxnav.evaluation.trials import run_trials, scenario_layouts
+from mjxnav.evaluation.report import summarize
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from experiments import pool_evaluations
-from mjxnav.evaluate import difference_interval, wilson_interval
+from mjxnav.evaluation.stats import difference_interval, wilson_interval
 
 
 def _evaluation(folder, success, collision, trials, seed=777, jitter=0.0, scenario="random"):

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from mjxnav.config import PPOConfig, TrainConfig
-from mjxnav.losses import Batch, compute_gae, explained_variance, ppo_loss
-from mjxnav.networks import gaussian_log_prob, make_networks
-from mjxnav.ppo import _strong_types, aggregate_env_metrics, make_train
+from mjxnav.learn.losses import Batch, compute_gae, explained_variance, ppo_loss
+from mjxnav.learn.networks import gaussian_log_prob, make_networks
+from mjxnav.learn.ppo import _strong_types, aggregate_env_metrics, make_train
 from helpers.np_reference import np_mlp
 from helpers.seeds import fresh_rng
 from helpers.toy_env import ToyEnv
@@ -398,7 +398,7 @@ def test_linear_lr_schedule_decays_to_zero_over_the_run(fresh_seed):
     """With lr_schedule='linear', Adam's step shrinks linearly: the update of a constant unit
     gradient at step k is lr * (1 - k / n), and 0 from step n on; 'constant' keeps lr."""
     from mjxnav.config import ConfigError
-    from mjxnav.ppo import make_optimizer
+    from mjxnav.learn.ppo import make_optimizer
 
     lr, n = float(np.random.default_rng(fresh_seed).uniform(1e-4, 1e-2)), 10
     params = {"w": jnp.zeros(3)}
@@ -425,7 +425,7 @@ def test_privileged_critic_with_the_conv_encoder_runs_an_iteration():
     one PPO iteration changes both networks and stays finite. A toy env without a LiDAR is
     refused in one line."""
     from mjxnav.config import ConfigError, preset
-    from mjxnav.env import NavEnv
+    from mjxnav.task.env import NavEnv
 
     cfg = preset("tiny")
     cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from helpers.seeds import fresh_rng
-from mjxnav import control, quadrotor
+from mjxnav.sim import control
+from mjxnav.sim import quadrotor
 
 STEPS = 800
 """Physics steps (0.8 s) of each random rotor-command sequence."""

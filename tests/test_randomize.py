@@ -1,4 +1,4 @@
-"""Domain randomization (`mjxnav.randomize`, `EnvConfig.randomization`): every perturbation does
+"""Domain randomization (`mjxnav.task.randomize`, `EnvConfig.randomization`): every perturbation does
 what it says, all-off leaves the environment as it was, both backends honour the vehicle's.
 
 The environment tests fly one batch in one compiled program: each environment gets its own
@@ -16,11 +16,15 @@ import numpy as np
 import pytest
 from helpers.seeds import fresh_rng
 
-from mjxnav import arena, control, lidar, ppo, randomize
+from mjxnav.sim import arena
+from mjxnav.sim import control
+from mjxnav.sim import lidar
+from mjxnav.learn import ppo
+from mjxnav.task import randomize
 from mjxnav.config import (TRAINING_RANDOMIZATION, ConfigError, EnvConfig, LidarConfig,
-                           RandomizationConfig, preset, randomized, validate, validate_env)
-from mjxnav.env import NavEnv
-from mjxnav.quadrotor import Disturbance
+                           RandomizationConfig, from_dict, preset, randomized, to_dict, validate)
+from mjxnav.task.env import NavEnv
+from mjxnav.sim.quadrotor import Disturbance
 
 STRUCTURE = RandomizationConfig(obs_latency=(0, 3), action_latency=(0, 3))
 """Randomization on, with room for 3 steps of either latency; the tests set every value."""
@@ -343,19 +347,14 @@ def test_vehicle_perturbations_agree_between_backends(quads):
     ("gust_time_constant_s", 0.0, "env.randomization.gust_time_constant_s must be > 0"),
 ])
 def test_bad_ranges_are_refused_naming_the_field(field, value, message):
-    """A config checks itself: the bad range cannot even be built, and validate_env refuses it."""
+    """A config checks itself: the bad range cannot be built, by hand or from a hand-edited file."""
     pattern = message.replace("[", r"\[").replace("]", r"\]")
     with pytest.raises(ConfigError, match=pattern):
         dataclasses.replace(RandomizationConfig(), **{field: value})
-    bad = object.__new__(RandomizationConfig)  # bypass __post_init__, as a hand-edited file might
-    for f in dataclasses.fields(RandomizationConfig):
-        object.__setattr__(bad, f.name, value if f.name == field else f.default)
-    env = object.__new__(EnvConfig)
-    for f in dataclasses.fields(EnvConfig):
-        object.__setattr__(env, f.name, getattr(EnvConfig(), f.name))
-    object.__setattr__(env, "randomization", bad)
+    data = to_dict(EnvConfig())
+    data["randomization"][field] = list(value) if isinstance(value, tuple) else value
     with pytest.raises(ConfigError, match=pattern):
-        validate_env(env)
+        from_dict(EnvConfig, data)
 
 
 def test_tiny_preset_trains_under_randomization_drawn_per_episode_and_env():
@@ -384,7 +383,7 @@ def test_tiny_preset_trains_under_randomization_drawn_per_episode_and_env():
     ("lidar_ground_hits=2", "--perturb lidar_ground_hits must be 0, 1, true or false"),
 ])
 def test_evaluate_perturb_bad_input_is_one_line_and_status_2(spec, message, capsys, tmp_path):
-    from mjxnav import evaluate
+    from mjxnav.cli import evaluate
 
     assert evaluate.main(["--policy", CPU_POLICY, "--perturb", spec, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -392,7 +391,7 @@ def test_evaluate_perturb_bad_input_is_one_line_and_status_2(spec, message, caps
 
 
 def test_evaluate_perturb_parses_fixed_values_and_ranges():
-    from mjxnav.evaluate import parse_perturbations
+    from mjxnav.cli.evaluate import parse_perturbations
 
     cfg = parse_perturbations(["lidar_noise=0.05", "obs_latency=2", "mass=-0.15:0.15", "gust=1",
                                "lidar_ground_hits=true"])
@@ -424,7 +423,7 @@ def test_robustness_sweep_points_tables_and_figure(tmp_path):
 def test_robustness_drift_table_bins_the_trials(fresh_seed):
     """drift_table against counting by hand on random drifts and outcomes; the markdown shows it."""
     from experiments import robustness
-    from mjxnav.evaluate import wilson_interval
+    from mjxnav.evaluation.stats import wilson_interval
 
     rng = np.random.default_rng(fresh_seed)
     n = 300
@@ -470,8 +469,8 @@ def test_robustness_points_fly_with_their_perturbations():
     """`fly_points` end to end on a few short flights: every point's per-trial outcomes, in
     batches that wrap round (and the per-trial perturbations reach run_trials as such)."""
     from experiments import robustness
-    from mjxnav.checkpoint import load_policy
-    from mjxnav.evaluate import scenario_layouts
+    from mjxnav.learn.checkpoint import load_policy
+    from mjxnav.evaluation.trials import scenario_layouts
 
     policy = load_policy(CPU_POLICY)
     cfg = dataclasses.replace(policy.env_config, episode_steps=10)

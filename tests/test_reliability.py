@@ -5,6 +5,7 @@ Everything on the tiny preset, on the CPU."""
 
 import dataclasses
 import json
+from pathlib import Path
 import os
 import shutil
 import subprocess
@@ -14,15 +15,18 @@ import textwrap
 import numpy as np
 import pytest
 
-from mjxnav import checkpoint as ckpt
-from mjxnav import ppo, train
+from mjxnav.learn import checkpoint as ckpt
+from mjxnav.learn import ppo
+from mjxnav import errors
+from mjxnav.cli import train as train_cli
+from mjxnav.runs import rundir
 
 TINY_STEPS = 16 * 16 * 4  # 4 iterations = 2 chunks of the tiny preset
 CHUNK = TINY_STEPS // 2
 
 
 def _train(run_dir, *args):
-    return train.main(["--preset", "tiny", "--run-dir", str(run_dir), "--eval-trials", "2", *args])
+    return train_cli.main(["--preset", "tiny", "--run-dir", str(run_dir), "--eval-trials", "2", *args])
 
 
 def _one_error_line(capsys, needle):
@@ -53,7 +57,7 @@ def test_second_writer_is_refused_while_the_first_holds_the_lock(tmp_path, capsy
     run_dir.mkdir()
     holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
         import fcntl, sys, time
-        f = open({str(run_dir / train.LOCK_FILE)!r}, "a+")
+        f = open({str(run_dir / rundir.LOCK_FILE)!r}, "a+")
         fcntl.flock(f, fcntl.LOCK_EX)
         f.write("pid 4242 on somewhere"); f.flush()
         print("locked", flush=True)
@@ -61,7 +65,7 @@ def test_second_writer_is_refused_while_the_first_holds_the_lock(tmp_path, capsy
         """)], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "locked"
-        assert _train(run_dir) == train.EXIT_USAGE
+        assert _train(run_dir) == errors.EXIT_USAGE
         line = _one_error_line(capsys, "is in use by another training")
         assert str(run_dir) in line and "pid 4242" in line
         assert not (run_dir / "config.json").exists() and not (run_dir / "metrics.jsonl").exists()
@@ -69,19 +73,19 @@ def test_second_writer_is_refused_while_the_first_holds_the_lock(tmp_path, capsy
         holder.kill()
         holder.wait()
     # A killed holder leaves no stale lock behind.
-    train.lock_run_dir(run_dir)
-    train.unlock_run_dir(run_dir)
+    rundir.lock_run_dir(run_dir)
+    rundir.unlock_run_dir(run_dir)
 
 
 def test_resume_is_refused_while_the_run_is_being_written(finished, tmp_path, capsys):
     import fcntl
 
     run_dir = _copy(finished, tmp_path)
-    holder = open(run_dir / train.LOCK_FILE, "a+")  # flock conflicts between open files in-process too
+    holder = open(run_dir / rundir.LOCK_FILE, "a+")  # flock conflicts between open files in-process too
     fcntl.flock(holder, fcntl.LOCK_EX)
     try:
         before = (run_dir / "metrics.jsonl").read_text()
-        assert train.main(["--resume", str(run_dir)]) == train.EXIT_USAGE
+        assert train_cli.main(["--resume", str(run_dir)]) == errors.EXIT_USAGE
         _one_error_line(capsys, "is in use by another training")
         assert (run_dir / "metrics.jsonl").read_text() == before
     finally:
@@ -93,18 +97,18 @@ def test_default_run_names_are_unique(tmp_path, monkeypatch):
 
     monkeypatch.chdir(tmp_path)
     cfg = preset("tiny")
-    a = train.prepare_run_dir(cfg, "tiny")
-    b = train.prepare_run_dir(cfg, "tiny")  # same second, same seed: a suffix
-    c = train.prepare_run_dir(dataclasses.replace(cfg, seed=1), "tiny")
+    a = rundir.prepare_run_dir(cfg, "tiny")
+    b = rundir.prepare_run_dir(cfg, "tiny")  # same second, same seed: a suffix
+    c = rundir.prepare_run_dir(dataclasses.replace(cfg, seed=1), "tiny")
     try:
         assert len({a, b, c}) == 3
         assert "-s0-" in a.name and "-s1-" in c.name
-        assert a.parent == b.parent == c.parent == train.Path("runs") and a.is_dir()
+        assert a.parent == b.parent == c.parent == Path("runs") and a.is_dir()
         if b.name.startswith(a.name):  # the same second: a suffix
             assert b.name == a.name + "-2"
     finally:
         for d in (a, b, c):
-            train.unlock_run_dir(d)
+            rundir.unlock_run_dir(d)
 
 
 # --------------------------------------------------------------------------- damaged checkpoints
@@ -143,7 +147,7 @@ def test_resume_falls_back_to_the_newest_intact_checkpoint(finished, tmp_path, c
     with np.load(newest) as z:
         reference = {k: z[k] for k in z.files}
     _damage(newest, "bitflip")
-    assert train.main(["--resume", str(run_dir)]) == 0
+    assert train_cli.main(["--resume", str(run_dir)]) == 0
     err = capsys.readouterr().err
     assert f"checkpoint {newest.name} is damaged" in err and "Traceback" not in err
     assert "resuming from ckpt_000000002.npz" in err
@@ -158,14 +162,14 @@ def test_resume_with_every_checkpoint_damaged_says_so(finished, tmp_path, capsys
     run_dir = _copy(finished, tmp_path)
     for path in ckpt.list_checkpoints(run_dir):
         _damage(path, "empty")
-    assert train.main(["--resume", str(run_dir)]) == train.EXIT_USAGE
+    assert train_cli.main(["--resume", str(run_dir)]) == errors.EXIT_USAGE
     _one_error_line(capsys, "every checkpoint")
 
 
 def test_resume_with_a_corrupted_config_json(finished, tmp_path, capsys):
     run_dir = _copy(finished, tmp_path)
     (run_dir / "config.json").write_text('{"config": {"ppo": ')
-    assert train.main(["--resume", str(run_dir)]) == train.EXIT_USAGE
+    assert train_cli.main(["--resume", str(run_dir)]) == errors.EXIT_USAGE
     _one_error_line(capsys, "config.json is damaged")
 
 
@@ -179,7 +183,7 @@ def extended(tmp_path_factory):
     checkpoint at 1536. Returns (run_dir, the interrupted resume's exit code and stderr)."""
     run_dir = tmp_path_factory.mktemp("ext") / "run"
     assert _train(run_dir, "--ppo.total-timesteps", str(CHUNK)) == 0
-    assert train.main(["--resume", str(run_dir), "--ppo.total-timesteps", str(TINY_STEPS)]) == 0
+    assert train_cli.main(["--resume", str(run_dir), "--ppo.total-timesteps", str(TINY_STEPS)]) == 0
     summary = json.loads((run_dir / "summary.json").read_text())
     real = ppo.make_train
 
@@ -202,7 +206,7 @@ def extended(tmp_path_factory):
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
-            code = train.main(["--resume", str(run_dir), "--ppo.total-timesteps", str(2 * TINY_STEPS)])
+            code = train_cli.main(["--resume", str(run_dir), "--ppo.total-timesteps", str(2 * TINY_STEPS)])
     finally:
         ppo.make_train = real
     return run_dir, summary, code, err.getvalue()
@@ -243,7 +247,7 @@ def test_policy_of_a_run_is_the_newest(extended):
 
 def test_exploding_loss_stops_the_run(tmp_path, capsys):
     run_dir = tmp_path / "diverge"
-    assert _train(run_dir, "--ppo.learning-rate", "1e3") == train.EXIT_NAN
+    assert _train(run_dir, "--ppo.learning-rate", "1e3") == errors.EXIT_NAN
     line = _one_error_line(capsys, "training diverged")
     assert "divergence_limit" in line
     assert not (run_dir / "policy.npz").exists()
@@ -268,7 +272,7 @@ def test_exploding_loss_stops_the_run(tmp_path, capsys):
 ])
 def test_bad_values_one_line_and_nothing_written(tmp_path, args, needle, capsys):
     run_dir = tmp_path / "never"
-    assert _train(run_dir, *args) == train.EXIT_USAGE
+    assert _train(run_dir, *args) == errors.EXIT_USAGE
     line = _one_error_line(capsys, needle)
     assert "total_timesteps" not in line
     assert not run_dir.exists()
@@ -278,7 +282,7 @@ def test_unwritable_checkpoint_folder_is_reported_before_training(tmp_path, caps
     run_dir = tmp_path / "ro"
     run_dir.mkdir()
     (run_dir / "checkpoints").write_text("a file where the folder should be")
-    assert _train(run_dir) == train.EXIT_USAGE
+    assert _train(run_dir) == errors.EXIT_USAGE
     _one_error_line(capsys, "checkpoint folder")
     assert not (run_dir / "config.json").exists() and not (run_dir / "metrics.jsonl").exists()
 
@@ -288,7 +292,7 @@ def test_read_only_checkpoint_folder_on_resume(finished, tmp_path, capsys):
     run_dir = _copy(finished, tmp_path)
     (run_dir / "checkpoints").chmod(0o555)
     try:
-        assert train.main(["--resume", str(run_dir)]) == train.EXIT_USAGE
+        assert train_cli.main(["--resume", str(run_dir)]) == errors.EXIT_USAGE
         _one_error_line(capsys, "checkpoint folder")
     finally:
         (run_dir / "checkpoints").chmod(0o755)
@@ -299,7 +303,7 @@ def test_checkpoint_write_failing_mid_run_is_one_line(tmp_path, monkeypatch, cap
         raise OSError(30, "Read-only file system")
 
     monkeypatch.setattr(ckpt, "save_checkpoint", fail)
-    assert _train(tmp_path / "midrun") == train.EXIT_USAGE
+    assert _train(tmp_path / "midrun") == errors.EXIT_USAGE
     _one_error_line(capsys, "cannot write a checkpoint")
 
 
@@ -324,19 +328,20 @@ def _policy_files(finished, tmp_path, how):
 
 @pytest.mark.parametrize("how", ["truncated", "empty", "no_env_config"])
 def test_unreadable_policy_is_one_line_for_evaluate_and_render(finished, tmp_path, how, capsys):
-    from mjxnav import evaluate, render
+    from mjxnav.cli import evaluate
+    from mjxnav.cli import render as render_cli
 
     policy = _policy_files(finished, tmp_path, how)
     needle = "env_config" if how == "no_env_config" else "cannot read"
     assert evaluate.main(["--policy", str(policy), "--out", str(tmp_path / "e")]) == 2
     _one_error_line(capsys, needle)
-    assert render.main(["--policy", str(policy), "--out", str(tmp_path / "f.png"),
+    assert render_cli.main(["--policy", str(policy), "--out", str(tmp_path / "f.png"),
                         "--renderer", "matplotlib"]) == 2
     _one_error_line(capsys, needle)
 
 
 def test_evaluate_default_out_keeps_the_training_evaluation(finished, tmp_path, capsys):
-    from mjxnav import evaluate
+    from mjxnav.cli import evaluate
 
     run_dir = _copy(finished, tmp_path)
     before = (run_dir / "eval" / "results.json").read_bytes()
@@ -348,7 +353,8 @@ def test_evaluate_default_out_keeps_the_training_evaluation(finished, tmp_path, 
 
 
 def test_evaluate_and_render_say_which_policy_they_use(extended, tmp_path, capsys):
-    from mjxnav import evaluate, render
+    from mjxnav.cli import evaluate
+    from mjxnav.cli import render as render_cli
 
     run_dir = extended[0]
     assert evaluate.main(["--policy", str(run_dir), "--scenarios", "6x6", "--trials", "1",
@@ -356,7 +362,7 @@ def test_evaluate_and_render_say_which_policy_they_use(extended, tmp_path, capsy
     doc = json.loads((tmp_path / "e" / "results.json").read_text())
     assert doc["policy"] == str(ckpt.list_checkpoints(run_dir)[-1])
     assert "newer than policy.json" in capsys.readouterr().err
-    assert render.main(["--policy", str(run_dir), "--scenario", "6x6", "--out", str(tmp_path / "f.png"),
+    assert render_cli.main(["--policy", str(run_dir), "--scenario", "6x6", "--out", str(tmp_path / "f.png"),
                         "--renderer", "matplotlib"]) == 0
     assert "newer than policy.json" in capsys.readouterr().err
 
@@ -367,7 +373,7 @@ def test_evaluate_and_render_say_which_policy_they_use(extended, tmp_path, capsy
     (["--out", "/proc/mjxnav-eval"], "is not writable"),
 ])
 def test_evaluate_bad_values(finished, argv, needle, capsys):
-    from mjxnav import evaluate
+    from mjxnav.cli import evaluate
 
     assert evaluate.main(["--policy", str(finished), "--scenarios", "6x6", "--trials", "1", *argv]) == 2
     _one_error_line(capsys, needle)
@@ -379,19 +385,20 @@ def test_evaluate_bad_values(finished, argv, needle, capsys):
     (["--out", "/proc/mjxnav-render/f.png"], "not writable"),
 ])
 def test_render_bad_values(finished, argv, needle, capsys):
-    from mjxnav import render
+    from mjxnav.cli import render as render_cli
 
-    assert render.main(["--policy", str(finished), "--renderer", "matplotlib", "--out",
+    assert render_cli.main(["--policy", str(finished), "--renderer", "matplotlib", "--out",
                         "x.png", *argv]) == 2
     _one_error_line(capsys, needle)
 
 
 def test_explicit_mujoco_renderer_never_falls_back(finished, tmp_path, monkeypatch, capsys):
-    from mjxnav import render
+    from mjxnav.cli import render as render_cli
+    from mjxnav.viz import render
 
     monkeypatch.setattr(render, "gl_available", lambda: (False, "no GL context (MUJOCO_GL=egl): test"))
     out = tmp_path / "f.png"
-    assert render.main(["--policy", str(finished), "--renderer", "mujoco", "--out", str(out)]) == 2
+    assert render_cli.main(["--policy", str(finished), "--renderer", "mujoco", "--out", str(out)]) == 2
     _one_error_line(capsys, "--renderer mujoco: no GL context")
     assert not out.exists()
 
@@ -402,7 +409,7 @@ def test_explicit_mujoco_renderer_never_falls_back(finished, tmp_path, monkeypat
     monkeypatch.setattr(render, "mujoco_frames", broken)
     import jax
 
-    from mjxnav import arena
+    from mjxnav.sim import arena
     from mjxnav.config import EnvConfig
 
     layout = jax.tree_util.tree_map(np.asarray, arena.scenario("env2"))
@@ -420,9 +427,9 @@ def test_explicit_mujoco_renderer_never_falls_back(finished, tmp_path, monkeypat
     (["--png", "x.txt"], "--png must name a .png file"),
 ])
 def test_arena_bad_values(tmp_path, argv, needle, capsys):
-    from mjxnav import arena
+    from mjxnav.cli import arena as arena_cli
 
-    assert arena.main(["--scenario", "6x6", "--out", str(tmp_path / "a.xml"), *argv]) == 2
+    assert arena_cli.main(["--scenario", "6x6", "--out", str(tmp_path / "a.xml"), *argv]) == 2
     _one_error_line(capsys, needle)
     assert not (tmp_path / "a.xml").exists()
 

@@ -5,7 +5,9 @@ import numpy as np
 from PIL import Image
 
 from helpers.images import assert_png
-from mjxnav import arena, render
+from mjxnav.sim import arena
+from mjxnav.cli import render as render_cli
+from mjxnav.viz import render
 from mjxnav.config import EnvConfig
 
 
@@ -72,6 +74,6 @@ def test_scene_decoration_without_gl():
 
 
 def test_render_cli_rejects_bad_input(capsys):
-    assert render.main(["--policy", "x", "--out", "a.avi"]) == 2
-    assert render.main(["--policy", "x", "--scenario", "moon"]) == 2
+    assert render_cli.main(["--policy", "x", "--out", "a.avi"]) == 2
+    assert render_cli.main(["--policy", "x", "--scenario", "moon"]) == 2
     assert "error" in capsys.readouterr().err

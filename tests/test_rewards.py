@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxnav import rewards
+from mjxnav.task import rewards
 from mjxnav.config import RewardConfig
 
 CFG = RewardConfig()

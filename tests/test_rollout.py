@@ -1,4 +1,4 @@
-"""mjxnav.rollout: the one rollout primitive against a plain Python loop of env.step."""
+"""mjxnav.learn.rollout: the one rollout primitive against a plain Python loop of env.step."""
 
 import functools
 
@@ -6,9 +6,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxnav import rollout
+from mjxnav.learn import rollout
 from mjxnav.config import EnvConfig
-from mjxnav.env import NavEnv
+from mjxnav.task.env import NavEnv
 
 B, T = 3, 9
 

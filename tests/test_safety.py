@@ -1,4 +1,4 @@
-"""The LiDAR velocity limiter (`mjxnav.safety`, PX4-style Collision Prevention): against a plain
+"""The LiDAR velocity limiter (`mjxnav.sim.safety`, PX4-style Collision Prevention): against a plain
 loop on fresh random scans, its guarantees, and its effect in NavEnv."""
 
 import dataclasses
@@ -9,10 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxnav import safety
+from mjxnav.sim import safety
 from mjxnav.config import CollisionPreventionConfig, ConfigError, EnvConfig, LidarConfig
-from mjxnav.env import NavEnv
-from mjxnav.evaluate import parse_collision_prevention, run_trials, scenario_layouts
+from mjxnav.task.env import NavEnv
+from mjxnav.cli.evaluate import parse_collision_prevention
+from mjxnav.evaluation.trials import run_trials, scenario_layouts
 
 LIDAR = LidarConfig()
 ON = CollisionPreventionConfig(dist_m=0.28)

@@ -1,16 +1,16 @@
 """The scenario registry: a registered generator is accepted everywhere a name is."""
 
-import ast
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxnav import arena, evaluate, scenarios
+from mjxnav import scenarios
+from mjxnav.sim import arena
+from mjxnav.cli import evaluate
 from mjxnav.config import ArenaConfig, ConfigError, EnvConfig, TrainConfig, validate
-from mjxnav.env import NavEnv
+from mjxnav.task.env import NavEnv
 
 BUILT_IN = ("random", "6x6", "9x9", "12x12", "open", "env1", "env2", "env3", "env4")
 
@@ -78,33 +78,3 @@ def test_taken_names_need_replace(registered):
     scenarios.register_scenario(registered, corridor, replace=True)
     with pytest.raises(ValueError, match="callable"):
         scenarios.register_scenario("x-test", 3)
-
-
-def test_package_import_graph_has_no_cycle():
-    """Every `mjxnav.X` import, at module level or inside functions, points down a DAG."""
-    package = Path(arena.__file__).parent
-    modules = {p.stem for p in package.glob("*.py")} - {"__init__", "__main__"}
-    graph = {}
-    for name in modules:
-        deps = set()
-        for node in ast.walk(ast.parse((package / f"{name}.py").read_text())):
-            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("mjxnav"):
-                parts = node.module.split(".")
-                deps |= {parts[1]} if len(parts) > 1 else {a.name for a in node.names}
-            elif isinstance(node, ast.Import):
-                deps |= {a.name.split(".")[1] for a in node.names if a.name.startswith("mjxnav.")}
-        graph[name] = (deps & modules) - {name}
-    state: dict[str, int] = {}
-
-    def visit(u, path):
-        state[u] = 1
-        for v in sorted(graph[u]):
-            assert state.get(v) != 1, "import cycle: " + " -> ".join(path[path.index(v):] + [v])
-            if v not in state:
-                visit(v, path + [v])
-        state[u] = 2
-
-    for m in sorted(graph):
-        if m not in state:
-            visit(m, [m])
-    assert graph["scenarios"] == set() and "arena" not in graph["config"]

@@ -13,12 +13,15 @@ import pytest
 
 pytest.importorskip("onnxruntime")
 
-from mjxnav import arena, lidar, observation, sim2sim  # noqa: E402
-from mjxnav.checkpoint import load_policy  # noqa: E402
+from mjxnav.sim import arena
+from mjxnav.sim import lidar
+from mjxnav.task import observation
+from mjxnav.deploy import sim2sim
+from mjxnav.learn.checkpoint import load_policy  # noqa: E402
 from mjxnav.config import ArenaConfig, CollisionPreventionConfig, LidarConfig  # noqa: E402
-from mjxnav.env import NavEnv  # noqa: E402
-from mjxnav.evaluate import run_trials, scenario_layouts  # noqa: E402
-from mjxnav.export import NumpyPolicy  # noqa: E402
+from mjxnav.task.env import NavEnv  # noqa: E402
+from mjxnav.evaluation.trials import run_trials, scenario_layouts  # noqa: E402
+from mjxnav.deploy.export import NumpyPolicy  # noqa: E402
 
 POLICY = "policies/cpu"
 
@@ -31,7 +34,7 @@ def scene(layout):
 
 
 def test_multiray_lidar_and_scene_clearance_match_the_analytic_ones():
-    """mj_multiRay on the exported scene against mjxnav.lidar, and the clearance read from the
+    """mj_multiRay on the exported scene against mjxnav.sim.lidar, and the clearance read from the
     scene's geoms against arena.distance_to_obstacles, at free points of fresh random layouts."""
     rng = np.random.default_rng(3)
     compared = 0
@@ -205,7 +208,8 @@ def test_cli_bad_input_gets_one_line(tmp_path):
 def test_cli_flies_a_conv_policy_from_a_checkpoint(tmp_path):
     """A conv-encoder run that has only checkpoints: sim2sim exports and flies its conv actor
     and times the NumPy runner on policy files it writes (a checkpoint holds no actor/ arrays)."""
-    from mjxnav import checkpoint, train
+    from mjxnav.learn import checkpoint
+    from mjxnav.cli import train
 
     run = tmp_path / "conv"
     assert train.main(["--preset", "tiny", "--run-dir", str(run), "--ppo.lidar-encoder", "conv",
@@ -228,7 +232,7 @@ def test_cli_flies_a_conv_policy_from_a_checkpoint(tmp_path):
 
 
 def test_collision_prevention_numpy_path_flies_the_env_flights(fresh_seed):
-    """With the LiDAR velocity limiter on (`mjxnav.safety`), C MuJoCo's NumPy path limits the
+    """With the LiDAR velocity limiter on (`mjxnav.sim.safety`), C MuJoCo's NumPy path limits the
     command as NavEnv does: flown by a fixed random linear controller biased into the walls,
     the same flights (lengths, ends within a centimetre), and the limiter did act (without it
     the same controller collides where with it it does not, or flies elsewhere)."""

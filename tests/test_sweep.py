@@ -13,11 +13,14 @@ import jax
 import numpy as np
 import pytest
 
-from mjxnav import checkpoint as ckpt
-from mjxnav import loop, sweep
+from mjxnav.learn import checkpoint as ckpt
+from mjxnav.learn import loop
+from mjxnav import errors
+from mjxnav.cli import sweep as sweep_cli
+from mjxnav.runs import sweep
 from mjxnav.config import ConfigError, preset
-from mjxnav.env import NavEnv
-from mjxnav.ppo import Hyperparams, make_train
+from mjxnav.task.env import NavEnv
+from mjxnav.learn.ppo import Hyperparams, make_train
 
 TINY = dataclasses.replace(preset("tiny"), eval_trials=4)
 
@@ -96,7 +99,7 @@ def test_privileged_critic_reads_the_layout_and_the_policy_loads(tmp_path):
     assert s.info["privileged"].shape == (7,)
     assert np.all(np.abs(np.asarray(s.info["privileged"])) <= 1.0)
     assert float(s.info["privileged"][-1]) == 1.0  # the whole episode left
-    from mjxnav import checkpoint
+    from mjxnav.learn import checkpoint
     checkpoint.save_policy(tmp_path / "p", state.params, cfg, {})
     policy = checkpoint.load_policy(tmp_path / "p")
     assert policy.networks.critic_input_size == 430
@@ -114,7 +117,7 @@ NAMES = ["entropy_coef=0-seed1", "entropy_coef=0.01-seed1"]
 def cli_sweep(tmp_path_factory):
     """The folder of `python -m mjxnav.sweep CLI` run to its end."""
     out = tmp_path_factory.mktemp("sweep") / "whole"
-    assert sweep.main([*CLI, "--out", str(out)]) == 0
+    assert sweep_cli.main([*CLI, "--out", str(out)]) == 0
     return out
 
 
@@ -142,7 +145,7 @@ def stopped_sweep(tmp_path_factory):
     err = io.StringIO()
     with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stderr(err):
         mp.setattr(loop, "run_chunks", run_chunks_with_sigterm)
-        seen["code"] = sweep.main([*CLI, "--out", str(out)])
+        seen["code"] = sweep_cli.main([*CLI, "--out", str(out)])
     seen["stderr"] = err.getvalue()
     seen["files"] = sorted(str(p.relative_to(out)) for p in out.rglob("*"))
     seen["curves_after"] = json.loads((out / "curves.json").read_text())
@@ -170,7 +173,7 @@ def test_cli_writes_results_and_rejects_bad_input(cli_sweep, capsys):
                        (["--ppo.num-envs", "many"], "--ppo.num-envs"),
                        (["--out", str(out)], "already holds")):
         capsys.readouterr()
-        assert sweep.main(["--preset", "tiny", *bad]) == 2
+        assert sweep_cli.main(["--preset", "tiny", *bad]) == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith("error:") and match in err and "\n" not in err, err
 
@@ -181,7 +184,7 @@ def test_a_stopped_sweep_leaves_its_curves_and_a_checkpoint(stopped_sweep):
     assert seen["checkpoints_before"] == []
     assert seen["curves_before"]["members"] == NAMES and len(seen["curves_before"]["eval"]["success"]) == 1
     # SIGTERM during the second chunk: it finishes, is checkpointed, and the sweep stops there.
-    assert seen["code"] == sweep.EXIT_STOPPED == 143
+    assert seen["code"] == errors.EXIT_STOPPED == 143
     last = seen["stderr"].strip().splitlines()[-1]
     assert last.startswith("stopped by SIGTERM after 1,024 of 2,048") and f"--resume {out}" in last, last
     assert "checkpoints/ckpt_000000004.npz" in seen["files"] and "config.json" in seen["files"]
@@ -200,7 +203,7 @@ def test_a_resumed_sweep_matches_the_uninterrupted_one(cli_sweep, stopped_sweep,
     # A newer checkpoint cut short is set aside and the one before it used, as train --resume does.
     (out / "checkpoints" / "ckpt_000000006.npz").write_bytes(b"PK\x03\x04 cut short")
     capsys.readouterr()
-    assert sweep.main(["--resume", str(out)]) == 0
+    assert sweep_cli.main(["--resume", str(out)]) == 0
     assert "ckpt_000000006.npz is damaged" in capsys.readouterr().err
     assert (out / "checkpoints" / "ckpt_000000006.npz.damaged").is_file()
     whole, resumed = (json.loads((d / "results.json").read_text()) for d in (cli_sweep, out))
@@ -239,7 +242,7 @@ def test_resume_refuses_a_finished_sweep_and_other_folders(cli_sweep, tmp_path, 
                         (["--preset", "tiny", "--out", str(tmp_path / "damaged")],
                          "already holds a sweep: continue it with --resume")):
         capsys.readouterr()
-        assert sweep.main(argv) == sweep.EXIT_USAGE, argv
+        assert sweep_cli.main(argv) == errors.EXIT_USAGE, argv
         err = capsys.readouterr().err.strip()
         assert err.startswith("error:") and match in err and "\n" not in err, err
     assert {p: p.stat().st_mtime_ns for p in cli_sweep.rglob("*")} == before

@@ -10,15 +10,18 @@ import jax
 import numpy as np
 import pytest
 
-from mjxnav import checkpoint as ckpt
-from mjxnav import ppo, train
+from mjxnav.learn import checkpoint as ckpt
+from mjxnav.learn import ppo
+from mjxnav.task import observation
+from mjxnav import errors
+from mjxnav.cli import train as train_cli
 
 TINY_STEPS = 16 * 16 * 4  # 4 iterations = 2 chunks of the tiny preset
 
 
 def _run(tmp_path, name, *args):
     run_dir = tmp_path / name
-    code = train.main(["--preset", "tiny", "--run-dir", str(run_dir), *args])
+    code = train_cli.main(["--preset", "tiny", "--run-dir", str(run_dir), *args])
     return code, run_dir
 
 
@@ -52,7 +55,7 @@ def test_run_directory_contents(full_run):
 def test_policy_roundtrip(full_run):
     policy = ckpt.load_policy(full_run)
     from_ckpt = ckpt.load_policy(ckpt.list_checkpoints(full_run)[-1])
-    obs = jax.random.uniform(jax.random.PRNGKey(0), (5, policy.env_config.observation_size), minval=-1)
+    obs = jax.random.uniform(jax.random.PRNGKey(0), (5, observation.layout(policy.env_config).size), minval=-1)
     a = policy.networks.act(policy.params, obs, deterministic=True)
     b = from_ckpt.networks.act(from_ckpt.params, obs, deterministic=True)
     np.testing.assert_allclose(a, b, atol=1e-6)
@@ -71,7 +74,7 @@ def test_policy_roundtrip(full_run):
 def test_resume_reproduces_uninterrupted_run(full_run, tmp_path):
     code, half = _run(tmp_path, "half", "--ppo.total-timesteps", str(TINY_STEPS // 2))
     assert code == 0
-    assert train.main(["--resume", str(half), "--ppo.total-timesteps", str(TINY_STEPS)]) == 0
+    assert train_cli.main(["--resume", str(half), "--ppo.total-timesteps", str(TINY_STEPS)]) == 0
     a = np.load(ckpt.list_checkpoints(full_run)[-1])
     b = np.load(ckpt.list_checkpoints(half)[-1])
     leaves = [k for k in a.files if k.startswith("leaf_")]
@@ -99,7 +102,7 @@ def test_resume_of_run_written_before_rename(full_run, tmp_path):
         arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
         with open(path, "wb") as f:
             np.savez(f, **arrays)
-    assert train.main(["--resume", str(half), "--ppo.total-timesteps", str(TINY_STEPS)]) == 0
+    assert train_cli.main(["--resume", str(half), "--ppo.total-timesteps", str(TINY_STEPS)]) == 0
     a = np.load(ckpt.list_checkpoints(full_run)[-1])
     b = np.load(ckpt.list_checkpoints(half)[-1])
     for k in [k for k in a.files if k.startswith("leaf_")]:
@@ -125,13 +128,13 @@ def test_resume_of_run_written_before_rename(full_run, tmp_path):
     (["--resume", "/nonexistent/run"], "not a run directory"),
 ])
 def test_bad_input_one_line_and_exit_2(args, needle, capsys):
-    assert train.main(args) == train.EXIT_USAGE
+    assert train_cli.main(args) == errors.EXIT_USAGE
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and needle in err[0], err
 
 
 def test_existing_run_and_incompatible_checkpoint(full_run, tmp_path, capsys):
-    assert train.main(["--preset", "tiny", "--run-dir", str(full_run)]) == train.EXIT_USAGE
+    assert train_cli.main(["--preset", "tiny", "--run-dir", str(full_run)]) == errors.EXIT_USAGE
     assert "already holds a run" in capsys.readouterr().err
     # A run directory whose config no longer matches its checkpoint.
     other = tmp_path / "other"
@@ -139,7 +142,7 @@ def test_existing_run_and_incompatible_checkpoint(full_run, tmp_path, capsys):
     config = json.loads((other / "config.json").read_text())
     config["config"]["ppo"]["hidden_sizes"] = [8, 8]
     (other / "config.json").write_text(json.dumps(config))
-    assert train.main(["--resume", str(other)]) == train.EXIT_USAGE
+    assert train_cli.main(["--resume", str(other)]) == errors.EXIT_USAGE
     assert "another configuration" in capsys.readouterr().err
     # Loading a checkpoint into a state of another shape names the array that differs.
     path = ckpt.list_checkpoints(full_run)[-1]
@@ -153,16 +156,16 @@ def test_existing_run_and_incompatible_checkpoint(full_run, tmp_path, capsys):
 def _assert_same_actor_everywhere_and_it_flies(run_dir, policy, from_ckpt):
     """The policy.json actor, the last checkpoint's and NumPy's from policy.npz act alike, and
     the policy flies an evaluation."""
-    from mjxnav import evaluate
-    from mjxnav.export import NumpyPolicy
+    from mjxnav import evaluation
+    from mjxnav.deploy.export import NumpyPolicy
 
-    obs = jax.random.uniform(jax.random.PRNGKey(0), (5, policy.env_config.observation_size), minval=-1)
+    obs = jax.random.uniform(jax.random.PRNGKey(0), (5, observation.layout(policy.env_config).size), minval=-1)
     a = policy.networks.act(policy.params, obs, deterministic=True)
     np.testing.assert_allclose(from_ckpt.networks.act(from_ckpt.params, obs, deterministic=True), a,
                                atol=1e-6)
     np.testing.assert_allclose(NumpyPolicy.from_npz(run_dir / "policy.npz")(np.asarray(obs)), a,
                                atol=1e-5)
-    summaries, _ = evaluate.evaluate(policy, ("6x6",), trials=4, seed=1)
+    summaries, _ = evaluation.evaluate(policy, ("6x6",), trials=4, seed=1)
     assert summaries["6x6"]["trials"] == 4 and 0.0 <= summaries["6x6"]["success_rate"] <= 1.0
 
 
@@ -208,7 +211,7 @@ def test_nan_stops_and_keeps_last_good_checkpoint(tmp_path, monkeypatch, capsys)
 
     monkeypatch.setattr(ppo, "make_train", poisoned)
     code, run_dir = _run(tmp_path, "nan")
-    assert code == train.EXIT_NAN
+    assert code == errors.EXIT_NAN
     assert "NaN" in capsys.readouterr().err
     kept = ckpt.list_checkpoints(run_dir)
     assert [p.name for p in kept] == ["ckpt_000000002.npz"]
@@ -219,7 +222,7 @@ def test_short_navenv_training_improves_return():
     """Half a minute of PPO on NavEnv with the cpu preset's settings: the mean return of the
     episodes that end rises well above that of the first, nearly random, iterations."""
     from mjxnav.config import preset
-    from mjxnav.env import NavEnv
+    from mjxnav.task.env import NavEnv
 
     cfg = preset("cpu")
     cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, total_timesteps=8192 * 40),

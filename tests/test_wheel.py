@@ -65,7 +65,7 @@ def test_installed_wheel_trains_resumes_and_reports_one_line_errors(installed, t
     site, _ = installed
     cwd = tmp_path / "elsewhere"
     cwd.mkdir()
-    out = _python(site, cwd, "-c", "import mjxnav, mjxnav.quadrotor as q; "
+    out = _python(site, cwd, "-c", "import mjxnav, mjxnav.sim.quadrotor as q; "
                   "print(mjxnav.__file__); print(q.quadrotor_xml_path())")
     assert out.returncode == 0, out.stderr[-2000:]
     module, xml = out.stdout.splitlines()[-2:]

@@ -7,9 +7,9 @@ import sys
 import jax
 import numpy as np
 
-from mjxnav import ppo
+from mjxnav.learn import ppo
 from mjxnav.config import preset
-from mjxnav.env import NavEnv
+from mjxnav.task.env import NavEnv
 
 
 def main() -> None:

@@ -1,0 +1,199 @@
+"""Batched, reproducible evaluation of a policy on named scenarios.
+
+Each trial is the first episode of one environment: `trials` layouts are drawn from the
+scenario with keys derived from `seed` and the scenario's name (so they are held out from
+training, whose layouts come from the training seed), every environment starts with
+`NavEnv.reset_to(layout)`, and all of them fly `episode_steps` steps in one `lax.scan`
+(`mjxnav.learn.rollout.rollout`), by which time every first episode has ended. Actions are the policy
+mean (deterministic, the default) or samples.
+
+Per scenario it reports success, collision and timeout rates with 95 % Wilson intervals, time
+to the first goal reach (over the trials that reached it), path length, mean and maximum
+speed, minimum clearance between the footprint and any obstacle, and LiDAR utilization (the
+share of beams returning under the maximum range, averaged over the flights), and the heading
+drift: per trial the largest turn of the heading away from its start (`heading_drift_deg`;
+the controller holds the start heading, and in aggressive flight it drifts), as its mean, 90th
+percentile and maximum over the trials.
+
+Every failed trial also gets exactly one failure class (`FAILURE_CLASSES`, computed from the
+recorded positions and the layout by `failure_classes`), reported as `failure/<class>_rate`
+(a share of all trials, so the classes sum to 1 - success rate) with Wilson intervals. Across
+the classes, `collision_unseen_rate` counts the collisions whose contact point lay outside the
+LiDAR's 270-degree fan at contact (the rear blind sector): the obstacle hit was not in the scan,
+which separates a policy that ignores what it sees from one that backs or slides into what it
+can no longer see (its observation has no memory).
+
+Anything with the `Actor` interface flies the same harness: a trained `Policy` (wrapped in
+`PolicyActor`) or one of the reference planners of `mjxnav.evaluation.planners`.
+
+`python -m mjxnav.evaluate --policy RUN_DIR` (or `--planner privileged|lidar`) writes
+DIR/results.json, DIR/results.md, the figures of `mjxnav.viz.plots` and, per scenario with
+failures, `<scenario>_failures.png` (a few example flights of each failure class). The default
+DIR is RUN_DIR/eval, or, when that already holds an evaluation (the training run's own, say),
+the first free RUN_DIR/eval-2, eval-3, ...: nothing is replaced unless `--out` names it.
+
+`--perturb NAME=VALUE` (repeatable) flies under fixed perturbations of
+`EnvConfig.randomization` (`mjxnav.task.randomize`): `--perturb lidar_noise=0.05 --perturb
+obs_latency=2 --perturb mass=0.15 --perturb gust=1.0`; `NAME=LOW:HIGH` draws each trial's value
+from the range instead. They replace the ranges a policy was trained with (`--preset gpu-dr`),
+under which it flies otherwise; `--perturb off` flies it nominally. `python -m
+experiments.robustness` sweeps the magnitudes.
+
+`--obs-frame world|heading` flies a policy with the other frame of `EnvConfig.obs_frame` than
+its own (goal offset, velocity and action in the world or the vehicle's heading frame): a
+world-frame policy flown in the heading frame sees and does the same at yaw 0, and becomes
+indifferent to a heading offset (`--perturb yaw_offset_deg=20`).
+
+`--collision-prevention DIST_M[:DELAY_S]` flies it (or a planner) through the LiDAR velocity
+limiter of `mjxnav.sim.safety` (`EnvConfig.collision_prevention`, after PX4's Collision
+Prevention): the command's speed toward what the scan sees is limited so that the vehicle
+stops DIST_M from it, allowing DELAY_S (default 0.4 s) for the controller's lag; `off` flies a
+policy trained with the limiter without it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import zlib
+from typing import Any, Protocol
+
+import jax
+import jax.numpy as jnp
+
+from mjxnav.evaluation.outcomes import Rollout, classify
+from mjxnav.learn import rollout as rollout_lib
+from mjxnav.learn.networks import Policy
+from mjxnav.sim import arena
+from mjxnav.sim.rotations import wrap_angle
+
+    # hand-built Rollout) reads as the layout's start heading throughout
+
+
+def layout_keys(scenario: str, trials: int, seed: int) -> jax.Array:
+    """Keys of the evaluation layouts: a stream of `seed` and the scenario's name."""
+    base = jax.random.fold_in(jax.random.PRNGKey(seed), zlib.crc32(scenario.encode()) & 0x7FFFFFFF)
+    return jax.random.split(base, trials)
+
+
+def scenario_layouts(scenario: str, trials: int, seed: int, arena_config, jitter_m: float = 0.0):
+    """`trials` layouts of a scenario, start positions optionally jittered by +-jitter_m."""
+    keys = layout_keys(scenario, trials, seed)
+    layouts = jax.vmap(lambda k: arena.scenario(scenario, k, arena_config))(keys)
+    if jitter_m > 0:
+        noise = jax.random.uniform(jax.random.PRNGKey(seed + 1), (trials, 2), minval=-jitter_m,
+                                   maxval=jitter_m)
+        layouts = layouts.replace(start=layouts.start + noise)
+    return layouts
+
+
+class Actor(Protocol):
+    """What flies an evaluation: a batched, jittable map from observations to actions.
+
+    `init(params, layouts, obs)` gives the actor's carry (any pytree, e.g. a planner's per-env
+    mode or distance field) for N environments at their reset: layouts (N, ...) and obs
+    (N, observation_size). `act(params, carry, obs, info, key)` maps the batched observation
+    (N, observation_size), the env's batched `state.info` and one PRNG key to actions (N, 2) in
+    [-1, 1] (the env scales them by `max_speed_cmd_mps`) and the next carry. Implementations
+    must be hashable (frozen dataclasses): the compiled rollout is cached per (env, actor).
+    """
+
+    def init(self, params: Any, layouts: arena.Layout, obs: jax.Array) -> Any: ...
+
+    def act(self, params: Any, carry: Any, obs: jax.Array, info: dict,
+            key: jax.Array) -> tuple[jax.Array, Any]: ...
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyActor:
+    """A trained policy as an `Actor`: `networks.act` on the batch, no carry; params are the
+    policy's parameters (a jit argument, so one compiled rollout serves every checkpoint)."""
+
+    networks: Any
+    deterministic: bool = True
+
+    def init(self, params, layouts, obs):
+        return ()
+
+    def act(self, params, carry, obs, info, key):
+        return self.networks.act(params, obs, key, self.deterministic), carry
+
+
+@functools.lru_cache(maxsize=8)
+def _rollout_fn(env, actor):
+    steps = env.config.episode_steps
+
+    def run(params, layouts, key, perturbations):
+        n = layouts.start.shape[0]
+        k_reset, k_act = jax.random.split(key)
+        reset_keys = jax.random.split(k_reset, n)
+        state = (jax.vmap(env.reset_to)(layouts, reset_keys) if perturbations is None
+                 else jax.vmap(env.reset_to)(layouts, reset_keys, perturbations))
+        names = [k for k in state.metrics if k.startswith("episode/")]
+
+        def policy(state, step_key, carry):
+            action, carry = actor.act(params, carry, state.obs, state.info, step_key)
+            return action, carry, None
+
+        def record(step: rollout_lib.Step):
+            info = step.next_state.info
+            return (info["final_position"], info["final_velocity"], info["final_yaw"], step.alive,
+                    env.obs_layout.decode(step.state.obs[0], "lidar"))
+
+        def outcome(acc, step: rollout_lib.Step):
+            """The first episode's episode/* figures and its top speed."""
+            result, max_speed = acc
+            metrics = step.next_state.metrics
+            result = {k: jnp.where(step.first_end, metrics[k], result[k]) for k in names}
+            speed = jnp.linalg.norm(step.next_state.info["final_velocity"][:, :2], axis=-1)
+            max_speed = jnp.where(step.alive, jnp.maximum(max_speed, speed), max_speed)
+            return result, max_speed
+
+        zeros = jnp.zeros((n,), jnp.float32)
+        unroll = rollout_lib.rollout(jax.vmap(env.step), policy, state, k_act, steps,
+                                     carry=actor.init(params, layouts, state.obs), record=record,
+                                     fold=(({k: zeros for k in names}, zeros), outcome))
+        pos, vel, yaw, alive, ranges = unroll.records
+        result, max_speed = unroll.fold
+        outcome = {k.removeprefix("episode/"): v for k, v in result.items()}
+        outcome["max_speed_mps"] = max_speed
+        outcome["max_heading_drift_deg"] = heading_drift_deg(yaw, alive, state.info["final_yaw"])
+        outcome["ended"] = unroll.ended.astype(jnp.float32)
+        return Rollout(layouts=layouts, position=pos, velocity=vel, alive=alive, ranges=ranges,
+                       outcome=outcome, yaw=yaw)
+
+    return jax.jit(run)
+
+
+def heading_drift_deg(yaw: jax.Array, alive: jax.Array, start_yaw: jax.Array) -> jax.Array:
+    """(N,) the largest turn of the heading away from the episode's first, degrees, over each
+    trial's steps: yaw (T, N) and alive (T, N) as in `Rollout`, start_yaw (N,) rad (the heading
+    at reset, any start offset included). The controller holds the start heading; this is how
+    far it drifted (the README's known limit)."""
+    turn = jnp.abs(wrap_angle(yaw - start_yaw))
+    return jnp.degrees(jnp.max(jnp.where(alive, turn, 0.0), axis=0))
+
+
+def as_actor(policy, deterministic: bool = True) -> tuple[Any, Any]:
+    """(actor, params) of a `Policy` (wrapped in `PolicyActor`) or of an `Actor` (params None)."""
+    if isinstance(policy, Policy):
+        return PolicyActor(policy.networks, bool(deterministic)), policy.params
+    return policy, None
+
+
+def run_trials(policy, env, layouts, seed: int = 0, deterministic: bool = True,
+               params: Any = None, perturbations=None) -> Rollout:
+    """Fly one episode per layout (leading axis N) with a `Policy` or an `Actor`; see the
+    module docstring. `params` are passed to an Actor's `init`/`act` (a jit argument, e.g. a
+    foreign trainer's weights, so that one compiled rollout serves every set).
+    `perturbations` (a `randomize.Perturbation`, leaves (N, ...)) fixes each trial's
+    perturbation (the env's randomization must be on; without them it draws its own).
+    Rollout.outcome also gets `failure_class` and `collision_unseen` (see `classify`)."""
+    actor, own = as_actor(policy, deterministic)
+    params = own if params is None else params
+    rollout = _rollout_fn(env, actor)(params, layouts, jax.random.PRNGKey(seed), perturbations)
+    classes, unseen = classify(rollout, env.config)
+    return rollout.replace(outcome={**rollout.outcome, "failure_class": classes,
+                                    "collision_unseen": unseen.astype(jnp.float32)})
+
+

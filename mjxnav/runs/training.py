@@ -1,0 +1,292 @@
+"""The training run behind `python -m mjxnav.train` (`mjxnav.cli.train`): build the env and
+trainer, drive the host loop over compiled chunks with this command's hooks (the NaN /
+divergence stop, the periodic evaluation, metrics.jsonl / TensorBoard and the progress line,
+the checkpoint), then save the policy and evaluate it."""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+from tensorboardX import SummaryWriter
+
+from mjxnav import evaluation
+from mjxnav.config import (
+    ConfigError,
+    TrainConfig,
+    to_dict,
+)
+from mjxnav.errors import UsageError
+from mjxnav.learn import checkpoint as ckpt
+from mjxnav.learn import loop, ppo
+from mjxnav.runs.rundir import load_resume_state
+from mjxnav.task.env import NavEnv
+
+# -------------------------------------------------------------------------------- logging
+
+
+class Progress:
+    """A live progress line (carriage-return updates on a terminal, a line per update otherwise)."""
+
+    def __init__(self, total_steps: int, enabled: bool):
+        self.total = total_steps
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.last_print = 0.0
+
+    def update(self, steps: int, steps_per_s: float, metrics: dict, final: bool = False):
+        if not self.enabled:
+            return
+        now = time.time()
+        if not (self.tty or final or now - self.last_print > 10):
+            return
+        self.last_print = now
+        eta = (self.total - steps) / steps_per_s if steps_per_s > 0 else math.inf
+        eta_s = "--:--" if not math.isfinite(eta) else str(datetime.timedelta(seconds=int(eta)))
+        line = (f"[{100 * steps / self.total:5.1f}%] {steps / 1e6:7.2f}M/{self.total / 1e6:.2f}M steps"
+                f" | {steps_per_s / 1e3:7.1f}k steps/s | ETA {eta_s} | return {metrics['episode/return']:7.2f}"
+                f" | success {100 * metrics['episode/success']:5.1f}% | collision "
+                f"{100 * metrics['episode/collision']:5.1f}%")
+        end = "\n" if (final or not self.tty) else ""
+        print(("\r" if self.tty else "") + line, end=end, file=sys.stderr, flush=True)
+
+
+class Logger:
+    """metrics.jsonl and TensorBoard scalars, one record per chunk."""
+
+    def __init__(self, run_dir: Path, resume_iteration: int | None, enabled: bool = True):
+
+        self.enabled = enabled
+        if not enabled:  # another process of a multi-host run writes the logs
+            return
+        self.path = run_dir / "metrics.jsonl"
+        if resume_iteration is not None and self.path.exists():
+            # Drop the records a crashed run wrote after its last checkpoint: they are redone.
+            kept = [line for line in self.path.read_text().splitlines()
+                    if line and json.loads(line)["iteration"] <= resume_iteration]
+            ckpt.atomic_write(self.path, "".join(f"{line}\n" for line in kept).encode())
+        self.file = self.path.open("a")
+        self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=resume_iteration)
+
+    def log(self, record: dict):
+        if not self.enabled:
+            return
+        self.file.write(json.dumps(record) + "\n")
+        self.file.flush()
+        step = record["env_steps"]
+        for k, v in record.items():
+            if isinstance(v, (int, float)) and k not in ("iteration", "env_steps"):
+                self.tb.add_scalar(k, v, step)
+
+    def close(self):
+        if not self.enabled:
+            return
+        self.file.close()
+        self.tb.close()
+
+
+@dataclasses.dataclass
+class Built:
+    """What a run needs before anything is written: the environment and the trainer."""
+
+    env: object
+    trainer: object
+
+
+def build(cfg: TrainConfig) -> Built:
+    """The environment and the trainer of cfg; a one-line UsageError for what only shows here
+    (a physics_dt_s that is not the model's timestep, too many devices)."""
+
+    try:
+        env = NavEnv(cfg.env)
+    except ConfigError:
+        raise
+    except (ValueError, FileNotFoundError) as e:
+        raise UsageError(str(e).splitlines()[0]) from None
+    devices = jax.devices()
+    if cfg.num_devices:
+        if cfg.num_devices > len(devices):
+            raise UsageError(f"num_devices must be at most the {len(devices)} devices JAX sees "
+                             f"(got {cfg.num_devices})")
+        devices = devices[:cfg.num_devices]
+    return Built(env, ppo.make_parallel_train(cfg, env, devices))
+
+
+def _chunk_summary(metrics: dict) -> dict:
+    """Each metric over the chunk's iterations, as a Python float: `episode/*` per episode that
+    ended in the chunk, the rest per iteration (`loop.chunk_means`)."""
+    return {k: float(v) for k, v in loop.chunk_means(metrics).items()}
+
+
+DIVERGENCE_METRICS = ("ppo/loss", "ppo/value_loss", "ppo/grad_norm")
+"""Per-iteration metrics whose magnitude above `divergence_limit` stops the run."""
+
+
+def _divergence(metrics: dict, limit: float) -> str | None:
+    """A description of the first metric of DIVERGENCE_METRICS above limit, or None."""
+    for name in DIVERGENCE_METRICS:
+        if name in metrics:
+            v = np.abs(np.asarray(metrics[name], np.float64))
+            if np.any(v > limit):
+                return f"{name} reached {float(np.max(v)):.3g} (above divergence_limit={limit:g})"
+    return None
+
+
+def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
+        built: Built | None = None) -> dict:
+    """Train (or resume) in run_dir; returns the final summary. See the module docstring."""
+
+    built = built or build(cfg)
+    env, trainer = built.env, built.trainer
+    writer = jax.process_index() == 0
+    key = jax.random.PRNGKey(cfg.seed)
+    meta = {"config": to_dict(cfg), "preset": preset_name}
+    start_iteration = 0
+    # Time and metrics of the earlier segments of a resumed run (saved in every checkpoint).
+    prior = {"wall_s": 0.0, "compile_s": 0.0, "steady_time_s": 0.0, "steady_steps": 0,
+             "eval_s": 0.0, "chunk_time_s": 0.0, "chunk_steps": 0, "segments": 0}
+    last_metrics = None
+    if resume:
+        state, saved, found = load_resume_state(run_dir, jax.eval_shape(trainer.init, key),
+                                                 meta["config"])
+        state = trainer.to_device(state)
+        start_iteration = int(state.iteration)
+        prior.update(saved.get("timing", {}))
+        last_metrics = saved.get("last_metrics")
+        print(f"resuming {run_dir} from {found.name} (iteration {start_iteration})", file=sys.stderr)
+    else:
+        if writer:
+            ckpt.atomic_write_json(run_dir / "config.json", meta)
+            ckpt.atomic_write_json(run_dir / "meta.json", {
+                "versions": ckpt.versions(), "device": ckpt.device_info(),
+                "num_devices": trainer.num_devices, "num_processes": jax.process_count(),
+                "argv": sys.argv, "started": datetime.datetime.now().isoformat(timespec="seconds")})
+        state = trainer.init(key)
+
+    logger = Logger(run_dir, start_iteration if resume else None, enabled=writer)
+    progress = Progress(trainer.num_iterations * trainer.steps_per_iteration, cfg.progress)
+    chunk_steps = trainer.steps_per_iteration * cfg.iterations_per_chunk
+    first_chunk = start_iteration // cfg.iterations_per_chunk
+    print(f"training {cfg.env.scenario} ({cfg.env.backend}) for {trainer.num_iterations * trainer.steps_per_iteration:,}"
+          f" steps: {cfg.ppo.num_envs} envs x {cfg.ppo.unroll_length} steps x {trainer.num_iterations} "
+          f"iterations on {trainer.num_devices} {jax.default_backend()} device(s) -> {run_dir}",
+          file=sys.stderr)
+
+    clock = loop.Clock()
+
+    def timing() -> dict:
+        """The run's time so far, over every segment."""
+        return {"wall_s": prior["wall_s"] + clock.elapsed(),
+                "compile_s": prior["compile_s"] + (clock.compile_s or 0.0),
+                "steady_time_s": prior["steady_time_s"] + clock.steady_s,
+                "steady_steps": prior["steady_steps"] + clock.steady_chunks * chunk_steps,
+                "eval_s": prior["eval_s"] + clock.eval_s,
+                "chunk_time_s": prior["chunk_time_s"] + clock.chunk_s,
+                "chunk_steps": prior["chunk_steps"] + clock.chunks * chunk_steps,
+                "segments": prior["segments"] + 1}
+
+    def check(chunk: loop.Chunk) -> None:
+        """Stop on a NaN or a diverged loss, naming the last good checkpoint."""
+        nan = float(np.mean(chunk.metrics["nan"])) > 0
+        diverged = _divergence(chunk.metrics, cfg.divergence_limit)
+        if nan or diverged:
+            iteration = int(chunk.state.iteration)
+            logger.close()
+            good = ckpt.list_checkpoints(run_dir)
+            where = f"the last good checkpoint is {good[-1]}" if good else "no checkpoint was written yet"
+            what = "NaN in the loss or parameters" if nan else f"training diverged: {diverged}"
+            raise FloatingPointError(f"{what} during iterations "
+                                     f"{iteration - cfg.iterations_per_chunk + 1}..{iteration}; "
+                                     f"stopped, {where}")
+
+    def periodic_eval(chunk: loop.Chunk) -> dict:
+        """The held-out evaluation of the chunk's policy mean: `evaluate.summarize`'s figures."""
+        state = chunk.state
+        params = trainer.to_host(state).params if trainer.num_devices > 1 else state.params
+        policy = ckpt.Policy(trainer.networks, params, cfg.env, cfg.ppo, str(run_dir))
+        results, _ = evaluation.evaluate(policy, (cfg.eval_scenario,), cfg.eval_trials, cfg.eval_seed, env=env)
+        return results[cfg.eval_scenario]
+
+    def log(chunk: loop.Chunk, clock: loop.Clock) -> None:
+        """One metrics.jsonl / TensorBoard record and the progress line."""
+        nonlocal last_metrics
+        summary = _chunk_summary(chunk.metrics)
+        env_steps = int(chunk.state.env_steps)
+        rate = (clock.steady_chunks * chunk_steps / clock.steady_s if clock.steady_s > 0
+                else chunk_steps / chunk.seconds)
+        record = {"iteration": int(chunk.state.iteration), "env_steps": env_steps,
+                  "wall_s": prior["wall_s"] + chunk.wall_s, "steps_per_s": rate, **summary}
+        if chunk.evaluation is not None:
+            record.update({f"eval/{k}": v for k, v in chunk.evaluation.items()
+                           if isinstance(v, (int, float))})
+            record["eval_s"] = prior["eval_s"] + clock.eval_s
+        logger.log(record)
+        last_metrics = summary
+        progress.update(env_steps, rate, summary, final=chunk.last)
+
+    def save(chunk: loop.Chunk, clock: loop.Clock) -> None:
+        """An atomic checkpoint of the whole state, with the run's timing."""
+        host_state = trainer.to_host(chunk.state)  # every process takes part in the gather
+        if writer:
+            try:
+                ckpt.save_checkpoint(run_dir, host_state, {**meta, "timing": timing(),
+                                                           "last_metrics": _chunk_summary(chunk.metrics)})
+            except OSError as e:
+                logger.close()
+                raise UsageError(f"cannot write a checkpoint in {run_dir / ckpt.CHECKPOINT_DIR}: "
+                                 f"{e.strerror or e}; the last good checkpoint is kept") from None
+
+    schedule = loop.Schedule(num_chunks=trainer.num_chunks, first_chunk=first_chunk,
+                             eval_every=cfg.eval_every_chunks,
+                             checkpoint_every=cfg.checkpoint_every_chunks)
+    state, clock = loop.run_chunks(trainer.train_chunk, state, schedule,
+                                   loop.Hooks(check=check, evaluate=periodic_eval, log=log,
+                                              checkpoint=save), clock)
+    cache_size = trainer.train_chunk._cache_size()
+    total = timing()
+    train_s = total["wall_s"] - total["eval_s"]
+    logger.close()
+
+    params = trainer.to_host(state).params
+    policy = ckpt.Policy(trainer.networks, params, cfg.env, cfg.ppo, str(run_dir))
+    results, _ = evaluation.evaluate(policy, (cfg.eval_scenario,), cfg.eval_trials, cfg.eval_seed, env=env)
+    if not writer:
+        return {}
+    ckpt.save_policy(run_dir, params, cfg, {"env_steps": int(state.env_steps), "seed": cfg.seed})
+    evaluation.write_results(run_dir / "eval", results, policy, cfg.eval_trials, cfg.eval_seed, True)
+    final = results[cfg.eval_scenario]
+    if total["steady_time_s"] > 0:
+        steps_per_s, rate_note = total["steady_steps"] / total["steady_time_s"], "after compilation"
+    elif total["chunk_time_s"] > 0:  # every segment ran a single chunk
+        steps_per_s, rate_note = total["chunk_steps"] / total["chunk_time_s"], "including compilation"
+    else:
+        steps_per_s, rate_note = None, "no chunk trained"
+    summary = {
+        "env_steps": int(state.env_steps),
+        "iterations": int(state.iteration),
+        "train_wall_s": train_s,
+        "periodic_eval_s": total["eval_s"],
+        "compile_s": total["compile_s"],
+        "steps_per_s": steps_per_s,
+        "steps_per_s_measured": rate_note,
+        "segments": total["segments"],
+        "compilations_of_train_chunk": cache_size,
+        "final_train_metrics": last_metrics,
+        "eval": {"scenario": cfg.eval_scenario, "trials": cfg.eval_trials, **final},
+        "total_wall_s": prior["wall_s"] + clock.elapsed(),
+    }
+    ckpt.atomic_write_json(run_dir / "summary.json", summary)
+    lo, hi = final["success_ci95"]
+    print(f"final evaluation, {cfg.eval_scenario}, {cfg.eval_trials} held-out trials: success "
+          f"{100 * final['success_rate']:.0f} % [95 % CI {100 * lo:.0f}-{100 * hi:.0f}], collision "
+          f"{100 * final['collision_rate']:.0f} %, timeout {100 * final['timeout_rate']:.0f} %"
+          f" ({summary['total_wall_s']:.0f} s)")
+    print(f"policy: {run_dir / ckpt.POLICY_JSON}")
+    return summary
