@@ -25,6 +25,7 @@ def seed(fresh_seed):
     return fresh_seed
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", RANDOMIZED)
 def test_same_key_same_layout(name):
     a = arena.scenario(name, jax.random.PRNGKey(7))
@@ -44,6 +45,7 @@ def test_shapes_and_dtypes(name):
     assert all(np.isfinite(np.asarray(x, float)).all() for x in jax.tree_util.tree_leaves(lay))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", RANDOMIZED)
 def test_placement_rules(name, seed):
     lays = _batch(name, 512, seed)
@@ -89,6 +91,7 @@ def test_random_cylinders_and_sizes(name, seed):
         assert np.all(np.abs(pts[:, 0] - lays.gap[i, 0]) > CFG.cylinder_radius_m + 2 * CFG.vehicle_radius_m)
 
 
+@pytest.mark.slow
 def test_dense_layouts_differ_from_random_only_in_cylinders(seed):
     """random-dense draws the enclosure, wall, gap, start and goal of random's layout of the same
     key, and more cylinders."""
@@ -144,6 +147,7 @@ def test_mjcf_loads_in_c_mujoco(name):
     assert int((data.geom_xpos[cyl_ids, 2] > 0).sum()) == n_cyl
 
 
+@pytest.mark.slow
 def test_batched_model_carries_each_layout(seed):
     base = mujoco.MjModel.from_xml_string(arena.to_mjcf(arena.empty_layout()))
     ids = arena.obstacle_geom_ids(base)
@@ -206,6 +210,7 @@ def _reachable(free, start, goal):
         reach = grow
 
 
+@pytest.mark.slow
 def test_random_layouts_can_be_flown(seed):
     """Fresh random layouts: on a 5 cm grid, the cells where the vehicle's footprint plus 5 cm
     touches nothing and stays in bounds connect the start to the goal (over 1000 layouts, 100 %
@@ -228,6 +233,7 @@ def test_random_layouts_can_be_flown(seed):
     assert _reachable(free, start, goal).all()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ("random", "open", "env4"))
 def test_path_distance_matches_brute_force(name, seed):
     """The shortest path through the gap against a brute-force search over 20,001 crossing

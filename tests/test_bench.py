@@ -37,6 +37,7 @@ def quick_run(tmp_path_factory):
     return _run(out, "--sections", "env,ppo", "--num-envs", "16", "--tag", "test")
 
 
+@pytest.mark.slow
 def test_run_writes_complete_results(quick_run):
     code, path, data = quick_run
     assert code == 0
@@ -108,6 +109,7 @@ def test_brax_section(tmp_path):
     assert record["ratio_mjxnav_over_brax"] == pytest.approx(matched["steps_per_s"] / record["steps_per_s"])
 
 
+@pytest.mark.slow
 def test_members_section_records(tmp_path):
     """N members x E envs against one run of N * E envs: both timed, the ratio is theirs, the
     markdown row shows it."""
@@ -124,6 +126,7 @@ def test_members_section_records(tmp_path):
     assert "| 2 | 8 | 16 |" in md and f"{p['ratio_members_over_single']:.2f}" in md
 
 
+@pytest.mark.slow
 def test_encoders_section_records(tmp_path):
     """The conv, min-pool and convpool encoders against the MLP: each timed with its own
     config, the ratios are theirs, the markdown shows every row and every ratio."""

@@ -43,6 +43,7 @@ def rollout_of(layout, flights):
     return ro.replace(outcome={**outcome, "failure_class": np.asarray(classes)})
 
 
+@pytest.mark.slow
 def test_head_on_and_grazing_cylinder_collisions(fresh_seed):
     """env1's cylinders at (0.25, 0) and (0.25, 0.6), r = 0.3: one flight straight at the first
     (closing speed = speed), one along y = -0.45 that clips it (closing speed = speed times the
@@ -75,6 +76,7 @@ def test_head_on_and_grazing_cylinder_collisions(fresh_seed):
     assert cyl["after_gap_share"] == 0.0 and cyl["after_reach_share"] == 0.0
 
 
+@pytest.mark.slow
 def test_wall_collision_closing_speed_and_after_gap(fresh_seed):
     """env2's interior wall at x = 0.5 (thickness 0.2) with the gap at y in [-0.5, 1.0]: a flight
     at an angle into its solid part below the gap; the closing speed is the x-component (the

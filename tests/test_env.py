@@ -48,6 +48,7 @@ def with_start(layout, start, goal=None):
     return layout.replace(start=jnp.asarray(start, jnp.float32), goal=goal)
 
 
+@pytest.mark.slow
 def test_shapes_bounds_and_no_nan_over_1000_steps():
     env = make_env(scenario="random", backend="rigid")
     assert env.observation_size == 423 and env.action_size == 2
@@ -65,6 +66,7 @@ def test_shapes_bounds_and_no_nan_over_1000_steps():
     assert set(traj.metrics) >= {f"episode/{m}" for m in EPISODE_METRICS} | {"episode/done"}
 
 
+@pytest.mark.slow
 def test_mjx_backend_steps_and_matches_rigid():
     n, steps = 8, 25
     actions = jax.random.uniform(jax.random.PRNGKey(2), (steps, n, 2), minval=-1, maxval=1)
@@ -78,6 +80,7 @@ def test_mjx_backend_steps_and_matches_rigid():
     np.testing.assert_allclose(obs["mjx"], obs["rigid"], atol=2e-3)
 
 
+@pytest.mark.slow
 def test_auto_reset_draws_new_layouts():
     env = make_env(scenario="random", backend="rigid", episode_steps=3)
     n = 16
@@ -93,6 +96,7 @@ def test_auto_reset_draws_new_layouts():
     assert np.all(final.info["step"] == 0) and np.all(final.obs[:, -2:] == 0)
 
 
+@pytest.mark.slow
 def test_observation_layout():
     env = make_env(scenario="6x6", backend="rigid")
     lay = arena.scenario("9x9", jax.random.PRNGKey(5))
@@ -107,6 +111,7 @@ def test_observation_layout():
     assert final.obs[0, 2] > 0 and final.obs[0, 3] > 0  # it started moving toward +x, +y
 
 
+@pytest.mark.slow
 def test_scripted_goal_collision_and_timeout():
     """Three flights in one batch: into the goal, into a wall, and holding until the limit."""
     env = make_env(scenario="6x6", backend="rigid", episode_steps=120)
@@ -150,6 +155,7 @@ def test_scripted_goal_collision_and_timeout():
     np.testing.assert_array_equal(outcome[done == 1], 1.0)
 
 
+@pytest.mark.slow
 def test_clearance_term_along_a_flight_into_the_wall(fresh_seed):
     """With k_clear on, reward/clear of every step equals the formula applied to the footprint's
     clearance at the step's end position, computed here from the layout by hand (distance to the
@@ -210,6 +216,7 @@ def test_clearance_look_ahead_along_a_flight_into_the_wall(fresh_seed):
     assert got[hit] == pytest.approx(k)
 
 
+@pytest.mark.slow
 def test_leaving_the_goal_costs_k_leave():
     env = make_env(scenario="6x6", backend="rigid", episode_steps=120)
     lay = with_start(arena.scenario("6x6"), [-2.2, -1.5], goal=[-1.4, -1.5])  # starts 0.8 m off
@@ -221,6 +228,7 @@ def test_leaving_the_goal_costs_k_leave():
     assert np.count_nonzero(goal == -3.0) == 1 and not np.any(goal > 0)  # started inside: no k_goal
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("exact", [False, True])
 def test_final_obs_lidar(exact):
     """By default final_obs reuses the previous step's scan; exact_final_obs rescans."""
@@ -239,6 +247,7 @@ def test_final_obs_lidar(exact):
     np.testing.assert_allclose(traj.info["final_obs"][:-1], traj.obs[:-1])
 
 
+@pytest.mark.slow
 def test_same_key_same_rollout():
     env = make_env(scenario="random", backend="rigid")
     keys = jax.random.split(jax.random.PRNGKey(9), 4)
@@ -248,6 +257,7 @@ def test_same_key_same_rollout():
     np.testing.assert_array_equal(a.obs, b.obs)
 
 
+@pytest.mark.slow
 def test_brax_acting_drives_navenv():
     # brax's EpisodeWrapper adds its own info keys; NavEnv must carry them through its reset.
     env = VmapWrapper(EpisodeWrapper(make_env(scenario="6x6", backend="rigid"), 800, 1))
@@ -303,6 +313,7 @@ def quat_yaw_np(q):
     return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("randomized", [False, True], ids=["nominal", "randomized"])
 def test_world_frame_is_bit_for_bit_the_old_program(randomized, fresh_seed):
     """obs_frame="world" (the default) steps exactly as the env did before the option: every
@@ -330,6 +341,7 @@ def test_world_frame_is_bit_for_bit_the_old_program(randomized, fresh_seed):
         np.testing.assert_array_equal(np.asarray(leaf_new), np.asarray(leaf_old))
 
 
+@pytest.mark.slow
 def test_heading_frame_observation_and_command_by_hand(fresh_seed):
     """obs_frame="heading" at a random heading: the goal and velocity fields are R(-yaw) of the
     world values, the scan and the previous action unchanged, and the controller receives the
@@ -371,6 +383,7 @@ def test_heading_frame_observation_and_command_by_hand(fresh_seed):
     np.testing.assert_allclose(got.position, want.position, atol=2e-5)
 
 
+@pytest.mark.slow
 def test_heading_frame_flies_a_turned_arena_as_the_turned_flight(fresh_seed):
     """Equivariance: the committed policy flown in the heading frame through a 6x6 layout and
     through the same layout turned about the start by a random angle (start heading turned

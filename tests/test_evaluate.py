@@ -47,6 +47,7 @@ def _in(x, lo, hi):
     return x is not None and math.isfinite(x) and lo <= x <= hi
 
 
+@pytest.mark.slow
 def test_results_json_shape(cli_run, policy_dir):
     doc = json.loads((cli_run / "results.json").read_text())
     assert {"scenarios", "policy", "trials", "seed", "versions", "device", "deterministic"} <= set(doc)
@@ -105,6 +106,7 @@ def test_markdown_and_figures(cli_run, capsys):
         assert failures.is_file() == (doc["scenarios"][name]["success_rate"] < 1), name
 
 
+@pytest.mark.slow
 def test_reproducible_and_seeded(policy_dir):
     policy = checkpoint.load_policy(policy_dir)
     env = NavEnv(policy.env_config)
@@ -132,6 +134,7 @@ def test_cli_bad_input(policy_dir, tmp_path, capsys):
     assert "--collision-prevention must be 'off', DIST_M or DIST_M:DELAY_S" in err
 
 
+@pytest.mark.slow
 def test_cli_flies_through_collision_prevention(policy_dir, tmp_path):
     """--collision-prevention puts the LiDAR velocity limiter under a policy or a planner and
     records it in results.json; 'off' removes it again."""
@@ -151,6 +154,7 @@ def test_cli_flies_through_collision_prevention(policy_dir, tmp_path):
     assert json.loads((out / "results.json").read_text())["collision_prevention"]["dist_m"] < 0
 
 
+@pytest.mark.slow
 def test_cli_flies_the_other_frame(policy_dir, tmp_path, capsys):
     """--obs-frame flies a (world-frame) policy or a planner in the heading frame, and says so;
     the privileged planner, which steers on the world map, refuses it in one line."""
@@ -173,6 +177,7 @@ def test_cli_flies_the_other_frame(policy_dir, tmp_path, capsys):
     assert "error: the privileged planner commands world-frame velocities" in err
 
 
+@pytest.mark.slow
 def test_render_cli(policy_dir, tmp_path, capsys):
     out = tmp_path / "flight.png"
     code = render.main(["--policy", str(policy_dir), "--scenario", "env1", "--out", str(out),
@@ -207,6 +212,7 @@ def _hand_built(cases, steps=40):
                             ranges=np.zeros((steps, 417)), outcome=outcome)
 
 
+@pytest.mark.slow
 def test_failure_classes_of_hand_built_flights():
     env2 = _layout("env2")  # room 6 x 6, interior wall x = 0.5 (0.2 thick), gap y -0.5..1.0
     env1 = _layout("env1")  # no interior wall; cylinders r 0.3 at (0.25, 0), (0.25, 0.6)
@@ -274,6 +280,7 @@ def test_unseen_collisions_by_the_bearing_of_the_contact(fresh_seed):
         assert bool(np.asarray(evaluation.classify(turned)[1])[1]) is want
 
 
+@pytest.mark.slow
 def test_heading_drift_against_the_recorded_headings(policy_dir, fresh_seed):
     """Each trial's max_heading_drift_deg is the largest wrapped turn of its recorded heading
     away from its start heading (random start headings), over its own steps only."""
@@ -315,6 +322,7 @@ def test_failure_shares_in_summaries():
     assert "Unseen collisions: env2 25.0 % [" in table and "(33 % of its collisions)" in table
 
 
+@pytest.mark.slow
 def test_actor_params_are_a_jit_argument(policy_dir):
     """An Actor given `params=` (a foreign trainer's weights, as experiments.brax_baseline
     passes brax's) flies exactly what the same weights fly as a Policy, and new weights reuse

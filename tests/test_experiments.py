@@ -58,6 +58,7 @@ def test_aggregate_pools_seeds():
     assert common.aggregate([summary(0.3, 0.1)])["success_ci95_seeds"] is None
 
 
+@pytest.mark.slow
 def test_reference_flight_reproduces_figure8_ordering():
     """The scripted start -> gap -> goal flight, with the small budget's 800-step episodes,
     reaches the goal without collision, and its utilization falls with the arena's size as in
@@ -88,6 +89,7 @@ def _check_record(doc, budget="tiny"):
     assert doc["wall_s"] > 0
 
 
+@pytest.mark.slow
 def test_wall_size_ablation_outputs(ablation):
     out, doc = ablation
     saved = json.loads((out / "results.json").read_text())
@@ -110,6 +112,7 @@ def test_wall_size_ablation_outputs(ablation):
         assert (out / "runs" / f"6x6-seed{seed}" / "policy.json").is_file()
 
 
+@pytest.mark.slow
 def test_lidar_utilization_with_saved_policies(ablation, tmp_path):
     out, _ = ablation
     doc = lidar_utilization.run("tiny", seeds=(0,), out_dir=tmp_path, policies_dir=out / "runs",
@@ -122,6 +125,7 @@ def test_lidar_utilization_with_saved_policies(ablation, tmp_path):
     assert (tmp_path / "utilization.png").is_file() and (tmp_path / "traces.png").is_file()
 
 
+@pytest.mark.slow
 def test_randomized_policy_outputs(ablation, tmp_path):
     """Evaluation and outputs on a loaded policy (training itself is what the ablation ran)."""
     out, _ = ablation
@@ -188,6 +192,7 @@ def sweep_folder(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_sweep_folders_load_as_experiment_policies(sweep_folder):
     """`load_policies` reads a sweep folder's members by seed; `sweep_history` gives its curves
     in `Sweep.history`'s layout, the periodic held-out evaluations included."""

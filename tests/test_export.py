@@ -127,6 +127,7 @@ def test_cli_writes_the_graph(tmp_path):
     onnx.checker.check_model(onnx.load(out))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["missing", "old_format", "unwritable", "folder"])
 def test_cli_bad_input_gets_one_line(tmp_path, case):
     policy, out = POLICY, tmp_path / "policy.onnx"
@@ -195,7 +196,7 @@ def assert_runners_match_jax(policy: Policy, model, folder: Path, seed: int) -> 
                "numpy_npz": export.NumpyPolicy.from_npz(folder / "policy.npz"),
                "numpy_policy": export.NumpyPolicy.from_policy(policy)}
     rng = np.random.default_rng(seed)
-    obs = rng.uniform(-1.0, 1.0, (500, policy.env_config.observation_size)).astype(np.float32)
+    obs = rng.uniform(-1.0, 1.0, (500, layout(policy.env_config).size)).astype(np.float32)
     want = jax_actions(policy, obs)
     assert np.mean(np.abs(want) < 1.0) > 0.2, "the actions are nearly all clipped"
     for name, run in runners.items():
@@ -205,6 +206,7 @@ def assert_runners_match_jax(policy: Policy, model, folder: Path, seed: int) -> 
     np.testing.assert_allclose(runners["numpy_npz"](obs[0]), want[0], atol=TOLERANCE)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("privileged", [False, True])
 def test_conv_policy_onnx_and_numpy_match_jax(tmp_path, fresh_seed, privileged):
     policy = conv_policy(tmp_path, fresh_seed, privileged)
@@ -267,7 +269,7 @@ def test_pool_policy_with_a_scan_memory_onnx_and_numpy_match_jax(tmp_path, fresh
     memory through, as the JAX actor does; metadata and policy.json describe the memory."""
     memory = dict(scan_memory_frames=2, scan_memory_period_steps=5)
     policy = conv_policy(tmp_path, fresh_seed, False, POOL, memory)
-    assert policy.env_config.observation_size == 423 + 94
+    assert layout(policy.env_config).size == 423 + 94
     doc = json.loads((tmp_path / "policy.json").read_text())
     assert doc["network"]["minpool"]["lidar_slice"] == [4, 421]
     model = export.to_onnx(policy)

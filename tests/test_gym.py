@@ -15,6 +15,7 @@ from mjxnav.deploy.gym import NavGymEnv, NavVectorEnv  # noqa: E402
 CONFIG = EnvConfig(scenario="6x6", backend="rigid", episode_steps=20)
 
 
+@pytest.mark.slow
 def test_gymnasium_env_checker_passes():
     env = NavGymEnv(CONFIG, render_mode="rgb_array", renderer="matplotlib", render_size=96)
     check_env(env)  # spaces, reset seeding, step API, render
@@ -46,6 +47,7 @@ def test_seeding_and_episode_end():
     assert frame.dtype == np.uint8 and frame.shape == (96, 96, 3) and frame.std() > 0
 
 
+@pytest.mark.slow
 def test_vector_env_steps_one_batch_and_resets_on_the_same_step():
     envs = NavVectorEnv(3, CONFIG)
     assert envs.observation_space.shape == (3, 423) and envs.action_space.shape == (3, 2)

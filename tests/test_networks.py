@@ -173,6 +173,7 @@ def loop_conv_features(variables, ranges, strides):
     return np.stack([y[:, p, c] for p in range(y.shape[1]) for c in range(y.shape[2])], axis=1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("beams, channels, kernels, strides", [
     (417, (16, 32), (8, 4), (4, 2)),  # the defaults
     (53, (3, 4, 5), (5, 3, 2), (2, 1, 3)),
@@ -274,6 +275,7 @@ def loop_pool_features(ranges, pool_beams: int):
                      for s in range(0, ranges.shape[1], pool_beams)], axis=1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("beams, pool_beams, sectors", [
     (417, 9, 47),  # the default: 46 sectors of 9 and one of 3
     (53, 5, 11),
@@ -325,6 +327,7 @@ def test_pool_encoder_needs_a_lidar_and_sectors_that_fit():
 
 # ------------------------------------------------------------------------- both: "convpool"
 
+@pytest.mark.slow
 @pytest.mark.parametrize("beams, pool_beams, channels, kernels, strides", [
     (417, 9, (16, 32), (8, 4), (4, 2)),  # the defaults of both
     (53, 5, (3, 4), (5, 3), (2, 1)),

@@ -224,6 +224,7 @@ def test_scan_memory_config_errors_name_the_field(field, value, allowed):
         EnvConfig(**{"scan_memory_frames": 1, field: value})
 
 
+@pytest.mark.slow
 def test_the_env_remembers_the_scans_of_its_episode(fresh_seed):
     """NavEnv with a memory (2 frames, 3 steps apart) flown under fresh random actions through
     several short episodes: every observation's memory is the pooled scan part of the

@@ -1,5 +1,6 @@
 """Data-parallel training on 2 host devices reproduces single-device training."""
 
+import pytest
 import json
 import os
 import subprocess
@@ -9,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 
+@pytest.mark.slow
 def test_two_devices_match_one(fresh_seed):
     seed = fresh_seed % 2**20
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",

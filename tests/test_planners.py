@@ -46,6 +46,7 @@ def _dijkstra(blocked, cost, cell, goal):
     return dist
 
 
+@pytest.mark.slow
 def test_distance_field_matches_dijkstra(fresh_seed):
     rng = np.random.default_rng(fresh_seed)  # fresh obstacles every run
     for _ in range(3):
@@ -64,6 +65,7 @@ def test_distance_field_matches_dijkstra(fresh_seed):
         assert np.all(got[~reachable] == planners._BIG)
 
 
+@pytest.mark.slow
 def test_occupancy_grid_blocks_obstacles_and_the_outside():
     layout = evaluation.scenario_layouts("env1", 1, 0, ArenaConfig())
     layout = jax.tree_util.tree_map(lambda a: a[0], layout)
@@ -76,6 +78,7 @@ def test_occupancy_grid_blocks_obstacles_and_the_outside():
     assert not blocked[np.linalg.norm(centers - np.array([-2.0, 0.0]), axis=-1) < 0.3].any()
 
 
+@pytest.mark.slow
 def test_privileged_planner_reaches_the_goal():
     layouts = evaluation.scenario_layouts("random", 6, 11, ArenaConfig())
     env = NavEnv(CFG)
@@ -87,6 +90,7 @@ def test_privileged_planner_reaches_the_goal():
     np.testing.assert_allclose(np.asarray(rollouts["random"].layouts.goal), np.asarray(layouts.goal))
 
 
+@pytest.mark.slow
 def test_lidar_planner_never_reads_the_layout():
     env = NavEnv(CFG)
     layouts = evaluation.scenario_layouts("random", 4, 2, ArenaConfig())
@@ -124,6 +128,7 @@ def test_free_distances_of_a_wall():
     np.testing.assert_allclose(free[2], 1.7 * math.sqrt(2), atol=0.05)
 
 
+@pytest.mark.slow
 def test_planner_cli(tmp_path):
     out = tmp_path / "lidar"
     code = evaluate_cli.main(["--planner", "lidar", "--backend", "rigid", "--scenarios", "env2,env1",

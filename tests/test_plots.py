@@ -33,6 +33,7 @@ def _synthetic_rollout(scenario: str, trials: int = N) -> evaluation.Rollout:
                             ranges=ranges, outcome=outcome)
 
 
+@pytest.mark.slow
 def test_draw_layout_every_scenario():
     for name in scenario_names():
         layout = arena.scenario(name, jax.random.PRNGKey(3))
@@ -67,6 +68,7 @@ def test_beam_endpoints_match_lidar_angles():
     np.testing.assert_allclose(ends[208], [1.0, 4.0], atol=1e-9)  # the middle beam looks forward
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["6x6"])
 def test_evaluation_figures_written(tmp_path, scenario):
     import matplotlib.pyplot as plt
@@ -86,6 +88,7 @@ def test_scan_positions_lag_one_step():
     np.testing.assert_allclose(pos[1:], np.asarray(rollout.position)[:-1, 0, :2])
 
 
+@pytest.mark.slow
 def test_experiment_charts(tmp_path):
     rollouts = {name: _synthetic_rollout("6x6", 2) for name in ("env1", "env2", "env3")}
     for kind in ("trajectories", "position", "velocity"):

@@ -28,6 +28,7 @@ from mjxnav.evaluation.report import summarize
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, scenario, trials, at_least", [
     ("gpu", "random", 32, 22),
     ("gpu-cp", "random", 32, 22),

@@ -352,6 +352,7 @@ def mapped_chunk(axis_trainer):
     return jax.jit(jax.vmap(axis_trainer.chunk, axis_name="d"))
 
 
+@pytest.mark.slow
 def test_axis_name_split_batch_matches_one_device():
     """The global batch of one device, split over two members, gives the same updates with
     full-batch epochs: catches a psum where a pmean belongs and vice versa, and checks that
@@ -378,6 +379,7 @@ def test_axis_name_split_batch_matches_one_device():
     np.testing.assert_array_equal(mapped.env_steps[0], ref.env_steps)
 
 
+@pytest.mark.slow
 def test_axis_name_members_stay_in_sync(axis_trainer, mapped_chunk):
     keys = jnp.stack([jax.random.PRNGKey(5)] * 2)  # the same key on every member
     state = jax.vmap(axis_trainer.init, axis_name="d")(keys)
@@ -419,6 +421,7 @@ def test_linear_lr_schedule_decays_to_zero_over_the_run(fresh_seed):
         validate_ppo(PPOConfig(lr_schedule="cosine"))
 
 
+@pytest.mark.slow
 def test_privileged_critic_with_the_conv_encoder_runs_an_iteration():
     """The conv LiDAR encoder with a privileged critic on NavEnv (tiny preset): the critic
     convolves the ranges of its observation part and feeds the privileged features to its MLP;

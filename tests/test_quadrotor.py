@@ -170,6 +170,7 @@ def _single_scan_period(quad, state, ctrl_state, velocity_cmd):
     return jax.lax.scan(substep, (state, ctrl_state), jnp.arange(quad.substeps))[0]
 
 
+@pytest.mark.slow
 def test_schedule_matches_single_scan_reference(quads):
     quad = quads["rigid"]
     rng = np.random.default_rng(0)
@@ -195,6 +196,7 @@ def _weak_leaves(tree):
             if getattr(x, "weak_type", False)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["mjx", "rigid"])
 def test_control_period_compiles_once(quads, backend):
     """Two calls, the second on the first's outputs, share one compilation; the model is a

@@ -108,6 +108,7 @@ def sensed(obs):
     return obs[..., :-2]
 
 
+@pytest.mark.slow
 def test_zero_perturbation_flies_like_the_nominal_environment(flights):
     """Randomization on with every value zero against the nominal program, step by step from
     the same state: equal up to float rounding (the physics then reads the mass and gains as
@@ -300,6 +301,7 @@ def test_draws_lie_in_their_ranges_and_differ_per_draw():
     assert np.abs(yaw).max() <= 20 + 1e-4 and (yaw < 0).mean() > 0.3 and (yaw > 0).mean() > 0.3
 
 
+@pytest.mark.slow
 def test_vehicle_perturbations_agree_between_backends(quads):
     """Mass, thrust coefficient, motor lag and an external force: MJX (per-environment model
     fields and xfrc_applied) and the rigid body fly the same 0.3 s under fixed rotor commands;
@@ -357,6 +359,7 @@ def test_bad_ranges_are_refused_naming_the_field(field, value, message):
         from_dict(EnvConfig, data)
 
 
+@pytest.mark.slow
 def test_tiny_preset_trains_under_randomization_drawn_per_episode_and_env():
     rng, seed = fresh_rng()
     cfg = randomized(preset("tiny"))
@@ -465,6 +468,7 @@ def test_experiment_clis_name_a_bad_scenario(module, capsys):
     assert "\n" not in err
 
 
+@pytest.mark.slow
 def test_robustness_points_fly_with_their_perturbations():
     """`fly_points` end to end on a few short flights: every point's per-trial outcomes, in
     batches that wrap round (and the per-trial perturbations reach run_trials as such)."""
@@ -481,6 +485,7 @@ def test_robustness_points_fly_with_their_perturbations():
     assert all(v["success"].shape == (3,) and np.all(v["length"] > 0) for v in out.values())
 
 
+@pytest.mark.slow
 def test_heading_frame_experiment_end_to_end(tmp_path):
     """experiments.heading_frame on one layout: the table, and at offset 0 all three variants
     are the same flight."""

@@ -77,6 +77,7 @@ def test_second_writer_is_refused_while_the_first_holds_the_lock(tmp_path, capsy
     rundir.unlock_run_dir(run_dir)
 
 
+@pytest.mark.slow
 def test_resume_is_refused_while_the_run_is_being_written(finished, tmp_path, capsys):
     import fcntl
 
@@ -141,6 +142,7 @@ def test_damaged_checkpoint_is_detected_with_one_line(finished, tmp_path, how):
     assert "allow_pickle=False" in msg and "trust" not in msg and "pickle.load" not in msg
 
 
+@pytest.mark.slow
 def test_resume_falls_back_to_the_newest_intact_checkpoint(finished, tmp_path, capsys):
     run_dir = _copy(finished, tmp_path)
     newest = ckpt.list_checkpoints(run_dir)[-1]
@@ -212,6 +214,7 @@ def extended(tmp_path_factory):
     return run_dir, summary, code, err.getvalue()
 
 
+@pytest.mark.slow
 def test_summary_accumulates_over_segments(extended):
     run_dir, summary, _, _ = extended
     assert summary["segments"] == 2 and summary["env_steps"] == TINY_STEPS
@@ -245,6 +248,7 @@ def test_policy_of_a_run_is_the_newest(extended):
 # ----------------------------------------------------------------------------- divergence guard
 
 
+@pytest.mark.slow
 def test_exploding_loss_stops_the_run(tmp_path, capsys):
     run_dir = tmp_path / "diverge"
     assert _train(run_dir, "--ppo.learning-rate", "1e3") == errors.EXIT_NAN
@@ -340,6 +344,7 @@ def test_unreadable_policy_is_one_line_for_evaluate_and_render(finished, tmp_pat
     _one_error_line(capsys, needle)
 
 
+@pytest.mark.slow
 def test_evaluate_default_out_keeps_the_training_evaluation(finished, tmp_path, capsys):
     from mjxnav.cli import evaluate
 

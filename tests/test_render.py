@@ -1,5 +1,6 @@
 """The frame writers and the scene decoration of mjxnav.render, on a synthetic flight (no training)."""
 
+import pytest
 import jax
 import numpy as np
 from PIL import Image
@@ -30,6 +31,7 @@ def test_frame_instants():
     assert render.frame_instants(flight, fps=50.0, hover_s=None)[-1] == 30
 
 
+@pytest.mark.slow
 def test_matplotlib_video_and_still(tmp_path, monkeypatch):
     flight = _flight(12)
     cfg = EnvConfig()

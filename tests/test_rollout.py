@@ -1,5 +1,6 @@
 """mjxnav.learn.rollout: the one rollout primitive against a plain Python loop of env.step."""
 
+import pytest
 import functools
 
 import jax
@@ -49,6 +50,7 @@ def unroll_fn():
     return jax.jit(run)
 
 
+@pytest.mark.slow
 def test_rollout_matches_a_python_loop_of_env_step():
     env = tiny_env()
     state0 = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(4), B))
@@ -85,6 +87,7 @@ def test_rollout_matches_a_python_loop_of_env_step():
     assert unroll_fn()._cache_size() == 1
 
 
+@pytest.mark.slow
 def test_one_environment_without_keys_or_recorder():
     """Unbatched (env.step, as render flies), key None (the policy gets None), no recorder: the
     final state is the loop's."""

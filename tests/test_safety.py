@@ -146,6 +146,7 @@ class Constant:
         return jnp.tile(jnp.asarray(self.action, jnp.float32), (obs.shape[0], 1)), carry
 
 
+@pytest.mark.slow
 def test_collision_prevention_stops_the_vehicle_short_of_a_wall():
     """NavEnv in fresh 6x6 layouts under a constant full command sideways (-y, inside the
     LiDAR's view): without the limiter every vehicle hits the enclosure, with it none does, and

@@ -1,5 +1,6 @@
 """The test suite's own contract: a test that drew a fresh seed can be replayed from its failure."""
 
+import pytest
 import os
 import shutil
 import subprocess
@@ -26,6 +27,7 @@ def _run(tmp_path, seed=None):
                           cwd=tmp_path, capture_output=True, text=True, env=env, timeout=300)
 
 
+@pytest.mark.slow
 def test_failure_prints_the_replay_command_and_the_variable_fixes_the_seed(tmp_path):
     out = _run(tmp_path)
     assert out.returncode == 1, out.stdout[-2000:]

@@ -100,6 +100,7 @@ def env_flights(policy, env, layouts, steps):
     return [np.asarray(x) for x in jax.jit(run)(layouts)]
 
 
+@pytest.mark.slow
 def test_heading_frame_numpy_path_builds_the_env_observation(fresh_seed):
     """obs_frame="heading" at fresh random start headings: C MuJoCo's NumPy path (`sim2sim.fly`)
     builds the env's observation (the same at the start, close along the flights: the goal
@@ -147,7 +148,7 @@ def test_scan_memory_numpy_path_builds_the_env_observation(fresh_seed):
                                  scan_memory_frames=3, scan_memory_period_steps=4)
     env = NavEnv(config)
     memory = env.obs_layout.slice("scan_memory")
-    weights = rng.normal(0.0, 0.05, (config.observation_size, 2))
+    weights = rng.normal(0.0, 0.05, (observation.layout(config).size, 2))
     weights[memory] *= 4.0  # the memory matters to the flight
     bias = rng.uniform(-0.6, 0.6, 2)
     n = 3
@@ -181,6 +182,7 @@ def test_scan_memory_numpy_path_builds_the_env_observation(fresh_seed):
     assert np.max(np.abs(obs[k - 1, :, memory][:, :47] - present)) > 0.01
 
 
+@pytest.mark.slow
 def test_cli_writes_the_comparison(tmp_path):
     out = tmp_path / "s2s"
     result = subprocess.run(
@@ -198,6 +200,7 @@ def test_cli_writes_the_comparison(tmp_path):
     assert (out / "policy.onnx").is_file() and "| env2 |" in (out / "results.md").read_text()
 
 
+@pytest.mark.slow
 def test_cli_bad_input_gets_one_line(tmp_path):
     result = subprocess.run([sys.executable, "-m", "mjxnav.sim2sim", "--policy",
                              str(tmp_path / "none")], capture_output=True, text=True, timeout=120)
@@ -205,6 +208,7 @@ def test_cli_bad_input_gets_one_line(tmp_path):
     assert result.stderr.strip().startswith("error: ") and len(result.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_cli_flies_a_conv_policy_from_a_checkpoint(tmp_path):
     """A conv-encoder run that has only checkpoints: sim2sim exports and flies its conv actor
     and times the NumPy runner on policy files it writes (a checkpoint holds no actor/ arrays)."""
@@ -240,7 +244,7 @@ def test_collision_prevention_numpy_path_flies_the_env_flights(fresh_seed):
     policy = load_policy(POLICY)
     on = dataclasses.replace(policy.env_config, arena=ArenaConfig(), episode_steps=80,
                              collision_prevention=CollisionPreventionConfig(dist_m=0.35))
-    weights = rng.normal(0.0, 0.05, (on.observation_size, 2))
+    weights = rng.normal(0.0, 0.05, (observation.layout(on).size, 2))
     bias = rng.uniform(-1.0, 1.0, 2)
     bias *= 1.5 / np.abs(bias).max()  # saturating: full speed toward a wall or corner
     n = 3

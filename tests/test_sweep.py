@@ -35,6 +35,7 @@ def two_seeds():
     return members, sweep.run_sweep(TINY, members, log=lambda m: None)
 
 
+@pytest.mark.slow
 def test_seeds_differ_and_the_same_seed_repeats(two_seeds):
     """Seeds 0 and 1 train apart; seed 0 in the first and in the last member trains the same up
     to rounding. Not bit for bit: XLA:CPU may vectorize across the member axis and run the
@@ -50,6 +51,7 @@ def test_seeds_differ_and_the_same_seed_repeats(two_seeds):
     assert len(result.finals) == 3 and all(f["trials"] == 4 for f in result.finals)
 
 
+@pytest.mark.slow
 def test_a_member_trains_what_the_plain_trainer_trains(two_seeds):
     """Member seed 1 against `make_train(...).train(PRNGKey(1))` of the same config."""
     _, result = two_seeds
@@ -59,6 +61,7 @@ def test_a_member_trains_what_the_plain_trainer_trains(two_seeds):
         np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_set_values_reach_each_member():
     """A member with --set values trains what a config with those values trains."""
     members = sweep.make_members([3], {"ppo.learning_rate": [3e-3], "env.reward.k_obs": [-20.0],
@@ -83,6 +86,7 @@ def test_hyperparams_reject_unknown_names():
         Hyperparams.create(TINY.ppo, num_envs=3)
 
 
+@pytest.mark.slow
 def test_privileged_critic_reads_the_layout_and_the_policy_loads(tmp_path):
     cfg = dataclasses.replace(TINY, ppo=dataclasses.replace(TINY.ppo, privileged_critic=True),
                               env=dataclasses.replace(TINY.env, reward=dataclasses.replace(
@@ -152,6 +156,7 @@ def stopped_sweep(tmp_path_factory):
     return out, seen
 
 
+@pytest.mark.slow
 def test_cli_writes_results_and_rejects_bad_input(cli_sweep, capsys):
     out = cli_sweep
     doc = json.loads((out / "results.json").read_text())
@@ -178,6 +183,7 @@ def test_cli_writes_results_and_rejects_bad_input(cli_sweep, capsys):
         assert err.startswith("error:") and match in err and "\n" not in err, err
 
 
+@pytest.mark.slow
 def test_a_stopped_sweep_leaves_its_curves_and_a_checkpoint(stopped_sweep):
     out, seen = stopped_sweep
     # After the first evaluation, before any checkpoint, the curves are on disk.
@@ -198,6 +204,7 @@ def _without_times(curves: dict) -> dict:
     return {**curves, "wall_s": None, "eval": {**curves["eval"], "wall_s": None}}
 
 
+@pytest.mark.slow
 def test_a_resumed_sweep_matches_the_uninterrupted_one(cli_sweep, stopped_sweep, capsys):
     out, _ = stopped_sweep
     # A newer checkpoint cut short is set aside and the one before it used, as train --resume does.

@@ -33,6 +33,7 @@ def full_run(tmp_path_factory):
     return run_dir
 
 
+@pytest.mark.slow
 def test_run_directory_contents(full_run):
     for name in ("config.json", "meta.json", "metrics.jsonl", "policy.json", "policy.npz",
                  "summary.json", "eval/results.json", "eval/results.md"):
@@ -71,6 +72,7 @@ def test_policy_roundtrip(full_run):
     np.testing.assert_allclose(np.clip(x, -1, 1), a, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_resume_reproduces_uninterrupted_run(full_run, tmp_path):
     code, half = _run(tmp_path, "half", "--ppo.total-timesteps", str(TINY_STEPS // 2))
     assert code == 0
@@ -85,6 +87,7 @@ def test_resume_reproduces_uninterrupted_run(full_run, tmp_path):
     assert rows == [2, 4]
 
 
+@pytest.mark.slow
 def test_resume_of_run_written_before_rename(full_run, tmp_path):
     """A run whose config.json and checkpoints hold the keys before issue 14's renames
     (env.arena = scenario name, env.arena_config, eval_arena) resumes to the same result."""
@@ -169,6 +172,7 @@ def _assert_same_actor_everywhere_and_it_flies(run_dir, policy, from_ckpt):
     assert summaries["6x6"]["trials"] == 4 and 0.0 <= summaries["6x6"]["success_rate"] <= 1.0
 
 
+@pytest.mark.slow
 def test_conv_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
     """`--ppo.lidar-encoder conv` (smaller convolutions than the defaults): the run finishes,
     and its policy.json and last checkpoint load the conv actor, which flies an evaluation."""
@@ -186,6 +190,7 @@ def test_conv_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
     assert summary["env_steps"] == TINY_STEPS and summary["eval"]["trials"] == 8
 
 
+@pytest.mark.slow
 def test_cli_process_has_no_traceback(tmp_path):
     out = subprocess.run([sys.executable, "-m", "mjxnav.train", "--preset", "tiny", "--ppo.gamma", "2"],
                          capture_output=True, text=True, timeout=300)
@@ -218,6 +223,7 @@ def test_nan_stops_and_keeps_last_good_checkpoint(tmp_path, monkeypatch, capsys)
     assert not (run_dir / "policy.npz").exists()
 
 
+@pytest.mark.slow
 def test_short_navenv_training_improves_return():
     """Half a minute of PPO on NavEnv with the cpu preset's settings: the mean return of the
     episodes that end rises well above that of the first, nearly random, iterations."""
@@ -244,6 +250,7 @@ def test_short_navenv_training_improves_return():
     assert last > first + 2.0, (first, last)
 
 
+@pytest.mark.slow
 def test_convpool_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
     """`--ppo.lidar-encoder convpool` (42 sectors of 10 beams beside small convolutions): the
     run finishes, policy.json and the last checkpoint give the same actor, NumPy runs it from its
@@ -262,6 +269,7 @@ def test_convpool_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
     _assert_same_actor_everywhere_and_it_flies(run_dir, policy, from_ckpt)
 
 
+@pytest.mark.slow
 def test_pool_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
     """`--ppo.lidar-encoder minpool --ppo.pool-beams 10` (42 sectors): the run finishes, its
     policy.json and last checkpoint give the same min-pool actor, NumPy runs it from its files,

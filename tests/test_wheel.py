@@ -53,6 +53,7 @@ def _python(site, cwd, *args, timeout=600):
                           text=True, timeout=timeout)
 
 
+@pytest.mark.slow
 def test_wheel_ships_the_assets(installed):
     _, names = installed
     assert "mjxnav/assets/quadrotor.xml" in names

@@ -33,7 +33,8 @@ from pathlib import Path
 
 from mjxnav import scenarios as registry
 from mjxnav.learn.checkpoint import CheckpointError, load_policy, probe_writable
-from mjxnav.viz.render import RENDERERS, SUFFIXES, gl_available, record_flight, render
+from mjxnav.viz import render as render_lib
+from mjxnav.viz.render import RENDERERS, SUFFIXES
 
 # ------------------------------------------------------------------------------------ CLI
 
@@ -87,7 +88,7 @@ def main(argv=None) -> int:
         return 2
     renderer = args.renderer
     if renderer in ("auto", "mujoco"):
-        ok, reason = gl_available()
+        ok, reason = render_lib.gl_available()
         if ok:
             # MuJoCo picks its GL backend when first imported: set it before anything imports it.
             os.environ.setdefault("MUJOCO_GL", "egl")
@@ -106,10 +107,10 @@ def main(argv=None) -> int:
         return 2
     if policy.note:
         print(policy.note, file=sys.stderr)
-    flight = record_flight(policy, args.scenario, args.trial, args.seed, not args.stochastic)
+    flight = render_lib.record_flight(policy, args.scenario, args.trial, args.seed, not args.stochastic)
     cameras = tuple(c.strip() for c in args.cameras.split(",") if c.strip())
     try:
-        path, used, notes = render(flight, policy.env_config, args.out, renderer, args.fps,
+        path, used, notes = render_lib.render(flight, policy.env_config, args.out, renderer, args.fps,
                                    None if args.hover_s < 0 else args.hover_s, args.width,
                                    args.height, cameras)
     except (OSError, RuntimeError) as e:

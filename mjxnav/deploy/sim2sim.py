@@ -357,7 +357,7 @@ def latency_on_one_core(onnx_path: str | Path, npz_path: str | Path, repeats: in
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
            "MKL_NUM_THREADS": "1"}
     code = ("import json, os, sys; os.sched_setaffinity(0, {%d}); "
-            "from mjxnav.sim2sim import measure_latency; "
+            "from mjxnav.deploy.sim2sim import measure_latency; "
             "print(json.dumps(measure_latency(sys.argv[1], sys.argv[2], int(sys.argv[3]))))" % core)
     done = subprocess.run([sys.executable, "-c", code, str(onnx_path), str(npz_path), str(repeats)],
                           env=env, capture_output=True, text=True, check=True)
