@@ -121,4 +121,21 @@ register_scenario("random-dense", _ARENA + "random_layout", kwargs={"dense": Tru
                   places_cylinders=True,
                   description="random's layouts with random_num_cylinders..max_cylinders cylinders "
                               "(4-8 by default, against 0-4): a training mix's harder share")
-del _side, _env, _cyl
+# The wall-size study's test rooms and unseen obstacles (experiments/wall_size_decisive.py).
+ROOM_SIDE_RANGES_M = {"rooms-6": (6.0, 7.5), "rooms-9": (8.25, 9.75), "rooms-12": (10.5, 12.0),
+                      "rooms-6-12": (6.0, 12.0)}
+"""Room-side ranges (m) of the `rooms-*` test scenarios (`mjxnav.sim.arena.rooms_layout`): a
+quarter of `random`'s 6-12 m at each training arena's side (6 m at the bottom, 12 m at the
+top, 9 m in the middle), and the whole range."""
+for _name, (_lo, _hi) in ROOM_SIDE_RANGES_M.items():
+    register_scenario(_name, _ARENA + "rooms_layout", kwargs={"side_range_m": (_lo, _hi)},
+                      description=f"random's room, wall and gap with each side {_lo:g}-{_hi:g} m, "
+                                  "a 1.5 m gap and no cylinders")
+for _env in ("env1u", "env2u", "env3u", "env4u"):
+    register_scenario(_env, _ARENA + "table3_unseen_layout", kwargs={"name": _env}, fixed=True,
+                      places_cylinders=True,
+                      description=f"Table 3's room and {_env[:-1]}'s gap with unseen obstacles: a "
+                                  "free-standing turned box, a cylinder of another radius")
+register_scenario("table3-unseen", _ARENA + "table3_unseen_layout", places_cylinders=True,
+                  description="one of env1u..env4u per key, start and goal jittered by +-0.15 m")
+del _side, _env, _cyl, _name, _lo, _hi

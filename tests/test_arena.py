@@ -270,3 +270,107 @@ def test_path_distance_is_continuous_through_the_gap():
     corner = jnp.array([1.0, 0.85])
     expect = jnp.linalg.norm(corner - p) + jnp.linalg.norm(lay.goal - corner)
     assert float(arena.path_distance(lay, p, 0.35)) == pytest.approx(float(expect), rel=1e-5)
+
+
+ROOMS = ("rooms-6", "rooms-9", "rooms-12", "rooms-6-12")
+
+
+def _free_cells(lays, half, h=0.05, margin=0.05):
+    """(free (B, n, n), cell(p)): the cells of a grid of side h over [-half, half]^2 where the
+    footprint plus `margin` touches nothing and stays in bounds, and a point's cell indices."""
+    xs = np.arange(-half + h / 2, half, h, dtype=np.float32)
+    pts = jnp.asarray(np.stack(np.meshgrid(xs, xs, indexing="ij"), -1).reshape(-1, 2))
+
+    @jax.jit
+    def clearance(lay):
+        d = jax.vmap(lambda p: arena.distance_to_obstacles(lay, p))(pts)
+        return jnp.where(jax.vmap(lambda p: arena.in_bounds(lay, p))(pts), d, -1.0)
+
+    free = np.asarray(jax.vmap(clearance)(lays)).reshape(-1, len(xs), len(xs))
+    cell = lambda p: np.clip(np.round((np.asarray(p) + half - h / 2) / h).astype(int), 0, len(xs) - 1)  # noqa: E731
+    return free >= CFG.vehicle_radius_m + margin, cell
+
+
+@pytest.mark.parametrize("name", ROOMS)
+def test_test_rooms(name, seed):
+    """2,000 fresh draws of each test room: sides in the room's range, a 1.5 m gap, no
+    cylinders, start and goal clear and on either side of the wall, nothing non-finite."""
+    from mjxnav.scenarios import ROOM_SIDE_RANGES_M
+
+    lays = _batch(name, 2000, seed)
+    assert all(np.isfinite(np.asarray(x, float)).all() for x in jax.tree_util.tree_leaves(lays))
+    size = np.asarray(lays.bounds[:, 1] - lays.bounds[:, 0])
+    lo, hi = ROOM_SIDE_RANGES_M[name]
+    assert np.all(size >= lo - 1e-4) and np.all(size <= hi + 1e-4)
+    assert size.min() < lo + 0.1 and size.max() > hi - 0.1, "sides should fill the range"
+    np.testing.assert_allclose(lays.gap[:, 2] - lays.gap[:, 1], arena.ROOMS_GAP_WIDTH_M, atol=1e-5)
+    assert not np.asarray(lays.cyl_valid).any()
+    dist = jax.vmap(arena.distance_to_obstacles)
+    margin = CFG.vehicle_radius_m + CFG.clearance_m - 1e-4
+    assert np.all(dist(lays, lays.start) >= margin) and np.all(dist(lays, lays.goal) >= margin)
+    assert np.all(jax.vmap(arena.in_bounds)(lays, lays.start))
+    assert np.all(jax.vmap(arena.in_bounds)(lays, lays.goal))
+    assert np.all(lays.start[:, 0] < lays.gap[:, 0]) and np.all(lays.goal[:, 0] > lays.gap[:, 0])
+    # The gap is inside the wall's span, so the opening is the full 1.5 m.
+    assert np.all(lays.gap[:, 1] >= lays.bounds[:, 0, 1] - 1e-5)
+    assert np.all(lays.gap[:, 2] <= lays.bounds[:, 1, 1] + 1e-5)
+    sub = jax.tree.map(lambda x: x[:32], lays)
+    free, cell = _free_cells(sub, hi / 2)
+    start, goal = cell(sub.start), cell(sub.goal)
+    assert _reachable(free, start, goal).all(), "the gap should let the vehicle through"
+
+
+def test_rooms_6_12_is_random_without_cylinders(seed):
+    """rooms-6-12 draws random's enclosure, interior wall, start and goal from the same key;
+    only the gap's width (hence its place) and the cylinders differ."""
+    plain, rooms = _batch("random", 256, seed), _batch("rooms-6-12", 256, seed)
+    for field in ("bounds", "start", "goal"):
+        np.testing.assert_array_equal(getattr(plain, field), getattr(rooms, field), err_msg=field)
+    np.testing.assert_array_equal(plain.gap[:, 0], rooms.gap[:, 0])
+
+
+def test_table3_unseen(seed):
+    """2,000 draws of table3-unseen: each of env1u..env4u, start and goal jittered yet clear of
+    every obstacle, obstacles training never shows (free-standing boxes, radii other than
+    0.3 m), and on a 5 cm grid a path from start to goal for the footprint plus 5 cm."""
+    lays = _batch("table3-unseen", 2000, seed)
+    assert all(np.isfinite(np.asarray(x, float)).all() for x in jax.tree_util.tree_leaves(lays))
+    fixed = {n: arena.scenario(n) for n in arena.TABLE3_UNSEEN}
+    drawn = {n: np.all(np.isclose(np.asarray(lays.wall_center), np.asarray(f.wall_center)), axis=(1, 2))
+             for n, f in fixed.items()}
+    counts = [int(d.sum()) for d in drawn.values()]
+    assert sum(counts) == 2000 and min(counts) > 400, counts
+    dist = jax.vmap(arena.distance_to_obstacles)
+    margin = CFG.vehicle_radius_m + CFG.clearance_m - 1e-4
+    assert np.all(dist(lays, lays.start) >= margin) and np.all(dist(lays, lays.goal) >= margin)
+    assert np.all(jax.vmap(arena.in_bounds)(lays, lays.start))
+    jitter = np.abs(np.asarray(lays.start) - np.stack([np.asarray(fixed[n].start) for n in fixed])[
+        np.argmax(np.stack(list(drawn.values())), axis=0)])
+    assert jitter.max() <= arena.TABLE3_UNSEEN_JITTER_M + 1e-5 and jitter.max() > 0.1
+    for name, lay in fixed.items():
+        radii = np.asarray(lay.cyl_radius)[np.asarray(lay.cyl_valid)]
+        assert len(radii) and not np.any(np.isclose(radii, CFG.cylinder_radius_m)), name
+        assert np.asarray(lay.wall_valid)[6:].any(), f"{name} should hold a free-standing box"
+        assert float(arena.distance_to_obstacles(lay, lay.start)) >= margin + 0.15 * np.sqrt(2) - 1e-4
+        assert float(arena.distance_to_obstacles(lay, lay.goal)) >= margin + 0.15 * np.sqrt(2) - 1e-4
+    sub = jax.tree.map(lambda x: x[:64], lays)
+    free, cell = _free_cells(sub, arena.TABLE3_ROOM_M / 2, margin=0.05)
+    assert _reachable(free, cell(sub.start), cell(sub.goal)).all()
+    with pytest.raises(ValueError, match="max_walls >= 8"):
+        arena.scenario("table3-unseen", jax.random.PRNGKey(0), ArenaConfig(max_walls=6))
+
+
+def test_study_scenarios_fly_in_the_env(seed):
+    """The test rooms and the unseen Table 3 reset and step in a jitted, vmapped NavEnv with
+    finite observations (the LiDAR and the collision check read the turned boxes)."""
+    from mjxnav.config import EnvConfig
+    from mjxnav.task.env import NavEnv
+
+    env = NavEnv(EnvConfig(scenario="rooms-12:1,table3-unseen:1", backend="rigid", episode_steps=5))
+    keys = jax.random.split(jax.random.PRNGKey(seed), 64)
+    state = jax.jit(jax.vmap(env.reset))(keys)
+    step = jax.jit(jax.vmap(env.step))
+    for _ in range(3):
+        state = step(state, jnp.zeros((64, 2)))
+    assert np.all(np.isfinite(np.asarray(state.obs)))
+    assert not np.asarray(state.done).any()

@@ -39,6 +39,12 @@ def test_built_ins_in_order():
     # The training mixes' dense share comes after the paper's scenarios.
     assert scenarios.names()[len(BUILT_IN)] == "random-dense"
     assert scenarios.get("random-dense").places_cylinders
+    # Then the wall-size study's test rooms and unseen Table 3 (experiments/wall_size_decisive.py).
+    study = ("rooms-6", "rooms-9", "rooms-12", "rooms-6-12", "env1u", "env2u", "env3u", "env4u",
+             "table3-unseen")
+    assert scenarios.names()[len(BUILT_IN) + 1:len(BUILT_IN) + 1 + len(study)] == study
+    assert [n for n in study if scenarios.get(n).fixed] == ["env1u", "env2u", "env3u", "env4u"]
+    assert not any(scenarios.get(n).places_cylinders for n in study[:4])
 
 
 def test_registered_scenario_is_accepted_everywhere(registered, fresh_seed):

@@ -21,7 +21,12 @@ Scenarios (`scenario(name, key)`; the names live in the registry `mjxnav.scenari
   `random-dense` draws the same with `random_num_cylinders`..`max_cylinders` cylinders (for
   training mixes such as "random:1,random-dense:1": more cylinders in the way);
 - `env1`..`env4`: Table 3's test layouts exactly as printed. The paper flew them indoors and
-  does not give the room, so we assume a 6 m x 6 m enclosure around them.
+  does not give the room, so we assume a 6 m x 6 m enclosure around them;
+- `rooms-6`, `rooms-9`, `rooms-12`, `rooms-6-12` (test rooms of the wall-size study): `random`'s
+  draws with no cylinders, a 1.5 m gap and each side in 6-7.5, 8.25-9.75, 10.5-12 or 6-12 m;
+- `env1u`..`env4u`: Table 3's room with obstacles training never shows (free-standing, turned
+  boxes; cylinders of radius 0.1-0.6 m), and `table3-unseen`, one of the four per key with
+  start and goal jittered.
 
 With a key, the fixed arenas (6x6, 9x9, 12x12, open) draw start and goal at random on the two
 sides of the interior wall; with `key=None` they use canonical positions (the middle of each
@@ -208,23 +213,42 @@ def random_layout(cfg: ArenaConfig, key, dense: bool = False) -> Layout:
 
     0..`random_num_cylinders` cylinders; with `dense` (the "random-dense" scenario, for
     training mixes), `random_num_cylinders`..`max_cylinders` of them, all else drawn alike."""
+    cylinders = ((cfg.random_num_cylinders, cfg.max_cylinders) if dense
+                 else (0, cfg.random_num_cylinders))
+    return _room(cfg, key, cfg.random_size_range_m, cfg.random_gap_width_range_m, cylinders)
+
+
+ROOMS_GAP_WIDTH_M = 1.5
+"""Gap width of the `rooms-*` test rooms: the middle of `random`'s 1-2 m, Table 3's width."""
+
+
+def rooms_layout(cfg: ArenaConfig, key, side_range_m: tuple[float, float],
+                 gap_width_m: float = ROOMS_GAP_WIDTH_M) -> Layout:
+    """A test room of the wall-size study: `random`'s draws (each side of the enclosure
+    uniform in `side_range_m`, independently; the interior wall's x, the gap's y, start and
+    goal as `random` draws them) with no cylinders and a gap `gap_width_m` wide, so that
+    success depends on the room's size and nothing else."""
+    return _room(cfg, key, side_range_m, (gap_width_m, gap_width_m), (0, 0))
+
+
+def _room(cfg: ArenaConfig, key, size_range_m, gap_width_range_m, cylinders: tuple[int, int]) -> Layout:
+    """The randomized enclosure of `random_layout`: sides uniform in `size_range_m`, gap width
+    uniform in `gap_width_range_m`, cylinders[0]..cylinders[1] cylinders (static bounds)."""
     if key is None:
         key = jax.random.PRNGKey(0)
     k_size, k_wall, k_gw, k_gy, k_pair, k_n, k_cyl = jax.random.split(key, 7)
-    lo, hi = cfg.random_size_range_m
+    lo, hi = size_range_m
     half_x, half_y = jax.random.uniform(k_size, (2,), minval=lo / 2, maxval=hi / 2)
     t = cfg.wall_thickness_m
     reach = half_x - cfg.side_margin_m - t / 2
     wall_x = jax.random.uniform(k_wall, (), minval=-reach, maxval=reach)
-    width = jax.random.uniform(k_gw, (), minval=cfg.random_gap_width_range_m[0],
-                               maxval=cfg.random_gap_width_range_m[1])
+    width = jax.random.uniform(k_gw, (), minval=gap_width_range_m[0], maxval=gap_width_range_m[1])
     gap_mid = jax.random.uniform(k_gy, (), minval=-half_y + width / 2, maxval=half_y - width / 2)
     gap_lo, gap_hi = gap_mid - width / 2, gap_mid + width / 2
     walls = _walls(cfg, half_x, half_y, True, wall_x, gap_lo, gap_hi, half_y)
     start_box, goal_box = _sides(cfg, half_x, half_y, wall_x)
     start, goal = _sample_pair(k_pair, cfg, start_box, goal_box)
-    fewest, most = ((cfg.random_num_cylinders, cfg.max_cylinders) if dense
-                    else (0, cfg.random_num_cylinders))
+    fewest, most = cylinders
     count = jax.random.randint(k_n, (), fewest, most + 1)
     cylinders = _place_cylinders(k_cyl, cfg, half_x, half_y, wall_x, start, goal, count, most)
     bounds = jnp.stack([jnp.stack([-half_x, -half_y]), jnp.stack([half_x, half_y])])
@@ -259,6 +283,63 @@ def table3_layout(cfg: ArenaConfig, key, name: str) -> Layout:
     bounds = jnp.array([[-half, -half], [half, half]])
     return _finish(cfg, walls, (c0, r0, v0), jnp.array(spec["start"]), jnp.array(spec["goal"]),
                    bounds, jnp.array([wall_x, gap_lo, gap_hi]), spec["gap"] is not None)
+
+
+# Table 3's room with obstacles that training never shows: free-standing boxes (training has
+# only the enclosure and the interior wall, axis-aligned) and cylinder radii other than 0.3 m.
+# Boxes are (x, y, half_x, half_y, yaw_deg), cylinders (x, y, radius), gaps as in TABLE3; every
+# start and goal keeps clearance_m + TABLE3_UNSEEN_JITTER_M * sqrt(2) from every obstacle, and
+# every passage the vehicle needs is at least 0.6 m wide (tests/test_arena.py checks both).
+TABLE3_UNSEEN = {
+    "env1u": dict(start=(-2.0, 0.0), goal=(2.0, 0.0), gap=None,
+                  boxes=((0.25, 0.3, 0.3, 0.6, 0.0),), cylinders=((1.0, -1.0, 0.12),)),
+    "env2u": dict(start=(-1.5, -1.0), goal=(2.0, 0.0), gap=(0.5, -0.5, 1.0),
+                  boxes=((1.6, 1.6, 0.5, 0.15, 45.0),), cylinders=((-0.75, 0.15, 0.5),)),
+    "env3u": dict(start=(-1.5, 1.0), goal=(2.0, 0.0), gap=(0.5, -0.5, 1.0),
+                  boxes=((-1.0, -0.8, 0.6, 0.2, 30.0),), cylinders=((1.2, 0.6, 0.1),)),
+    "env4u": dict(start=(-1.5, 1.0), goal=(2.0, 0.0), gap=(0.25, -1.5, 0.0),
+                  boxes=((1.5, -1.5, 0.4, 0.4, 20.0),), cylinders=((-1.1, -0.7, 0.6),)),
+}
+TABLE3_UNSEEN_JITTER_M = 0.15
+"""`table3-unseen` moves start and goal by up to this (m, uniform, per axis) in each draw."""
+
+
+def table3_unseen_layout(cfg: ArenaConfig, key, name: str | None = None,
+                         jitter_m: float = TABLE3_UNSEEN_JITTER_M) -> Layout:
+    """Table 3's 6 m room with unseen obstacles (`TABLE3_UNSEEN`): `name` (env1u..env4u) gives
+    that layout as listed (key ignored); None (the `table3-unseen` scenario) draws one of the
+    four per key, uniformly, its start and goal each moved by up to +-`jitter_m` per axis.
+    Needs 2 free wall slots (`max_walls` >= 8) and 1 cylinder slot."""
+    if cfg.max_walls < 8 or cfg.max_cylinders < 1:
+        raise ConfigError("the unseen Table 3 layouts need env.arena.max_walls >= 8 and "
+                          f"max_cylinders >= 1 (got {cfg.max_walls}, {cfg.max_cylinders})")
+    if name is not None:
+        return _table3_unseen(cfg, name)
+    k_pick, k_start, k_goal = jax.random.split(key, 3)
+    layouts = [_table3_unseen(cfg, n) for n in TABLE3_UNSEEN]
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *layouts)
+    pick = jax.random.randint(k_pick, (), 0, len(layouts))
+    layout = jax.tree.map(lambda x: x[pick], stacked)
+    shift = lambda k: jax.random.uniform(k, (2,), minval=-jitter_m, maxval=jitter_m)  # noqa: E731
+    return layout.replace(start=layout.start + shift(k_start), goal=layout.goal + shift(k_goal))
+
+
+def _table3_unseen(cfg: ArenaConfig, name: str) -> Layout:
+    spec = TABLE3_UNSEEN[name]
+    half = TABLE3_ROOM_M / 2
+    wall_x, gap_lo, gap_hi = spec["gap"] if spec["gap"] else (0.0, 0.0, 0.0)
+    wc, wh, wy, wv = _walls(cfg, half, half, True, wall_x, gap_lo, gap_hi, half,
+                            has_wall=spec["gap"] is not None)
+    for i, (x, y, hx, hy, yaw_deg) in enumerate(spec["boxes"], start=6):
+        wc, wh = wc.at[i].set(jnp.array([x, y])), wh.at[i].set(jnp.array([hx, hy]))
+        wy, wv = wy.at[i].set(math.radians(yaw_deg)), wv.at[i].set(True)
+    c0, r0, v0 = _parked_cylinders(cfg)
+    for i, (x, y, r) in enumerate(spec["cylinders"]):
+        c0, r0, v0 = c0.at[i].set(jnp.array([x, y])), r0.at[i].set(r), v0.at[i].set(True)
+    bounds = jnp.array([[-half, -half], [half, half]])
+    return _finish(cfg, (wc, wh, wy, wv), (c0, r0, v0), jnp.array(spec["start"]),
+                   jnp.array(spec["goal"]), bounds, jnp.array([wall_x, gap_lo, gap_hi]),
+                   spec["gap"] is not None)
 
 
 def scenario(name: str, key: jax.Array | None = None, config: ArenaConfig | None = None) -> Layout:
