@@ -257,13 +257,14 @@ def evaluate_members(policies, scenarios, trials: int, seed: int, deterministic:
     return out
 
 
-def sweep_folders(runs: str | Path) -> list[tuple[str, str, Path]]:
-    """(arm, arena, folder) of every finished sweep under runs/<arm>/<arena>/, in `ARMS` order."""
+def sweep_folders(runs: str | Path, arms=None) -> list[tuple[str, str, Path]]:
+    """(arm, arena, folder) of every finished sweep under runs/<arm>/<arena>/ (of `arms`, default
+    all), in `ARMS` order."""
     found = []
     for arm, arenas in ARMS.items():
         for arena in arenas:
             folder = Path(runs) / arm / arena
-            if (folder / "results.json").is_file() and (folder / "members").is_dir():
+            if (arms is None or arm in arms) and (folder / "results.json").is_file():
                 found.append((arm, arena, folder))
     return found
 
@@ -294,10 +295,12 @@ def evaluate_sweep(arm: str, arena: str, folder: Path, trials: int, seed: int = 
 
 
 def evaluate(runs: str | Path, out: str | Path, trials: int = EVAL_TRIALS, seed: int = EVAL_SEED,
-             figures: bool = True, log=common.log) -> dict:
-    """Evaluate every finished sweep under `runs` and write the report into `out`
-    (`experiments.decisive_report`); returns results.json's document."""
-    found = sweep_folders(runs)
+             figures: bool = True, arms=None, log=common.log) -> dict:
+    """Evaluate every finished sweep under `runs` (of `arms`, default all) and write the report
+    into `out` (`experiments.decisive_report`); returns results.json's document. A sweep whose
+    decisive_eval.json holds these trials needs no policies: the report can be rebuilt
+    anywhere from the sweeps' JSON files alone."""
+    found = sweep_folders(runs, arms)
     if not found:
         raise ValueError(f"--runs {runs} holds no finished sweep <arm>/<arena>/")
     t0 = time.time()
@@ -329,6 +332,7 @@ def main(argv=None) -> int:
     e.add_argument("--runs", required=True, help="the folder `train --out` wrote")
     e.add_argument("--out", default=str(common.RESULTS_DIR / "wall_size_ablation" / "decisive"))
     e.add_argument("--trials", type=int, default=EVAL_TRIALS, help="trials per scenario and member")
+    e.add_argument("--arms", default=",".join(ARMS), help="comma-separated arms (default all)")
     e.add_argument("--no-figures", action="store_true")
     args = p.parse_args(argv)
     try:
@@ -338,7 +342,10 @@ def main(argv=None) -> int:
             return train(args.arm, args.arena, seeds, args.out, args.budget, argv)
         if args.trials < 1:
             raise ValueError(f"--trials must be >= 1 (got {args.trials})")
-        evaluate(args.runs, args.out, args.trials, figures=not args.no_figures)
+        arms = [a.strip() for a in args.arms.split(",") if a.strip()]
+        if not arms or any(a not in ARMS for a in arms):
+            raise ValueError(f"--arms must list names from {', '.join(ARMS)} (got {args.arms!r})")
+        evaluate(args.runs, args.out, args.trials, figures=not args.no_figures, arms=arms)
         return 0
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -11,7 +11,8 @@ NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.i
 
 
 def test_notebooks_found():
-    assert {p.name for p in NOTEBOOKS} >= {"quickstart.ipynb", "wall_size_ablation.ipynb"}
+    assert {p.name for p in NOTEBOOKS} >= {"quickstart.ipynb", "wall_size_ablation.ipynb",
+                                         "wall_size_decisive.ipynb"}
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
