@@ -8,7 +8,7 @@ import mjxnav
 PACKAGE = Path(mjxnav.__file__).parent
 
 LAYERS = (
-    ("errors", "scenarios", "config"),
+    ("errors", "io_safe", "resources", "scenarios", "config"),
     ("sim",),
     ("task",),
     ("learn",),

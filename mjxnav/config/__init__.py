@@ -13,7 +13,7 @@ docstring says so (`docs/sources.md` lists the sources).
 """
 
 from mjxnav.config.base import MAX_INT, ConfigError
-from mjxnav.config.io import RENAMED_KEYS, from_dict, override, to_dict
+from mjxnav.config.io import RENAMED_KEYS, from_dict, load_config_json, override, to_dict
 from mjxnav.config.presets import PRESETS, TRAINING_RANDOMIZATION, preset, randomized
 from mjxnav.config.sections import (
     ArenaConfig,
@@ -47,6 +47,7 @@ from mjxnav.config.validation import (
 )
 
 __all__ = [
+    "load_config_json",
     "ConfigError",
     "MAX_INT",
     "Backend",

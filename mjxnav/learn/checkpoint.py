@@ -39,7 +39,6 @@ import os
 import platform
 import re
 import socket
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +53,14 @@ from mjxnav.config import (
     from_dict,
     pool_sectors,
     to_dict,
+)
+from mjxnav.io_safe import (  # noqa: F401 (atomic_write_json re-exported)
+    BadJSON,
+    atomic_write,
+    atomic_write_json,
+    claim_folder,
+    load_json,
+    parse_json,
 )
 from mjxnav.learn.networks import (
     Params,
@@ -73,6 +80,27 @@ class CheckpointError(ValueError):
 
 class CheckpointDamaged(CheckpointError):
     """A checkpoint or policy file that cannot be read: truncated, empty, bit-flipped, not an .npz."""
+
+
+class CheckpointVanished(CheckpointError):
+    """A checkpoint that was listed but is gone when read: a running training rotated it away."""
+
+
+class NonFiniteWeights(CheckpointError):
+    """A policy or checkpoint whose weights hold NaN or inf."""
+
+
+def check_finite_arrays(arrays, source) -> None:
+    """NonFiniteWeights (one line naming the first bad array and `source`) unless every
+    floating-point array of `arrays` (a dict of name -> array, or any pytree) is finite."""
+    items = (arrays.items() if isinstance(arrays, dict)
+             else enumerate(jax.tree_util.tree_leaves(arrays)))
+    for name, x in items:
+        x = np.asarray(x)
+        if np.issubdtype(x.dtype, np.floating) and not np.all(np.isfinite(x)):
+            bad = int(np.size(x) - np.count_nonzero(np.isfinite(x)))
+            raise NonFiniteWeights(f"{source}: its weights hold NaN or inf ({bad} of the "
+                                   f"{x.size} values of {name}): not a usable policy")
 
 
 def versions() -> dict[str, str]:
@@ -100,10 +128,6 @@ def device_info() -> dict[str, Any]:
     }
 
 
-_UMASK = os.umask(0)
-os.umask(_UMASK)
-
-
 def probe_writable(folder: str | Path) -> None:
     """Create `folder` and write and remove a probe file in it, so that an unwritable output
     fails before any work is done; raises the OSError of the first step that fails."""
@@ -112,23 +136,6 @@ def probe_writable(folder: str | Path) -> None:
     probe = folder / f".write_test.{os.getpid()}"
     probe.write_bytes(b"")
     probe.unlink()
-
-
-def atomic_write(path: str | Path, data: bytes) -> None:
-    """Write bytes to path through a temporary file and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp creates 0600; give the usual file mode
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def run_dir_name(stem: str, root: str | Path = "runs") -> Path:
@@ -140,14 +147,8 @@ def claim_run_dir(stem: str, root: str | Path = "runs") -> Path:
     """`run_dir_name(stem, root)` created with an atomic mkdir, so that two runs never share
     it: a -2, -3, ... suffix when another run took the name in the same second."""
     base = run_dir_name(stem, root)
-    base.parent.mkdir(parents=True, exist_ok=True)
-    for i in itertools.count(1):
-        run_dir = base if i == 1 else base.with_name(f"{base.name}-{i}")
-        try:
-            run_dir.mkdir()
-            return run_dir
-        except FileExistsError:
-            continue
+    return claim_folder(base if i == 1 else base.with_name(f"{base.name}-{i}")
+                        for i in itertools.count(1))
 
 
 def jsonable(obj: Any) -> Any:
@@ -166,10 +167,6 @@ def jsonable(obj: Any) -> Any:
     return obj
 
 
-def atomic_write_json(path: str | Path, obj: Any) -> None:
-    atomic_write(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
-
-
 def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
     buf = io.BytesIO()
     np.savez(buf, **arrays)
@@ -178,15 +175,23 @@ def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
 
 def _read_npz(path: Path) -> dict[str, np.ndarray]:
     """Every array of an .npz, read in full (so the zip CRC of each is checked), pickles refused."""
+    if path.is_dir():
+        raise CheckpointDamaged(f"{path} is a folder, not a file")
     if not path.is_file():
-        raise CheckpointError(f"no such file: {path}")
+        raise CheckpointVanished(f"no such file: {path}")
     try:
         with np.load(path, allow_pickle=False) as z:
             if not isinstance(z, np.lib.npyio.NpzFile):
                 raise ValueError("a bare .npy array, not an .npz archive")
             return {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise CheckpointVanished(f"no such file: {path}") from None
     except Exception as e:  # noqa: BLE001 - zipfile, numpy and EOF errors all mean: damaged
-        if path.stat().st_size == 0:
+        try:
+            size = path.stat().st_size
+        except FileNotFoundError:
+            raise CheckpointVanished(f"no such file: {path}") from None
+        if size == 0:
             reason = "the file is empty (0 bytes)"
         elif "pickle" in str(e):
             # Not a zip archive, so numpy took it for a pickle: never suggest loading it as one.
@@ -222,7 +227,8 @@ def save_checkpoint(run_dir: str | Path, state, meta: dict[str, Any], keep: int 
 def list_checkpoints(run_dir: str | Path) -> list[Path]:
     """Checkpoints of a run, oldest first."""
     folder = Path(run_dir) / CHECKPOINT_DIR
-    found = [p for p in folder.glob("ckpt_*.npz") if _CKPT.search(p.name)] if folder.is_dir() else []
+    found = ([p for p in folder.glob("ckpt_*.npz") if _CKPT.search(p.name) and p.is_file()]
+             if folder.is_dir() else [])
     return sorted(found, key=lambda p: int(_CKPT.search(p.name).group(1)))
 
 
@@ -232,8 +238,8 @@ def read_checkpoint_meta(path: str | Path) -> dict[str, Any]:
     if "meta" not in arrays:
         raise CheckpointDamaged(f"{path} is not an mjxnav checkpoint (no meta)")
     try:
-        meta = json.loads(arrays["meta"].tobytes().decode())
-    except ValueError as e:
+        meta = parse_json(arrays["meta"].tobytes(), "its metadata", finite=False)
+    except BadJSON as e:
         raise CheckpointDamaged(f"{path}: its metadata is damaged ({e})") from None
     if not isinstance(meta, dict):
         raise CheckpointDamaged(f"{path}: its metadata is damaged (not a JSON object)")
@@ -349,31 +355,43 @@ def save_policy(out_dir: str | Path, params, config: TrainConfig, extra: dict | 
 
 def _policy_env_steps(json_path: Path) -> int | None:
     try:
-        steps = json.loads(json_path.read_text()).get("env_steps")
-    except (OSError, ValueError, AttributeError):
+        steps = load_json(json_path).get("env_steps")
+    except BadJSON:
         return None
     return steps if isinstance(steps, int) else None
 
 
-def _load_from_run_dir(run_dir: Path) -> Policy:
+def _load_from_run_dir(run_dir: Path, attempts: int = 3) -> Policy:
     """policy.json, unless a checkpoint newer than it exists (a resumed run that stopped before
-    its end): then the newest checkpoint that reads, with a note saying so and why."""
+    its end): then the newest checkpoint that reads, with a note saying so and why. A checkpoint
+    that vanishes while it is read (a running training rotates them) is passed over for the
+    next newest, and the folder listed again when every one listed has gone."""
+    for attempt in range(attempts):
+        try:
+            return _load_newest(run_dir)
+        except CheckpointVanished:
+            if attempt == attempts - 1:
+                raise
+    raise AssertionError("unreachable")
+
+
+def _load_newest(run_dir: Path) -> Policy:
     found = list_checkpoints(run_dir)
     policy_json = run_dir / POLICY_JSON
-    skipped = []
+    skipped, vanished = [], 0
     if policy_json.is_file():
         policy_steps = _policy_env_steps(policy_json)
         newer = []
         for path in found:
             try:
                 steps = read_checkpoint_meta(path).get("env_steps")
-            except CheckpointError:
-                continue
-            if policy_steps is None:  # a policy.json not written by train: compare the times
-                if path.stat().st_mtime > policy_json.stat().st_mtime + 1.0:
+                if policy_steps is None:  # a policy.json not written by train: compare the times
+                    if path.stat().st_mtime > policy_json.stat().st_mtime + 1.0:
+                        newer.append(path)
+                elif isinstance(steps, int) and steps > policy_steps:
                     newer.append(path)
-            elif isinstance(steps, int) and steps > policy_steps:
-                newer.append(path)
+            except (CheckpointError, FileNotFoundError):
+                continue
         if not newer:
             return load_policy(policy_json)
         why = (f"newer than {policy_json.name} (env steps {policy_steps}): the run was resumed "
@@ -388,15 +406,20 @@ def _load_from_run_dir(run_dir: Path) -> Policy:
     for path in reversed(candidates):
         try:
             policy = _policy_from_checkpoint(path)
+            steps = read_checkpoint_meta(path).get("env_steps")
+        except CheckpointVanished:
+            vanished += 1  # rotated away by a running training: the next newest will do
+            continue
         except CheckpointDamaged as e:
             skipped.append(f"skipped damaged {path.name} ({e})")
             continue
-        steps = read_checkpoint_meta(path).get("env_steps")
         note = f"using {path} (env steps {steps}): {why}"
         return dataclasses.replace(policy, note="; ".join([note, *skipped]))
     if policy_json.is_file():
         policy = load_policy(policy_json)
         return dataclasses.replace(policy, note="; ".join([f"using {policy_json}", *skipped]))
+    if vanished:
+        raise CheckpointVanished(f"every checkpoint of {run_dir} vanished while it was read")
     raise CheckpointError(f"no checkpoint of {run_dir} can be read: {'; '.join(skipped)}")
 
 
@@ -419,9 +442,9 @@ def load_policy(path: str | Path) -> Policy:
     json_path = path if path.suffix == ".json" else path.with_name(POLICY_JSON)
     npz_path = path.with_name(POLICY_ARRAYS) if path.suffix == ".json" else path
     try:
-        doc = json.loads(json_path.read_text())
-    except (OSError, ValueError) as e:
-        raise CheckpointError(f"cannot read {json_path}: {e}") from None
+        doc = load_json(json_path, object_only=False)
+    except BadJSON as e:
+        raise CheckpointError(str(e)) from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise CheckpointError(f"{json_path}: policy format "
                               f"{doc.get('format') if isinstance(doc, dict) else None} is not {FORMAT}")
@@ -434,6 +457,7 @@ def load_policy(path: str | Path) -> Policy:
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{json_path}: its configuration does not load ({e})") from None
     arrays = _read_npz(npz_path)
+    check_finite_arrays(arrays, npz_path)
     try:
         networks = make_networks(observation.layout(env_config).size, 2, ppo_config,
                                  critic_input_size(env_config, ppo_config),
@@ -480,5 +504,6 @@ def _policy_from_checkpoint(path: Path) -> Policy:
     for got, want in zip(leaves, jax.tree_util.tree_leaves(template)):
         if got.shape != want.shape:
             raise CheckpointError(f"{path}: parameters do not match its own config")
+    check_finite_arrays({f"leaf_{i:05d}": x for i, x in enumerate(leaves)}, path)
     params = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(template), leaves)
     return Policy(networks, params, config.env, config.ppo, str(path))

@@ -3,10 +3,8 @@ before anything is written, and the state a `--resume` starts from."""
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
-import socket
 import sys
 from pathlib import Path
 
@@ -18,45 +16,31 @@ from mjxnav.config import (
     from_dict,
     to_dict,
 )
+from mjxnav import io_safe
 from mjxnav.errors import UsageError
 from mjxnav.learn import checkpoint as ckpt
 from mjxnav.sim import quadrotor
 
-_locks: dict[str, object] = {}  # resolved run dir -> its open, locked file
+LOCK_FILE = io_safe.LOCK_FILE
 
 
-
-
-LOCK_FILE = ".lock"
-
-
-def lock_run_dir(run_dir: Path) -> None:
-    """Hold an exclusive lock on RUN_DIR/.lock until `unlock_run_dir` or the process ends (the OS
-    releases it when a process dies, however it dies). UsageError if another process holds it."""
-
+def lock_run_dir(run_dir: Path, what: str = "training") -> None:
+    """Hold an exclusive lock on RUN_DIR/.lock until `unlock_run_dir` or the process ends
+    (`mjxnav.io_safe.lock_folder`: a symbolic link there is refused, and nothing is
+    truncated). UsageError if another process holds it or the lock cannot be taken."""
     try:
-        f = open(run_dir / LOCK_FILE, "a+")
+        io_safe.lock_folder(run_dir)
+    except io_safe.LockHeld as e:
+        raise UsageError(f"run_dir {run_dir} is in use by another {what} ({e.holder}): wait for "
+                         "it to end or pick another folder") from None
+    except io_safe.UnsafeOutput as e:
+        raise UsageError(str(e)) from None
     except OSError as e:
         raise UsageError(f"run_dir {run_dir} is not writable: {e.strerror or e}") from None
-    try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        f.seek(0)
-        holder = f.read().strip() or "another process"
-        f.close()
-        raise UsageError(f"run_dir {run_dir} is in use by another training ({holder}): wait for "
-                         "it to end or pick another --run-dir") from None
-    f.seek(0)
-    f.truncate()
-    f.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
-    f.flush()
-    _locks[str(run_dir.resolve())] = f
 
 
 def unlock_run_dir(run_dir: Path) -> None:
-    f = _locks.pop(str(run_dir.resolve()), None)
-    if f is not None:
-        f.close()  # closing the file releases the lock
+    io_safe.unlock_folder(run_dir)
 
 
 def _check_writable(folder: Path, what: str) -> None:
