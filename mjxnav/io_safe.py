@@ -171,7 +171,7 @@ def lock_folder(folder: str | Path) -> None:
     path = folder / LOCK_FILE
     try:
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o666)
-    except OSError as e:
+    except OSError:
         if os.path.islink(path):
             raise UnsafeOutput(f"{path} is a symbolic link: refusing to use it as a lock") from None
         raise

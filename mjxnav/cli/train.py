@@ -34,7 +34,6 @@ import argparse
 import contextlib
 import dataclasses
 import io
-import json
 import re
 import sys
 from pathlib import Path
@@ -47,6 +46,7 @@ from mjxnav.config import (
     ConfigError,
     TrainConfig,
     from_dict,
+    load_config_json,
     preset,
 )
 from mjxnav.errors import EXIT_NAN, EXIT_USAGE, UsageError
@@ -126,11 +126,13 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, str, Path | None]:
         if not config_path.is_file():
             raise UsageError(f"--resume: {run_dir} is not a run directory (no config.json)")
         try:
-            saved = json.loads(config_path.read_text())
-            base = from_dict(TrainConfig, saved["config"])
-        except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+            saved = load_config_json(config_path, "--resume:")
+            base = from_dict(TrainConfig, saved["config"], "config")
+        except KeyError as e:
             raise UsageError(f"--resume: {config_path} is damaged and cannot be read "
-                             f"({type(e).__name__}: {str(e)[:120]})") from None
+                             f"(no {e} entry)") from None
+        except ConfigError as e:
+            raise UsageError(f"--resume: {config_path} is damaged and cannot be read ({e})") from None
         cfg = parse_config_options(base, rest)
         return check_model_timestep(cfg), saved.get("preset", "?"), run_dir
     _peek_physics_dt(rest)

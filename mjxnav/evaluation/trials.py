@@ -61,6 +61,7 @@ from typing import Any, Protocol
 import jax
 import jax.numpy as jnp
 
+from mjxnav import resources
 from mjxnav.evaluation.outcomes import Rollout, classify
 from mjxnav.learn import rollout as rollout_lib
 from mjxnav.learn.networks import Policy
@@ -74,6 +75,20 @@ def layout_keys(scenario: str, trials: int, seed: int) -> jax.Array:
     """Keys of the evaluation layouts: a stream of `seed` and the scenario's name."""
     base = jax.random.fold_in(jax.random.PRNGKey(seed), zlib.crc32(scenario.encode()) & 0x7FFFFFFF)
     return jax.random.split(base, trials)
+
+
+def trial_bytes(env) -> int:
+    """Estimated bytes one trial of `run_trials` keeps: its environment state and, per step of
+    `episode_steps`, the recorded position, velocity, yaw, alive flag and LiDAR ranges."""
+    state = jax.eval_shape(env.reset, jax.ShapeDtypeStruct((2,), jnp.uint32))
+    per_step = 4 * (env.config.lidar.num_beams + 8)
+    return resources.tree_bytes(state) + env.config.episode_steps * per_step
+
+
+def check_trials_fit(env, trials: int, what: str) -> None:
+    """A one-line `resources.TooLarge` (the estimate and the limit) when `trials` trials at once
+    cannot fit the device's free memory; `what` names the option (e.g. "--trials 1000000")."""
+    resources.check_fits(trials * trial_bytes(env), what)
 
 
 def scenario_layouts(scenario: str, trials: int, seed: int, arena_config, jitter_m: float = 0.0):

@@ -17,15 +17,17 @@ import jax
 import numpy as np
 from tensorboardX import SummaryWriter
 
-from mjxnav import evaluation
+from mjxnav import evaluation, io_safe, resources
 from mjxnav.config import (
     ConfigError,
     TrainConfig,
+    load_config_json,
     to_dict,
 )
 from mjxnav.errors import UsageError
 from mjxnav.learn import checkpoint as ckpt
 from mjxnav.learn import loop, ppo
+from mjxnav.learn.networks import critic_input_size
 from mjxnav.runs.rundir import load_resume_state
 from mjxnav.task.env import NavEnv
 
@@ -69,10 +71,12 @@ class Logger:
         self.path = run_dir / "metrics.jsonl"
         if resume_iteration is not None and self.path.exists():
             # Drop the records a crashed run wrote after its last checkpoint: they are redone.
-            kept = [line for line in self.path.read_text().splitlines()
-                    if line and json.loads(line)["iteration"] <= resume_iteration]
+            kept, torn = _records_up_to(self.path, resume_iteration)
+            if torn:
+                print(f"note: dropped {torn} torn or unreadable line(s) of {self.path} (a run "
+                      "killed or out of disk mid-write); they are redone", file=sys.stderr)
             ckpt.atomic_write(self.path, "".join(f"{line}\n" for line in kept).encode())
-        self.file = self.path.open("a")
+        self.file = io_safe.open_append(self.path)
         self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=resume_iteration)
 
     def log(self, record: dict):
@@ -85,11 +89,42 @@ class Logger:
             if isinstance(v, (int, float)) and k not in ("iteration", "env_steps"):
                 self.tb.add_scalar(k, v, step)
 
-    def close(self):
-        if not self.enabled:
+    def close(self, quiet: bool = False):
+        """Close metrics.jsonl and TensorBoard; with `quiet` (on the way out of an error, a full
+        disk say) their own write errors are swallowed, so the error reported stays one line."""
+        if not self.enabled or self.file is None:
             return
-        self.file.close()
-        self.tb.close()
+        file, self.file = self.file, None
+        try:
+            file.close()
+        except OSError:
+            if not quiet:
+                raise
+        try:
+            self.tb.close()
+        except Exception:  # tensorboardX raises whatever its writer raised
+            # Mark it closed, or tensorboardX's own atexit close retries and prints a traceback.
+            self.tb.event_writer._closed = True
+            if not quiet:
+                raise
+
+
+def _records_up_to(path: Path, iteration: int) -> tuple[list[str], int]:
+    """(lines of metrics.jsonl whose record's iteration is at most `iteration`, count of torn
+    lines dropped: not JSON, not an object, or without an integer iteration)."""
+    kept, torn = [], 0
+    for line in path.read_bytes().decode("utf-8", errors="replace").splitlines():
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except ValueError:
+            record = None
+        if not isinstance(record, dict) or type(record.get("iteration")) is not int:
+            torn += 1
+        elif record["iteration"] <= iteration:
+            kept.append(line)
+    return kept, torn
 
 
 @dataclasses.dataclass
@@ -116,7 +151,21 @@ def build(cfg: TrainConfig) -> Built:
             raise UsageError(f"num_devices must be at most the {len(devices)} devices JAX sees "
                              f"(got {cfg.num_devices})")
         devices = devices[:cfg.num_devices]
-    return Built(env, ppo.make_parallel_train(cfg, env, devices))
+    trainer = ppo.make_parallel_train(cfg, env, devices)
+    check_memory(cfg, env, trainer)
+    return Built(env, trainer)
+
+
+def check_memory(cfg: TrainConfig, env, trainer) -> None:
+    """A one-line `resources.TooLarge` when the training state and one rollout of
+    `num_envs x unroll_length` steps (observations for the actor and the critic, and a few
+    scalars per step), or the `eval_trials` trials of an evaluation, cannot fit the device."""
+    state = resources.tree_bytes(jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
+    per_step = 4 * (2 * critic_input_size(cfg.env, cfg.ppo) + 32)
+    rollout_bytes = cfg.ppo.num_envs * cfg.ppo.unroll_length * per_step
+    resources.check_fits(state + rollout_bytes, f"ppo.num_envs {cfg.ppo.num_envs} x "
+                         f"ppo.unroll_length {cfg.ppo.unroll_length}")
+    evaluation.check_trials_fit(env, cfg.eval_trials, f"eval_trials {cfg.eval_trials}")
 
 
 def _chunk_summary(metrics: dict) -> dict:
@@ -144,7 +193,7 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
     """Train (or resume) in run_dir; returns the final summary. See the module docstring."""
 
     built = built or build(cfg)
-    env, trainer = built.env, built.trainer
+    trainer = built.trainer
     writer = jax.process_index() == 0
     key = jax.random.PRNGKey(cfg.seed)
     meta = {"config": to_dict(cfg), "preset": preset_name}
@@ -160,7 +209,14 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
         start_iteration = int(state.iteration)
         prior.update(saved.get("timing", {}))
         last_metrics = saved.get("last_metrics")
+        if trainer.num_iterations < start_iteration:
+            done = int(state.env_steps)
+            raise UsageError(f"--ppo.total-timesteps {cfg.ppo.total_timesteps:,} is below the "
+                             f"{done:,} env steps {run_dir} has already trained: give at least "
+                             f"{done:,}")
         print(f"resuming {run_dir} from {found.name} (iteration {start_iteration})", file=sys.stderr)
+        if writer:
+            _record_budget(run_dir, meta)
     else:
         if writer:
             ckpt.atomic_write_json(run_dir / "config.json", meta)
@@ -170,7 +226,39 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
                 "argv": sys.argv, "started": datetime.datetime.now().isoformat(timespec="seconds")})
         state = trainer.init(key)
 
+    total_steps = trainer.num_iterations * trainer.steps_per_iteration
+    if total_steps != cfg.ppo.total_timesteps:
+        print(f"note: ppo.total_timesteps {cfg.ppo.total_timesteps:,} rounded up to {total_steps:,}"
+              f" (whole chunks of {trainer.steps_per_iteration * cfg.iterations_per_chunk:,} steps)",
+              file=sys.stderr)
     logger = Logger(run_dir, start_iteration if resume else None, enabled=writer)
+    try:
+        return _train(cfg, run_dir, built, meta, state, prior, last_metrics, start_iteration, logger)
+    finally:
+        logger.close(quiet=True)  # already closed unless an error is on its way out
+
+
+def _record_budget(run_dir: Path, meta: dict) -> None:
+    """Rewrite config.json with a resume's `--ppo.total-timesteps` when it changed the budget,
+    so that a later `--resume` without the flag continues to the same end."""
+    path = run_dir / "config.json"
+    try:
+        saved = load_config_json(path)
+    except ConfigError:
+        saved = {}
+    old = saved.get("config", {}).get("ppo", {}).get("total_timesteps")  # parse_args read it
+    new = meta["config"]["ppo"]["total_timesteps"]
+    if old != new:
+        ckpt.atomic_write_json(path, {**saved, **meta})
+        print(f"ppo.total_timesteps {old if old is None else format(old, ',')} -> {new:,}: recorded "
+              f"in {path}", file=sys.stderr)
+
+
+def _train(cfg: TrainConfig, run_dir: Path, built: Built, meta: dict, state, prior: dict,
+           last_metrics, start_iteration: int, logger: Logger) -> dict:
+    """The chunks from `start_iteration`, then the policy, its final evaluation and the summary."""
+    env, trainer = built.env, built.trainer
+    writer = jax.process_index() == 0
     progress = Progress(trainer.num_iterations * trainer.steps_per_iteration, cfg.progress)
     chunk_steps = trainer.steps_per_iteration * cfg.iterations_per_chunk
     first_chunk = start_iteration // cfg.iterations_per_chunk
@@ -256,11 +344,16 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
 
     params = trainer.to_host(state).params
     policy = ckpt.Policy(trainer.networks, params, cfg.env, cfg.ppo, str(run_dir))
+    if writer:  # before the final evaluation, which must not be able to lose it
+        ckpt.save_policy(run_dir, params, cfg, {"env_steps": int(state.env_steps), "seed": cfg.seed})
     results, _ = evaluation.evaluate(policy, (cfg.eval_scenario,), cfg.eval_trials, cfg.eval_seed, env=env)
     if not writer:
         return {}
-    ckpt.save_policy(run_dir, params, cfg, {"env_steps": int(state.env_steps), "seed": cfg.seed})
-    evaluation.write_results(run_dir / "eval", results, policy, cfg.eval_trials, cfg.eval_seed, True)
+    eval_dir = io_safe.claim_folder(run_dir / ("eval" if i == 1 else f"eval-{i}") for i in range(1, 10_000))
+    if eval_dir.name != "eval":
+        print(f"{run_dir / 'eval'} holds another evaluation: the final evaluation goes to {eval_dir}",
+              file=sys.stderr)
+    evaluation.write_results(eval_dir, results, policy, cfg.eval_trials, cfg.eval_seed, True)
     final = results[cfg.eval_scenario]
     if total["steady_time_s"] > 0:
         steps_per_s, rate_note = total["steady_steps"] / total["steady_time_s"], "after compilation"
@@ -279,7 +372,8 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
         "segments": total["segments"],
         "compilations_of_train_chunk": cache_size,
         "final_train_metrics": last_metrics,
-        "eval": {"scenario": cfg.eval_scenario, "trials": cfg.eval_trials, **final},
+        "eval": {"scenario": cfg.eval_scenario, "trials": cfg.eval_trials, "folder": eval_dir.name,
+                 **final},
         "total_wall_s": prior["wall_s"] + clock.elapsed(),
     }
     ckpt.atomic_write_json(run_dir / "summary.json", summary)
