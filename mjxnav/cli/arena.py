@@ -40,6 +40,8 @@ import numpy as np
 
 from mjxnav import scenarios
 from mjxnav.config import ArenaConfig, ConfigError
+from mjxnav.errors import UsageError, check_seed
+from mjxnav.io_safe import atomic_output, atomic_write, check_output
 from mjxnav.sim import lidar
 from mjxnav.sim.arena import scenario, to_mjcf
 from mjxnav.viz import plots
@@ -68,21 +70,25 @@ def main(argv: list[str] | None = None) -> int:
                               f"height (got {args.flight_height_m})")
         if args.png is not None and Path(args.png).suffix.lower() != ".png":
             raise ConfigError(f"--png must name a .png file (got {args.png!r})")
+        if args.seed is not None:
+            check_seed(args.seed)
+        for out in (args.out, args.png):
+            if out is not None:
+                check_output(out)
         key = None if args.seed is None else jax.random.PRNGKey(args.seed)
         layout = scenario(args.scenario, key)
         if args.out:
             xml = to_mjcf(layout, flight_height_m=args.flight_height_m)
-            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.out).write_text(xml)
+            atomic_write(args.out, xml.encode())
             print(f"wrote {args.out}")
         if args.png:
             scan = lidar.scan(layout, layout.start, layout.start_yaw)
             fig = plots.layout_figure(layout, title=f"{args.scenario} (seed {args.seed})",
                                       ranges_m=np.asarray(scan))
-            Path(args.png).parent.mkdir(parents=True, exist_ok=True)
-            fig.savefig(args.png, dpi=120, bbox_inches="tight")
+            with atomic_output(args.png) as tmp:
+                fig.savefig(tmp, dpi=120, bbox_inches="tight", format="png")
             print(f"wrote {args.png}")
-    except (ConfigError, OSError) as e:
+    except (ConfigError, UsageError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0

@@ -31,7 +31,10 @@ import os
 import sys
 from pathlib import Path
 
+from mjxnav import evaluation, resources
 from mjxnav import scenarios as registry
+from mjxnav.errors import check_count, check_seed
+from mjxnav.io_safe import UnsafeOutput, check_output
 from mjxnav.learn.checkpoint import CheckpointError, load_policy, probe_writable
 from mjxnav.viz.render import RENDERERS, SUFFIXES, gl_available, record_flight, render
 
@@ -63,6 +66,8 @@ def _parse(argv):
         raise ValueError(f"--out must end in {', '.join(SUFFIXES)} (got {args.out!r})")
     if args.trial < 0 or args.fps <= 0 or args.width < 16 or args.height < 16:
         raise ValueError("--trial must be >= 0, --fps > 0, --width and --height >= 16")
+    check_seed(args.seed)
+    check_count(args.trial, "--trial", low=0)
     for name in ("fps", "hover_s"):
         if not math.isfinite(getattr(args, name)):
             raise ValueError(f"--{name.replace('_', '-')} must be a finite number (got {getattr(args, name)})")
@@ -73,7 +78,10 @@ def _check_writable(out: Path) -> None:
     """Create the output's folder and write a probe file in it, before the flight is flown."""
 
     try:
+        check_output(out)
         probe_writable(out.parent)
+    except UnsafeOutput as e:
+        raise ValueError(f"--out {e}") from None
     except OSError as e:
         raise ValueError(f"--out {out}: its folder is not writable ({e.strerror or e})") from None
 
@@ -101,7 +109,10 @@ def main(argv=None) -> int:
 
     try:
         policy = load_policy(args.policy)
-    except CheckpointError as e:
+        # The flight draws the layouts 0..trial of the evaluation stream (as evaluate does).
+        resources.check_fits(evaluation.layouts_bytes(args.scenario, args.trial + 1,
+                                                      policy.env_config.arena), f"--trial {args.trial}")
+    except (CheckpointError, resources.TooLarge) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if policy.note:

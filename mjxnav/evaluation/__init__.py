@@ -31,6 +31,7 @@ from mjxnav.evaluation.stats import (difference_interval, seed_bootstrap_differe
                                      seed_difference_interval, seed_interval, wilson_interval)
 from mjxnav.evaluation.trials import (
                                         check_trials_fit,
+                                        layouts_bytes,
                                         trial_bytes,
                                         Actor,
                                         PolicyActor,
@@ -41,7 +42,7 @@ from mjxnav.evaluation.trials import (
                                         scenario_layouts,
 )
 
-__all__ = ["check_trials_fit", "trial_bytes", "FAILURE_CLASSES", "GAP_END_M", "SUCCESS_CLASS", "UNSEEN_NOTE", "Rollout", "classify",
+__all__ = ["check_trials_fit", "layouts_bytes", "trial_bytes", "FAILURE_CLASSES", "GAP_END_M", "SUCCESS_CLASS", "UNSEEN_NOTE", "Rollout", "classify",
            "failure_classes", "gap_seen", "evaluate", "failure_table", "markdown_table",
            "summarize", "write_results", "difference_interval", "seed_bootstrap_difference",
            "seed_difference_interval", "seed_interval", "wilson_interval", "Actor",

@@ -85,6 +85,12 @@ def trial_bytes(env) -> int:
     return resources.tree_bytes(state) + env.config.episode_steps * per_step
 
 
+def layouts_bytes(scenario: str, trials: int, arena_config) -> int:
+    """Bytes of `scenario_layouts(scenario, trials, ...)` and their keys."""
+    one = jax.eval_shape(lambda k: arena.scenario(scenario, k, arena_config), jax.random.PRNGKey(0))
+    return trials * (resources.tree_bytes(one) + 8)
+
+
 def check_trials_fit(env, trials: int, what: str) -> None:
     """A one-line `resources.TooLarge` (the estimate and the limit) when `trials` trials at once
     cannot fit the device's free memory; `what` names the option (e.g. "--trials 1000000")."""

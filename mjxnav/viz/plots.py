@@ -24,6 +24,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Polygon, Rectangle
 
 from mjxnav.config import EnvConfig, LidarConfig
+from mjxnav.io_safe import atomic_output
 
 OUTCOME_COLORS = {"success": "tab:green", "collision": "tab:red", "timeout": "tab:orange"}
 """Line color of a trial by its outcome."""
@@ -44,10 +45,11 @@ def new_figure(width_in: float = 6.0, height_in: float = 5.0, dpi: int = 100) ->
 
 
 def save(fig: Figure, path: str | Path, dpi: int | None = None) -> Path:
-    """Write the figure as a PNG (folders created) and clear it; returns the path."""
+    """Write the figure as a PNG (folders created; atomically, `mjxnav.io_safe.atomic_output`)
+    and clear it; returns the path."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi or fig.dpi)
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=dpi or fig.dpi, format=path.suffix.lstrip(".") or "png")
     fig.clear()
     return path
 

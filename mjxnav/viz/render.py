@@ -20,6 +20,7 @@ from matplotlib.collections import LineCollection
 from PIL import Image
 
 from mjxnav import evaluation
+from mjxnav.io_safe import atomic_output
 from mjxnav.learn import rollout
 from mjxnav.sim import arena, rotations
 from mjxnav.task.env import NavEnv
@@ -323,7 +324,9 @@ def write_gif(path: Path, frames, fps: float) -> Path:
     """An animated GIF through Pillow, looping."""
 
     images = [Image.fromarray(f).quantize(colors=128, method=Image.Quantize.MEDIANCUT) for f in frames]
-    images[0].save(path, save_all=True, append_images=images[1:], duration=int(round(1000 / fps)),
+    if not images:
+        raise ValueError("no frames to write")
+    images[0].save(path, format="GIF", save_all=True, append_images=images[1:], duration=int(round(1000 / fps)),
                    loop=0, optimize=True)
     return path
 
@@ -334,25 +337,31 @@ def write_png(path: Path, frames) -> Path:
     last = collections.deque(frames, maxlen=1)
     if not last:
         raise ValueError("no frames to write")
-    Image.fromarray(last[0]).save(path)
+    Image.fromarray(last[0]).save(path, format="PNG")
     return path
 
 
 def write_output(path: str | Path, frames, fps: float) -> tuple[Path, str]:
-    """Write frames by the path's suffix (see the module docstring); returns (path written,
-    a note: empty, or why another format was written)."""
+    """Write frames by the path's suffix (see the module docstring), atomically
+    (`mjxnav.io_safe.atomic_output`: a full disk leaves no truncated file); returns (path
+    written, a note: empty, or why another format was written)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if path.suffix == ".png":
-        return write_png(path, frames), ""
-    if path.suffix == ".gif":
-        return write_gif(path, frames, fps), ""
-    ffmpeg = ffmpeg_executable()
-    if ffmpeg is None:
-        gif = path.with_suffix(".gif")
-        return write_gif(gif, frames, fps), (f"no MP4 encoder (ffmpeg, or pip install imageio-ffmpeg)"
-                                             f": wrote {gif} instead")
-    return write_mp4(path, frames, fps, ffmpeg), ""
+    note, ffmpeg = "", None
+    if path.suffix not in (".png", ".gif") and (ffmpeg := ffmpeg_executable()) is None:
+        path = path.with_suffix(".gif")
+        note = f"no MP4 encoder (ffmpeg, or pip install imageio-ffmpeg): wrote {path} instead"
+
+    def write(tmp: Path, frames) -> None:
+        if path.suffix == ".png":
+            write_png(tmp, frames)
+        elif path.suffix == ".gif":
+            write_gif(tmp, frames, fps)
+        else:
+            write_mp4(tmp, frames, fps, ffmpeg)
+
+    with atomic_output(path) as tmp:
+        write(tmp, frames)
+    return path, note
 
 
 def render(flight: Flight, env_config, out: str | Path, renderer: str = "auto", fps: float = 20.0,
