@@ -49,7 +49,12 @@ class LockHeld(OSError):
 
 
 class BadJSON(ValueError):
-    """A JSON document that does not parse, nests too deeply or holds NaN / Infinity."""
+    """A JSON document that does not parse, nests too deeply or holds NaN / Infinity; `reason`
+    says what is wrong without naming the file."""
+
+    def __init__(self, message: str, reason: str = ""):
+        super().__init__(message)
+        self.reason = reason or message
 
 
 # ----------------------------------------------------------------------------- outputs
@@ -214,6 +219,10 @@ def _reject_constant(name: str):
     raise BadJSON(f"holds {name}, not a finite number")
 
 
+def _bad(what: str, reason: str) -> BadJSON:
+    return BadJSON(f"{what} {reason}", reason)
+
+
 def json_depth(obj: Any) -> int:
     """Nesting depth of lists and objects (0 for a scalar), without recursion."""
     deepest, stack = 0, [(obj, 1)]
@@ -234,13 +243,13 @@ def parse_json(text: str | bytes, what: str, max_depth: int = MAX_JSON_DEPTH,
     try:
         doc = json.loads(text, parse_constant=_reject_constant if finite else None)
     except BadJSON as e:
-        raise BadJSON(f"{what} {e}") from None
+        raise _bad(what, str(e)) from None
     except RecursionError:
-        raise BadJSON(f"{what} nests too deeply (more than {max_depth} levels)") from None
+        raise _bad(what, f"nests too deeply (more than {max_depth} levels)") from None
     except ValueError as e:
-        raise BadJSON(f"{what} is not valid JSON ({str(e).splitlines()[0][:120]})") from None
+        raise _bad(what, f"is not valid JSON ({str(e).splitlines()[0][:120]})") from None
     if json_depth(doc) > max_depth:
-        raise BadJSON(f"{what} nests too deeply (more than {max_depth} levels)")
+        raise _bad(what, f"nests too deeply (more than {max_depth} levels)")
     return doc
 
 
@@ -251,8 +260,8 @@ def load_json(path: str | Path, max_depth: int = MAX_JSON_DEPTH, object_only: bo
     try:
         text = path.read_bytes()
     except OSError as e:
-        raise BadJSON(f"cannot read {path}: {e.strerror or e}") from None
+        raise BadJSON(f"cannot read {path}: {e.strerror or e}", f"cannot be read ({e.strerror or e})") from None
     doc = parse_json(text, str(path), max_depth)
     if object_only and not isinstance(doc, dict):
-        raise BadJSON(f"{path} is not a JSON object")
+        raise _bad(str(path), "is not a JSON object")
     return doc

@@ -23,6 +23,7 @@ from mjxnav.deploy import sim2sim
 from mjxnav.learn.checkpoint import load_policy, save_policy  # noqa: E402
 from mjxnav.config import ArenaConfig, TrainConfig, preset  # noqa: E402
 from mjxnav.evaluation.trials import scenario_layouts  # noqa: E402
+from mjxnav.task import observation  # noqa: E402
 from mjxnav.learn.networks import Policy, make_networks  # noqa: E402
 from mjxnav.task.observation import layout  # noqa: E402
 
@@ -195,7 +196,7 @@ def assert_runners_match_jax(policy: Policy, model, folder: Path, seed: int) -> 
                "numpy_npz": export.NumpyPolicy.from_npz(folder / "policy.npz"),
                "numpy_policy": export.NumpyPolicy.from_policy(policy)}
     rng = np.random.default_rng(seed)
-    obs = rng.uniform(-1.0, 1.0, (500, policy.env_config.observation_size)).astype(np.float32)
+    obs = rng.uniform(-1.0, 1.0, (500, observation.layout(policy.env_config).size)).astype(np.float32)
     want = jax_actions(policy, obs)
     assert np.mean(np.abs(want) < 1.0) > 0.2, "the actions are nearly all clipped"
     for name, run in runners.items():
@@ -267,7 +268,7 @@ def test_pool_policy_with_a_scan_memory_onnx_and_numpy_match_jax(tmp_path, fresh
     memory through, as the JAX actor does; metadata and policy.json describe the memory."""
     memory = dict(scan_memory_frames=2, scan_memory_period_steps=5)
     policy = conv_policy(tmp_path, fresh_seed, False, POOL, memory)
-    assert policy.env_config.observation_size == 423 + 94
+    assert observation.layout(policy.env_config).size == 423 + 94
     doc = json.loads((tmp_path / "policy.json").read_text())
     assert doc["network"]["minpool"]["lidar_slice"] == [4, 421]
     model = export.to_onnx(policy)

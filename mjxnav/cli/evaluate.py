@@ -61,9 +61,11 @@ from pathlib import Path
 
 import numpy as np
 
+from mjxnav import io_safe
 from mjxnav import scenarios as registry
 from mjxnav.config import (
     RANDOMIZATION_LIMITS,
+    ArenaConfig,
     CollisionPreventionConfig,
     EnvConfig,
     LidarConfig,
@@ -71,7 +73,8 @@ from mjxnav.config import (
     check_randomization_range,
     to_dict,
 )
-from mjxnav.evaluation import planners
+from mjxnav.errors import check_count, check_seed
+from mjxnav.evaluation import check_trials_fit, planners
 from mjxnav.evaluation.outcomes import FAILURE_CLASSES
 from mjxnav.evaluation.report import evaluate, markdown_table, write_results
 from mjxnav.learn.checkpoint import (
@@ -79,6 +82,7 @@ from mjxnav.learn.checkpoint import (
     load_policy,
     probe_writable,
 )
+from mjxnav.task.env import NavEnv
 from mjxnav.task.observation import FRAMES
 from mjxnav.viz import plots
 
@@ -129,8 +133,8 @@ def _parse(argv):
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     args = p.parse_args(argv)
     scenarios = parse_scenarios(args.scenarios)
-    if args.trials < 1:
-        raise ValueError(f"--trials must be >= 1 (got {args.trials})")
+    check_count(args.trials, "--trials")
+    check_seed(args.seed)
     if not (args.jitter_m >= 0 and math.isfinite(args.jitter_m)):
         raise ValueError(f"--jitter-m must be a finite number >= 0 (got {args.jitter_m})")
     args.randomization = parse_perturbations(args.perturb)
@@ -192,24 +196,41 @@ def parse_perturbations(specs, base: RandomizationConfig | None = None) -> Rando
     return cfg
 
 
-def _default_out(run_dir: Path) -> Path:
-    """RUN_DIR/eval, or the first of eval-2, eval-3, ... when it already holds results."""
-    for i in range(1, 10_000):
-        out = run_dir / ("eval" if i == 1 else f"eval-{i}")
-        if not (out / "results.json").exists():
-            if i > 1:
-                print(f"{run_dir / 'eval'} holds an earlier evaluation: writing {out} beside it "
-                      "(--out to choose)", file=sys.stderr)
-            return out
-    raise ValueError(f"{run_dir} holds too many evaluations: pass --out")
-
-
-def _check_writable(out: Path) -> None:
-    """Create out and write a probe file in it: an unwritable output shows before the evaluation."""
+def _claim_out(out: Path | None, series: Path) -> Path:
+    """The output folder, created and locked (`mjxnav.io_safe.lock_folder`) for this evaluation:
+    `out` when given, refused if it already holds results or another evaluation is writing it;
+    else the first of SERIES, SERIES-2, SERIES-3, ... this process creates (an atomic mkdir, so
+    two evaluations started together never share one). An OSError (one line) otherwise."""
+    if out is None:
+        names = (series if i == 1 else series.with_name(f"{series.name}-{i}") for i in range(1, 10_000))
+        try:
+            out = io_safe.claim_folder(names)
+        except FileExistsError:
+            raise OSError(f"{series.parent} holds too many evaluations: pass --out") from None
+        except OSError as e:
+            raise OSError(f"output folder {series} is not writable: {e.strerror or e}") from None
+        if out != series:
+            print(f"{series} holds an earlier evaluation: writing {out} beside it (--out to choose)",
+                  file=sys.stderr)
     try:
-        probe_writable(out)
+        out.mkdir(parents=True, exist_ok=True)
+        io_safe.lock_folder(out)
+    except io_safe.LockHeld as e:
+        raise OSError(f"--out {out} is being written by another evaluation ({e.holder}): "
+                      "choose another folder") from None
+    except io_safe.UnsafeOutput:
+        raise
     except OSError as e:
         raise OSError(f"output folder {out} is not writable: {e.strerror or e}") from None
+    if (out / "results.json").exists():
+        io_safe.unlock_folder(out)
+        raise OSError(f"--out {out} already holds results: choose another folder (or remove it)")
+    try:
+        probe_writable(out)  # an unwritable output shows before the evaluation
+    except OSError as e:
+        io_safe.unlock_folder(out)
+        raise OSError(f"output folder {out} is not writable: {e.strerror or e}") from None
+    return out
 
 
 def main(argv=None) -> int:
@@ -220,7 +241,7 @@ def main(argv=None) -> int:
                 backend=args.backend or "mjx", randomization=args.randomization,
                 obs_frame=args.obs_frame or "world",
                 collision_prevention=args.collision_prevention or CollisionPreventionConfig()))
-            out = Path(args.out or f"eval-{args.planner}")
+            series = Path(f"eval-{args.planner}")
         else:
             policy = load_policy(args.policy)
             if policy.note:
@@ -238,15 +259,28 @@ def main(argv=None) -> int:
                 policy = dataclasses.replace(policy, env_config=dataclasses.replace(
                     policy.env_config, collision_prevention=args.collision_prevention))
             source = Path(args.policy)
-            out = Path(args.out) if args.out else _default_out(source if source.is_dir() else source.parent)
-        _check_writable(out)
+            series = (source if source.is_dir() else source.parent) / "eval"
+        # The environment `evaluate` would build: the policy's own, on the standard arena.
+        own = getattr(policy, "env_config", None) or EnvConfig()
+        env = NavEnv(dataclasses.replace(own, arena=ArenaConfig()))
+        check_trials_fit(env, args.trials, f"--trials {args.trials}")
+        out = _claim_out(Path(args.out) if args.out else None, series)
     except (ValueError, CheckpointError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except SystemExit as e:  # argparse's own usage errors
         return int(e.code or 0)
+    try:
+        return _evaluate_into(out, args, policy, scenarios, env)
+    finally:
+        io_safe.unlock_folder(out)
+
+
+def _evaluate_into(out: Path, args, policy, scenarios, env) -> int:
+    """Fly the evaluation and write its results and figures into the claimed folder `out`."""
     deterministic = not args.stochastic
-    summaries, rollouts = evaluate(policy, scenarios, args.trials, args.seed, deterministic, args.jitter_m)
+    summaries, rollouts = evaluate(policy, scenarios, args.trials, args.seed, deterministic,
+                                   args.jitter_m, env=env)
     extra = {"jitter_m": args.jitter_m, "backend": policy.env_config.backend,
              "obs_frame": policy.env_config.obs_frame,
              "collision_prevention": to_dict(policy.env_config.collision_prevention),
@@ -254,7 +288,6 @@ def main(argv=None) -> int:
     if args.planner:
         extra["planner"] = policy.describe()
     try:
-        write_results(out, summaries, policy, args.trials, args.seed, deterministic, extra)
         if not args.no_figures:
             for name, rollout in rollouts.items():
                 plots.evaluation_figures(rollout, name, out, policy.env_config)
@@ -262,6 +295,8 @@ def main(argv=None) -> int:
                     plots.save(plots.failures_figure(rollout, FAILURE_CLASSES, name,
                                                      policy.env_config.goal_radius_m),
                                out / f"{name}_failures.png")
+        # results.json last: a folder holding it holds a whole evaluation
+        write_results(out, summaries, policy, args.trials, args.seed, deterministic, extra)
     except OSError as e:
         print(f"error: cannot write the results to {out}: {e.strerror or e}", file=sys.stderr)
         return 2

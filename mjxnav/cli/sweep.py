@@ -70,6 +70,7 @@ from mjxnav.config import (
 from mjxnav.errors import EXIT_STOPPED, EXIT_USAGE, UsageError
 from mjxnav.learn import checkpoint as ckpt
 from mjxnav.learn import loop
+from mjxnav.runs.rundir import lock_run_dir, unlock_run_dir
 from mjxnav.runs.sweep import (
     SWEEPABLE,
     load_sweep,
@@ -155,12 +156,33 @@ def resume_folder(argv) -> Path | None:
     return None
 
 
+def _lock(out: Path, create: bool, held: list[Path]) -> None:
+    """Take the folder's lock (`mjxnav.runs.rundir.lock_run_dir`, the one a training takes), so
+    that no second sweep or resume writes there while this one runs."""
+    if create:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ConfigError(f"--out {out} is not writable: {e.strerror or e}") from None
+    lock_run_dir(out, what="sweep")
+    held.append(out)
+
+
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
+    held: list[Path] = []
+    try:
+        return _main(sys.argv[1:] if argv is None else list(argv), held)
+    finally:
+        for out in held:
+            unlock_run_dir(out)
+
+
+def _main(argv: list[str], held: list[Path]) -> int:
     try:
         folder = resume_folder(argv)
         if folder is None:
             config, members, out = parse_args(argv)
+            _lock(out, create=True, held=held)
             if (out / "results.json").exists():
                 raise ConfigError(f"--out {out} already holds a sweep's results; choose another folder")
             if (out / "config.json").exists():
@@ -169,7 +191,9 @@ def main(argv=None) -> int:
             command = ["python -m mjxnav.sweep", *argv]
         else:
             out = folder
-            config, members, command = load_sweep(folder)
+            load_sweep(folder)  # what is wrong with the folder, before its lock is touched
+            _lock(out, create=False, held=held)
+            config, members, command = load_sweep(folder)  # again: it may have finished meanwhile
         try:
             ckpt.probe_writable(out / ckpt.CHECKPOINT_DIR)
         except OSError as e:

@@ -125,8 +125,8 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, str, Path | None]:
         config_path = run_dir / "config.json"
         if not config_path.is_file():
             raise UsageError(f"--resume: {run_dir} is not a run directory (no config.json)")
+        saved = load_config_json(config_path, "--resume:")
         try:
-            saved = load_config_json(config_path, "--resume:")
             base = from_dict(TrainConfig, saved["config"], "config")
         except KeyError as e:
             raise UsageError(f"--resume: {config_path} is damaged and cannot be read "

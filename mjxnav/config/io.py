@@ -147,11 +147,13 @@ def from_dict(cls, data: dict, path: str = ""):
     return cls(**kwargs)
 
 
-def load_config_json(path, what: str = "config", max_depth: int = io_safe.MAX_JSON_DEPTH) -> dict:
+def load_config_json(path, what: str = "", max_depth: int = io_safe.MAX_JSON_DEPTH) -> dict:
     """A JSON object of a file a user may have edited (config.json, policy.json), through
-    `mjxnav.io_safe.load_json` (a nesting limit, no NaN or Infinity); a one-line ConfigError
-    naming the file otherwise. Its configs are then read with `from_dict`."""
+    `mjxnav.io_safe.load_json` (a nesting limit, no NaN or Infinity); otherwise a one-line
+    ConfigError "WHAT PATH is damaged and cannot be read (why)". Its configs are then read with
+    `from_dict`."""
     try:
         return io_safe.load_json(path, max_depth)
     except io_safe.BadJSON as e:
-        raise ConfigError(f"{what} {e}") from None
+        lead = f"{what} " if what else ""
+        raise ConfigError(f"{lead}{path} is damaged and cannot be read ({e.reason})") from None

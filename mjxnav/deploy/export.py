@@ -41,6 +41,7 @@ import numpy as np
 
 from mjxnav import __version__
 from mjxnav.config import conv_output_length, pool_sectors, to_dict
+from mjxnav.io_safe import UnsafeOutput, check_output
 from mjxnav.learn.checkpoint import (
     POLICY_JSON,
     atomic_write,
@@ -395,17 +396,37 @@ class NumpyPolicy:
 
 def export(policy: Policy, out: str | Path) -> Path:
     """Write the ONNX graph of a loaded policy to `out` atomically (the output is checked
-    first, so an unwritable one fails before any work); return the path."""
+    first, so an unwritable one fails before any work); return the path. `out` must end in
+    .onnx and may replace only an ONNX file that mjxnav wrote (`written_by_export`): never a
+    policy, a link or a special file."""
     out = Path(out)
     _check_writable(out)
-    atomic_write(out, to_onnx(policy).SerializeToString())
+    atomic_write(out, to_onnx(policy).SerializeToString(), may_replace=written_by_export)
     return out
 
 
+def written_by_export(path: Path) -> bool:
+    """Whether `path` holds an ONNX model whose producer is mjxnav (an earlier export)."""
+    import onnx
+
+    try:
+        model = onnx.load_model_from_string(Path(path).read_bytes())
+    except Exception:  # noqa: BLE001 - protobuf raises its own DecodeError; any failure: not ours
+        return False
+    return model.producer_name == "mjxnav"
+
+
 def _check_writable(out: Path) -> None:
-    """An unwritable output (or one that names a folder) fails before the export."""
-    if out.is_dir():
+    """An output that is not an .onnx file, would replace a file export did not write, or is
+    unwritable fails before the export."""
+    if out.is_dir() and not out.is_symlink():
         raise ExportError(f"--out {out} is a folder: name the .onnx file to write")
+    if out.suffix != ".onnx":
+        raise ExportError(f"--out must name a .onnx file (got {str(out)!r})")
+    try:
+        check_output(out, may_replace=written_by_export)
+    except UnsafeOutput as e:
+        raise ExportError(f"--out {e}") from None
     try:
         probe_writable(out.parent)
     except OSError as e:

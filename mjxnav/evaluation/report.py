@@ -151,8 +151,8 @@ def write_results(out_dir: str | Path, summaries: dict, policy, trials: int, see
         **(extra or {}),
     }
     out_dir = Path(out_dir)
-    atomic_write_json(out_dir / "results.json", doc)
     atomic_write(out_dir / "results.md", (markdown_table(summaries) + "\n").encode())
+    atomic_write_json(out_dir / "results.json", doc)  # last: it marks a finished evaluation
     return doc
 
 

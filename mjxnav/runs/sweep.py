@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import json
 from pathlib import Path
 from typing import Callable
 
@@ -20,6 +19,7 @@ from mjxnav.config import (
     ConfigError,
     TrainConfig,
     from_dict,
+    load_config_json,
     override,
     to_dict,
 )
@@ -296,17 +296,13 @@ def load_sweep(folder: Path) -> tuple[TrainConfig, list[Member], list[str]]:
     path = folder / "config.json"
     if not path.is_file():
         raise ConfigError(f"--resume: {folder} is not a sweep's folder (no config.json)")
-    try:
-        saved = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise ConfigError(f"--resume: {path} is damaged and cannot be read ({type(e).__name__}: "
-                          f"{str(e)[:120]})") from None
+    saved = load_config_json(path, "--resume:")
     if not isinstance(saved, dict) or "grid" not in saved:
         hint = "; a training run resumes with python -m mjxnav.train --resume" if (
             isinstance(saved, dict) and "preset" in saved) else ""
         raise ConfigError(f"--resume: {folder} is not a sweep's folder (its config.json has no members{hint})")
     try:
-        config = from_dict(TrainConfig, saved["config"])
+        config = from_dict(TrainConfig, saved["config"], "config")
         members = make_members(saved["grid"]["seeds"], dict(saved["grid"]["sets"]))
         names = [m["name"] for m in saved["members"]]
         argv = list(saved["argv"])
