@@ -37,6 +37,7 @@ checkpoint, DIR/policy.npz and DIR/policy.json, the files the NumPy latency read
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 import time
 from pathlib import Path
@@ -102,11 +103,10 @@ def main(argv=None) -> int:
         return 2
     except SystemExit as e:
         return int(e.code or 0)
-    try:
-        import onnxruntime  # noqa: F401
-    except ImportError:
-        print('error: sim2sim runs the policy with onnxruntime: pip install -e ".[export]"',
-              file=sys.stderr)
+    have_onnx = all(importlib.util.find_spec(m) is not None for m in ("onnx", "onnxruntime"))
+    if args.runtime == "onnxruntime" and not have_onnx:
+        print('error: --runtime onnxruntime needs onnx and onnxruntime: pip install -e ".[export]" '
+              "(or --runtime numpy)", file=sys.stderr)
         return 2
     try:
         policy = load_policy(args.policy)
@@ -114,7 +114,8 @@ def main(argv=None) -> int:
             print(policy.note, file=sys.stderr)
         source = Path(args.policy)
         out = Path(args.out) if args.out else (source if source.is_dir() else source.parent) / "sim2sim"
-        onnx_path = export(policy, out / "policy.onnx")
+        # The ONNX graph is flown (onnxruntime) or only timed beside NumPy, when onnx is there.
+        onnx_path = export(policy, out / "policy.onnx") if have_onnx else None
         npz_path = Path(policy.source)
         if npz_path.name != POLICY_ARRAYS:  # a checkpoint: the latency child reads policy files
             npz_path = save_policy(out, policy.params, TrainConfig(env=policy.env_config,

@@ -33,6 +33,7 @@ step an environment's episode ends it returns the new episode's first observatio
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -44,6 +45,8 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
 from mjxnav.config import EnvConfig
+from mjxnav.sim import arena
+from mjxnav.sim.layout import Layout
 from mjxnav.task.env import EPISODE_METRICS, NavEnv
 from mjxnav.viz import render
 
@@ -64,6 +67,42 @@ def _spaces(env: NavEnv) -> tuple[spaces.Box, spaces.Box]:
 
 def _key(np_random: np.random.Generator) -> jax.Array:
     return jax.random.PRNGKey(int(np_random.integers(0, 2**31 - 1)))
+
+
+def _action(action, shape: tuple[int, ...]) -> jax.Array:
+    """`action` as a float32 array of `shape`; a ValueError naming the expected shape otherwise
+    (before JAX sees it)."""
+    try:
+        a = np.asarray(action, np.float32)
+    except (TypeError, ValueError):
+        raise ValueError(f"action must be a float array of shape {shape} (got {type(action).__name__})") from None
+    if a.shape != shape:
+        raise ValueError(f"action must have shape {shape} (got {a.shape})")
+    return jnp.asarray(a)
+
+
+def _layout_option(options, env: NavEnv):
+    """The `layout` of reset's options (None without one); a ValueError naming the key or the
+    field that is wrong: options must be a dict whose only key is "layout", holding a `Layout`
+    with this environment's array shapes."""
+    if options is None:
+        return None
+    if not isinstance(options, dict):
+        raise ValueError(f"reset options must be a dict (got {type(options).__name__})")
+    unknown = sorted(map(str, set(options) - {"layout"}))
+    if unknown:
+        raise ValueError(f"reset options take only the key 'layout' (got {', '.join(unknown)})")
+    layout = options.get("layout")
+    if layout is None:
+        return None
+    if not isinstance(layout, Layout):
+        raise ValueError(f"options['layout'] must be a mjxnav Layout (got {type(layout).__name__})")
+    want = jax.eval_shape(lambda k: arena.scenario("6x6", k, env.config.arena), jax.random.PRNGKey(0))
+    for field in dataclasses.fields(Layout):
+        shape, got = getattr(want, field.name).shape, np.shape(getattr(layout, field.name))
+        if got != shape:
+            raise ValueError(f"options['layout'].{field.name} must have shape {shape} (got {got})")
+    return layout
 
 
 def _episode_info(metrics: dict) -> dict:
@@ -97,7 +136,7 @@ class NavGymEnv(gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         key = _key(self.np_random)
-        layout = (options or {}).get("layout")
+        layout = _layout_option(options, self.env)
         self._state = self._reset(key) if layout is None else self._reset_to(layout, key)
         self._layout = jax.tree_util.tree_map(np.asarray, self._state.info["layout"])
         kin = self.env.vehicle.kinematics(self._state.pipeline_state)
@@ -108,7 +147,7 @@ class NavGymEnv(gymnasium.Env):
     def step(self, action):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        self._state = state = self._step(self._state, jnp.asarray(action, jnp.float32))
+        self._state = state = self._step(self._state, _action(action, (self.env.action_size,)))
         done = bool(state.done > 0)
         truncated = bool(state.info["truncation"] > 0)
         obs = np.asarray(state.info["final_obs"] if done else state.obs, np.float32)
@@ -170,7 +209,7 @@ class NavVectorEnv(gymnasium.vector.VectorEnv):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Every environment starts a new episode; keys come from `np_random` (`seed`)."""
         if options:
-            raise ValueError("NavVectorEnv.reset takes no options")
+            raise ValueError(f"NavVectorEnv.reset takes no options (got keys {sorted(map(str, options))})")
         super().reset(seed=seed)
         keys = jax.random.split(_key(self.np_random), self.num_envs)
         self._state = self._reset(keys)
@@ -179,7 +218,7 @@ class NavVectorEnv(gymnasium.vector.VectorEnv):
     def step(self, actions):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        actions = jnp.asarray(actions, jnp.float32).reshape(self.num_envs, -1)
+        actions = _action(actions, (self.num_envs, self.env.action_size))
         self._state = state = self._step(self._state, actions)
         done = np.asarray(state.done) > 0
         truncated = np.asarray(state.info["truncation"]) > 0

@@ -54,7 +54,9 @@ from mjxnav.config import ArenaConfig, EnvConfig
 from mjxnav.deploy import control_numpy
 from mjxnav.deploy.export import NumpyPolicy, onnx_session
 from mjxnav.evaluation.stats import wilson_interval
+from mjxnav.io_safe import load_json
 from mjxnav.evaluation.trials import run_trials, scenario_layouts
+from mjxnav.learn.checkpoint import POLICY_JSON
 from mjxnav.learn.networks import Policy
 from mjxnav.sim import arena, control, safety
 from mjxnav.sim.vehicle import VehicleParams
@@ -327,15 +329,17 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
 # -------------------------------------------------------------------------------- latency
 
 
-def measure_latency(onnx_path: str | Path, npz_path: str | Path, repeats: int = 5000) -> dict:
+def measure_latency(onnx_path: str | Path | None, npz_path: str | Path, repeats: int = 5000) -> dict:
     """Inference time per action (batch 1, seconds: median, 99th percentile, mean) of the
-    onnxruntime session (one thread) and of `NumpyPolicy`, in this process."""
-    session = onnx_session(onnx_path, threads=1)
+    onnxruntime session (one thread; skipped when `onnx_path` is None or "-") and of
+    `NumpyPolicy`, in this process."""
     numpy_policy = NumpyPolicy.from_npz(npz_path)
-    obs = np.random.default_rng(0).uniform(-1, 1, (1, session.get_inputs()[0].shape[1]))
-    obs = obs.astype(np.float32)
-    runners = {"onnxruntime": lambda: session.run(None, {"obs": obs}),
-               "numpy": lambda: numpy_policy(obs)}
+    size = load_json(Path(npz_path).with_name(POLICY_JSON))["observation"]["size"]
+    obs = np.random.default_rng(0).uniform(-1, 1, (1, size)).astype(np.float32)
+    runners = {"numpy": lambda: numpy_policy(obs)}
+    if onnx_path not in (None, "-"):
+        session = onnx_session(onnx_path, threads=1)
+        runners = {"onnxruntime": lambda: session.run(None, {"obs": obs}), **runners}
     out = {}
     for name, run in runners.items():
         for _ in range(200):
@@ -350,7 +354,7 @@ def measure_latency(onnx_path: str | Path, npz_path: str | Path, repeats: int = 
     return out
 
 
-def latency_on_one_core(onnx_path: str | Path, npz_path: str | Path, repeats: int = 5000) -> dict:
+def latency_on_one_core(onnx_path: str | Path | None, npz_path: str | Path, repeats: int = 5000) -> dict:
     """`measure_latency` in a child process pinned to one CPU core, every thread pool (BLAS,
     OpenMP, onnxruntime) at one thread; adds the core and the runtime versions."""
     core = min(os.sched_getaffinity(0))
@@ -359,13 +363,15 @@ def latency_on_one_core(onnx_path: str | Path, npz_path: str | Path, repeats: in
     code = ("import json, os, sys; os.sched_setaffinity(0, {%d}); "
             "from mjxnav.sim2sim import measure_latency; "
             "print(json.dumps(measure_latency(sys.argv[1], sys.argv[2], int(sys.argv[3]))))" % core)
-    done = subprocess.run([sys.executable, "-c", code, str(onnx_path), str(npz_path), str(repeats)],
+    done = subprocess.run([sys.executable, "-c", code, str(onnx_path or "-"), str(npz_path), str(repeats)],
                           env=env, capture_output=True, text=True, check=True)
-    import onnxruntime
-
     result = json.loads(done.stdout.strip().splitlines()[-1])
-    return {**result, "core": core, "cpu": _cpu_name(),
-            "versions": {"onnxruntime": onnxruntime.__version__, "numpy": np.__version__}}
+    versions = {"numpy": np.__version__}
+    if onnx_path is not None:
+        import onnxruntime
+
+        versions["onnxruntime"] = onnxruntime.__version__
+    return {**result, "core": core, "cpu": _cpu_name(), "versions": versions}
 
 
 def _cpu_name() -> str:
