@@ -32,6 +32,8 @@ import json
 import sys
 from pathlib import Path
 
+from mjxnav.io_safe import BadJSON, atomic_write, load_json
+
 RATES = ("success", "collision", "timeout")
 
 
@@ -51,12 +53,29 @@ def parse_spec(text: str) -> tuple[str, list[Path]]:
 def load_run(folder: Path, scenario: str) -> dict:
     """{folder, layouts, collision_prevention, counts} of one `mjxnav.evaluate` folder."""
     try:
-        doc = json.loads((folder / "results.json").read_text())
+        doc = load_json(folder / "results.json", finite=False)  # a summary may hold NaN
         result = doc["scenarios"][scenario]
-        n = int(result["trials"])
-        counts = {r: int(round(result[f"{r}_rate"] * n)) for r in RATES}
-        layouts = (scenario, n, doc["seed"], doc.get("jitter_m", 0.0))
-    except (OSError, ValueError, KeyError, TypeError) as e:
+        n = result["trials"]
+        if type(n) is not int or not 1 <= n < 2**31:
+            raise ValueError(f"trials must be a whole number >= 1 (got {n!r})")
+        counts = {}
+        for r in RATES:
+            rate = result[f"{r}_rate"]
+            if type(rate) not in (int, float) or not 0 <= rate <= 1:
+                raise ValueError(f"{r}_rate must be a number in [0, 1] (got {rate!r})")
+            counts[r] = round(rate * n)
+            if abs(counts[r] - rate * n) > 1e-6 * n + 1e-9:
+                raise ValueError(f"{r}_rate {rate!r} is no whole number of its {n} trials")
+        if sum(counts.values()) != n:
+            raise ValueError(f"the rates add up to {sum(counts.values())} of {n} trials")
+        seed = doc["seed"]
+        if type(seed) is not int or not 0 <= seed < 2**31:
+            raise ValueError(f"seed must be in [0, 2**31) (got {seed!r})")
+        layouts = (scenario, n, seed, doc.get("jitter_m", 0.0))
+    except BadJSON as e:
+        raise PoolError(f"{folder} is not an evaluation of scenario {scenario!r} (python -m "
+                        f"mjxnav.evaluate): its results.json {e.reason}") from None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise PoolError(f"{folder} is not an evaluation of scenario {scenario!r} "
                         f"(python -m mjxnav.evaluate): {e}") from None
     return {"folder": str(folder), "who": doc.get("policy") or doc.get("planner"),
@@ -172,13 +191,12 @@ def main(argv=None) -> int:
     summary = pool(variants)
     (layout,) = layouts
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     text = markdown(summary, layout)
-    (out / "pooled.md").write_text(text)
-    (out / "pooled.json").write_text(json.dumps(
+    atomic_write(out / "pooled.md", text.encode())
+    atomic_write(out / "pooled.json", json.dumps(
         {"layouts": dict(zip(("scenario", "trials", "seed", "jitter_m"), layout)), **summary,
          "argv": ["python -m experiments.pool_evaluations", *(argv or sys.argv[1:])]},
-        indent=1))
+        indent=1).encode())
     print(text)
     return 0
 

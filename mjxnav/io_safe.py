@@ -253,7 +253,8 @@ def parse_json(text: str | bytes, what: str, max_depth: int = MAX_JSON_DEPTH,
     return doc
 
 
-def load_json(path: str | Path, max_depth: int = MAX_JSON_DEPTH, object_only: bool = True) -> Any:
+def load_json(path: str | Path, max_depth: int = MAX_JSON_DEPTH, object_only: bool = True,
+              finite: bool = True) -> Any:
     """`parse_json` of a file; BadJSON also when it cannot be read or (with `object_only`) is
     not a JSON object."""
     path = Path(path)
@@ -261,7 +262,7 @@ def load_json(path: str | Path, max_depth: int = MAX_JSON_DEPTH, object_only: bo
         text = path.read_bytes()
     except OSError as e:
         raise BadJSON(f"cannot read {path}: {e.strerror or e}", f"cannot be read ({e.strerror or e})") from None
-    doc = parse_json(text, str(path), max_depth)
+    doc = parse_json(text, str(path), max_depth, finite)
     if object_only and not isinstance(doc, dict):
         raise _bad(str(path), "is not a JSON object")
     return doc
