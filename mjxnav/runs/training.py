@@ -103,8 +103,10 @@ class Logger:
         try:
             self.tb.close()
         except Exception:  # tensorboardX raises whatever its writer raised
-            # Mark it closed, or tensorboardX's own atexit close retries and prints a traceback.
-            self.tb.event_writer._closed = True
+            # Mark its writers closed, or tensorboardX's own atexit close (one per file writer)
+            # retries and prints a traceback at exit.
+            for writer in (self.tb.all_writers or {}).values():
+                writer.event_writer._closed = True
             if not quiet:
                 raise
 
