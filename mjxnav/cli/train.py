@@ -13,7 +13,8 @@ Every field of `mjxnav.config.TrainConfig` can be set as `--section.field value`
 deprecated). A run directory holds config.json (the full config), meta.json (versions,
 device, command line), metrics.jsonl and TensorBoard events (tb/), checkpoints/ (written
 atomically), and at the end policy.npz + policy.json (the final policy, see
-`mjxnav.learn.checkpoint`) and eval/ (the final evaluation on held-out layouts).
+`mjxnav.learn.checkpoint`) and eval/ (the final evaluation on held-out layouts; eval-2, ... when eval/ holds an
+evaluation this training did not write).
 
 Bad input (an unknown preset or arena, an out-of-range value, an unwritable run directory, a
 missing or incompatible checkpoint) prints one line and exits with status 2, before anything is
