@@ -13,7 +13,8 @@ Every field of `mjxnav.config.TrainConfig` can be set as `--section.field value`
 deprecated). A run directory holds config.json (the full config), meta.json (versions,
 device, command line), metrics.jsonl and TensorBoard events (tb/), checkpoints/ (written
 atomically), and at the end policy.npz + policy.json (the final policy, see
-`mjxnav.learn.checkpoint`) and eval/ (the final evaluation on held-out layouts).
+`mjxnav.learn.checkpoint`) and eval/ (the final evaluation on held-out layouts; eval-2, ... when eval/ holds an
+evaluation this training did not write).
 
 Bad input (an unknown preset or arena, an out-of-range value, an unwritable run directory, a
 missing or incompatible checkpoint) prints one line and exits with status 2, before anything is
@@ -34,7 +35,6 @@ import argparse
 import contextlib
 import dataclasses
 import io
-import json
 import re
 import sys
 from pathlib import Path
@@ -47,6 +47,7 @@ from mjxnav.config import (
     ConfigError,
     TrainConfig,
     from_dict,
+    load_config_json,
     preset,
 )
 from mjxnav.errors import EXIT_NAN, EXIT_USAGE, UsageError
@@ -125,12 +126,14 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, str, Path | None]:
         config_path = run_dir / "config.json"
         if not config_path.is_file():
             raise UsageError(f"--resume: {run_dir} is not a run directory (no config.json)")
+        saved = load_config_json(config_path, "--resume:")
         try:
-            saved = json.loads(config_path.read_text())
-            base = from_dict(TrainConfig, saved["config"])
-        except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+            base = from_dict(TrainConfig, saved["config"], "config")
+        except KeyError as e:
             raise UsageError(f"--resume: {config_path} is damaged and cannot be read "
-                             f"({type(e).__name__}: {str(e)[:120]})") from None
+                             f"(no {e} entry)") from None
+        except ConfigError as e:
+            raise UsageError(f"--resume: {config_path} is damaged and cannot be read ({e})") from None
         cfg = parse_config_options(base, rest)
         return check_model_timestep(cfg), saved.get("preset", "?"), run_dir
     _peek_physics_dt(rest)
