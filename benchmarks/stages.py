@@ -150,7 +150,7 @@ def physics(backend: str, per_env_model: bool = False) -> Build:
             phys, rotor_cmd, layout = carry
             return jax.vmap(one)(phys, rotor_cmd, layout), rotor_cmd, layout
 
-        return body, (st.pipeline_state, cmd, st.info["layout"]), None
+        return body, (st.pipeline_state, cmd, st.info["nav"].layout), None
     return build
 
 
@@ -169,7 +169,7 @@ def control_period(backend: str) -> Build:
             phys, ctrl = jax.vmap(one)(phys, ctrl, command, layout)
             return phys, ctrl, layout
 
-        return body, (st.pipeline_state, st.info["ctrl"], st.info["layout"]), inp.commands()
+        return body, (st.pipeline_state, st.info["nav"].ctrl, st.info["nav"].layout), inp.commands()
     return build
 
 
@@ -181,9 +181,9 @@ def controller(inp: StageInputs):
                                                                          backend="rigid"))
     st = inp.state(backend)
     phys0 = jax.jit(jax.vmap(frozen.init))(
-        jnp.concatenate([st.info["layout"].start, jnp.ones((inp.num_envs, 1))], axis=-1),
+        jnp.concatenate([st.info["nav"].layout.start, jnp.ones((inp.num_envs, 1))], axis=-1),
         inp.yaws())[0]
-    one = jax.tree.map(lambda x: x[0], (phys0, st.info["ctrl"]))
+    one = jax.tree.map(lambda x: x[0], (phys0, st.info["nav"].ctrl))
     moved = jax.jit(frozen.control_period)(*one, jnp.array([1.0, 0.0], jnp.float32))[0]
     if not all(jax.tree.leaves(jax.tree.map(lambda a, b: bool(jnp.all(a == b)), moved, one[0]))):
         raise RuntimeError("_FrozenQuadrotor moved: Quadrotor.control_period no longer steps "
@@ -193,7 +193,7 @@ def controller(inp: StageInputs):
         phys, ctrl = carry
         return jax.vmap(frozen.control_period)(phys, ctrl, command)
 
-    return body, (phys0, st.info["ctrl"]), inp.commands()
+    return body, (phys0, st.info["nav"].ctrl), inp.commands()
 
 
 def lidar_scan(inp: StageInputs):
@@ -208,7 +208,7 @@ def lidar_scan(inp: StageInputs):
         ranges = scan(layout, p, y, k)
         return layout, p + 1e-6 * ranges[:, :3], y + 0.01, k
 
-    return body, (st.info["layout"], st.info["final_position"], inp.yaws(), st.info["rng"]), None
+    return body, (st.info["nav"].layout, st.info["nav"].final_position, inp.yaws(), st.info["nav"].rng), None
 
 
 def layout_sampling(inp: StageInputs):
@@ -262,7 +262,7 @@ def reward_and_collision(inp: StageInputs):
         return strong((layout, position, other_velocity, velocity_, info))
 
     info = {k: st.info[k] for k in OUTCOME_INFO}
-    return body, (st.info["layout"], st.info["final_position"], velocity[::-1], velocity,
+    return body, (st.info["nav"].layout, st.info["nav"].final_position, velocity[::-1], velocity,
                   info), None
 
 

@@ -109,7 +109,7 @@ def _fly_fn(env, act):
         def policy(state, _, phase):
             if scripted:
                 action, phase = jax.vmap(scripted_action, (0, 0, 0, None))(
-                    state.info["layout"], state.info["prev_xy"], phase, cfg.max_speed_cmd_mps)
+                    state.info["nav"].layout, state.info["nav"].prev_xy, phase, cfg.max_speed_cmd_mps)
             else:
                 action = act.act(params, state.obs, None, True)
             return action, phase, None
@@ -117,10 +117,10 @@ def _fly_fn(env, act):
         def record(step: rollout.Step):
             state = step.next_state
             done = state.done > 0
-            reached = jnp.where(done, state.metrics["episode/reached"] > 0, state.info["reached"])
+            reached = jnp.where(done, state.metrics["episode/reached"] > 0, state.info["nav"].reached)
             ranges = env.obs_layout.decode(step.state.obs, "lidar")
             return dict(utilization=lidar.utilization(ranges, cfg.lidar), alive=step.alive,
-                        reached=reached | step.state.info["reached"],
+                        reached=reached | step.state.info["nav"].reached,
                         success=state.metrics["episode/success"] * step.first_end,
                         collision=state.metrics["episode/collision"] * step.first_end)
 

@@ -11,7 +11,6 @@ from brax.training import acting
 
 from mjxnav.sim import arena
 from mjxnav.sim import lidar
-from mjxnav.task import randomize
 from mjxnav.learn.checkpoint import load_policy
 from mjxnav.config import EnvConfig, RandomizationConfig, RewardConfig
 from mjxnav.task.env import EPISODE_METRICS, NavEnv
@@ -84,13 +83,13 @@ def test_auto_reset_draws_new_layouts():
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), n))
     final, traj = rollout_fn(env)(states, jnp.zeros((3, n, 2)))
     assert np.all(traj.done[-1] == 1.0) and np.all(traj.info["truncation"][-1] == 1.0)
-    before, after = states.info["layout"], final.info["layout"]
+    before, after = states.info["nav"].layout, final.info["nav"].layout
     assert np.all(np.any(np.abs(before.bounds - after.bounds) > 1e-3, axis=(1, 2)))
     assert np.all(np.linalg.norm(before.start - after.start, axis=-1) > 1e-3)
     # The observation after the reset is the new episode's first one, at the new start.
     goal_obs = (after.goal - after.start) / env.config.goal_scale_m
     np.testing.assert_allclose(final.obs[:, :2], np.clip(goal_obs, -1, 1), atol=1e-3)
-    assert np.all(final.info["step"] == 0) and np.all(final.obs[:, -2:] == 0)
+    assert np.all(final.info["nav"].step == 0) and np.all(final.obs[:, -2:] == 0)
 
 
 def test_observation_layout():
@@ -165,7 +164,7 @@ def test_clearance_term_along_a_flight_into_the_wall(fresh_seed):
     done = np.asarray(traj.done[:, 0])
     hit = int(np.argmax(done))
     assert done[hit] and np.asarray(traj.metrics["episode/collision"])[hit, 0] == 1
-    x = np.asarray(traj.info["final_position"])[: hit + 1, 0, 0]
+    x = np.asarray(traj.info["nav"].final_position)[: hit + 1, 0, 0]
     clearance = (0.9 - x) - 0.25  # the interior wall's face at x = 0.9, the footprint's radius
     expected = k * np.clip(1 - clearance / margin, 0, 1)
     got = np.asarray(traj.metrics["reward/clear"])[: hit + 1, 0]
@@ -192,8 +191,8 @@ def test_clearance_look_ahead_along_a_flight_into_the_wall(fresh_seed):
     done = np.asarray(traj.done[:, 0])
     hit = int(np.argmax(done))
     assert done[hit] and np.asarray(traj.metrics["episode/collision"])[hit, 0] == 1
-    pos = np.asarray(traj.info["final_position"])[: hit + 1, 0, :2]
-    vel = np.asarray(traj.info["final_velocity"])[: hit + 1, 0, :2]
+    pos = np.asarray(traj.info["nav"].final_position)[: hit + 1, 0, :2]
+    vel = np.asarray(traj.info["nav"].final_velocity)[: hit + 1, 0, :2]
 
     def slab(x):  # signed distance to the wall slab x in [0.9, 1.1], minus the footprint
         return np.where(x < 0.9, 0.9 - x, np.where(x > 1.1, x - 1.1,
@@ -282,9 +281,8 @@ class WorldFrameAsBefore(NavEnv):
 
     def _observe(self, layout, kin, prev_action, ranges, info, memory=None):
         assert memory is None  # the paper's observation: no scan memory
-        position, velocity = kin.position, kin.velocity
-        if self._randomization is not None:
-            position, velocity = randomize.estimate(position, velocity, info["processes"])
+        position, velocity = self.randomization.estimate(info.randomization, kin.position,
+                                                         kin.velocity)
         return self.obs_layout.encode({"goal": layout.goal - position[:2],
                                        "velocity": velocity[:2], "lidar": ranges,
                                        "prev_action": prev_action}, jnp)
@@ -361,9 +359,9 @@ def test_heading_frame_observation_and_command_by_hand(fresh_seed):
     action = rng.uniform(-1, 1, 2)
     command = rotation(yaw) @ action * 3.0
     want, want_ctrl = jax.jit(env.vehicle.control_period)(
-        state.pipeline_state, state.info["ctrl"], jnp.asarray(command, jnp.float32))
+        state.pipeline_state, state.info["nav"].ctrl, jnp.asarray(command, jnp.float32))
     stepped = step(state, jnp.asarray(action, jnp.float32))
-    got, got_ctrl = stepped.pipeline_state, stepped.info["ctrl"]
+    got, got_ctrl = stepped.pipeline_state, stepped.info["nav"].ctrl
     # Apart from float32 rounding (two compilations): the acceleration setpoint answers a
     # command error at 4 m/s^2 per m/s, the velocity at about 0.1 m/s per m/s in one period.
     np.testing.assert_allclose(got_ctrl.accel_sp, want_ctrl.accel_sp, atol=1e-3)

@@ -99,12 +99,13 @@ def test_lidar_planner_never_reads_the_layout():
     for _ in range(3):
         action, carry = act(None, carry, state.obs, state.info, jax.random.PRNGKey(1))
         state = step(state, action)
-    leaves, treedef = jax.tree_util.tree_flatten(state.info["layout"])
+    leaves, treedef = jax.tree_util.tree_flatten(state.info["nav"].layout)
     keys = jax.random.split(jax.random.PRNGKey(7), len(leaves))
     garbage = jax.tree_util.tree_unflatten(treedef, [
         jax.random.normal(k, x.shape).astype(x.dtype) * 100 if x.dtype != bool else ~x
         for k, x in zip(keys, leaves)])
-    info = {**state.info, "layout": garbage, "prev_xy": state.info["prev_xy"] + 50.0}
+    info = {**state.info, "nav": state.info["nav"].replace(
+        layout=garbage, prev_xy=state.info["nav"].prev_xy + 50.0)}
     a1, c1 = act(None, carry, state.obs, state.info, jax.random.PRNGKey(2))
     a2, c2 = act(None, carry, state.obs, info, jax.random.PRNGKey(3))
     np.testing.assert_array_equal(np.asarray(a1), np.asarray(a2))

@@ -65,8 +65,8 @@ def rollout_fn(env):
 
         def body(s, a):
             s = jax.vmap(env.step)(s, a)
-            return s, (s.obs, s.reward, s.info["final_position"], s.info["final_velocity"],
-                       s.pipeline_state.rotor_thrust, s.info.get("processes"), s.done)
+            return s, (s.obs, s.reward, s.info["nav"].final_position, s.info["nav"].final_velocity,
+                       s.pipeline_state.rotor_thrust, s.info["nav"].randomization, s.done)
 
         return states, jax.lax.scan(body, states, actions)[1]
 
@@ -143,7 +143,7 @@ def test_all_off_is_the_nominal_program():
     env = NavEnv(EnvConfig(scenario="6x6", backend="rigid"))
     off_env = NavEnv(EnvConfig(scenario="6x6", backend="rigid", randomization=off))
     state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
-    assert "perturbation" not in state.info and "processes" not in state.info
+    assert state.info["nav"].randomization == () and env.randomization.enabled is False
     key, action = jax.random.PRNGKey(0), jnp.zeros(2)
     programs = [str(jax.make_jaxpr(lambda k, a, e=e: e.step(e.reset(k), a))(key, action))
                 for e in (env, off_env)]
@@ -364,10 +364,10 @@ def test_tiny_preset_trains_under_randomization_drawn_per_episode_and_env():
     env = NavEnv(cfg.env)
     trainer = ppo.make_train(cfg, env)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(seed))
-    first = jax.device_get(state.env_state.info["perturbation"])
+    first = jax.device_get(state.env_state.info["nav"].randomization.perturbation)
     params = jax.device_get(state.params)
     state, metrics = jax.jit(trainer.chunk)(state)  # 32 steps: every env starts 3 more episodes
-    later = jax.device_get(state.env_state.info["perturbation"])
+    later = jax.device_get(state.env_state.info["nav"].randomization.perturbation)
     assert len(np.unique(first.mass_scale)) == cfg.ppo.num_envs  # each env its own draw ...
     assert np.all(later.mass_scale != first.mass_scale)  # ... and each episode
     assert np.all(later.wind_mps != first.wind_mps)

@@ -101,5 +101,5 @@ def test_one_environment_without_keys_or_recorder():
     for _ in range(3):
         state = jax.jit(env.step)(state, jnp.array([0.6, -0.3]))
     np.testing.assert_allclose(unroll.state.obs, state.obs, rtol=1e-6, atol=1e-6)
-    np.testing.assert_allclose(unroll.state.info["final_position"], state.info["final_position"],
+    np.testing.assert_allclose(unroll.state.info["nav"].final_position, state.info["nav"].final_position,
                                rtol=1e-6, atol=1e-6)

@@ -93,7 +93,7 @@ def env_flights(policy, env, layouts, steps):
         def body(state, _):
             action = policy.networks.act(policy.params, state.obs, None, True)
             after = jax.vmap(env.step)(state, action)
-            return after, (state.obs, after.info["final_position"], after.done)
+            return after, (state.obs, after.info["nav"].final_position, after.done)
 
         return jax.lax.scan(body, state, None, length=steps)[1]
 
@@ -161,7 +161,7 @@ def test_scan_memory_numpy_path_builds_the_env_observation(fresh_seed):
         def body(state, _):
             action = jnp.tanh(state.obs @ jnp.asarray(weights, jnp.float32) + jnp.asarray(bias, jnp.float32))
             after = jax.vmap(env.step)(state, action)
-            return after, (state.obs, after.info["final_position"], after.done)
+            return after, (state.obs, after.info["nav"].final_position, after.done)
 
         return jax.lax.scan(body, state, None, length=config.episode_steps)[1]
 
@@ -259,7 +259,7 @@ def test_collision_prevention_numpy_path_flies_the_env_flights(fresh_seed):
                 action = jnp.tanh(state.obs @ jnp.asarray(weights, jnp.float32)
                                   + jnp.asarray(bias, jnp.float32))
                 after = jax.vmap(env.step)(state, action)
-                return after, (after.info["final_position"], after.done)
+                return after, (after.info["nav"].final_position, after.done)
 
             return jax.lax.scan(body, state, None, length=config.episode_steps)[1]
 

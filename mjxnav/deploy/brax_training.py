@@ -53,7 +53,7 @@ class BraxTrainingInfo(Wrapper):
             **{name: m[f"episode/{name}"] for name in EPISODE_METRICS
                if name not in ("return", "length")}}
         info["steps"] = jnp.where(done > 0, m["episode/length"],
-                                  state.info["step"].astype(jnp.float32))
+                                  state.info["nav"].step.astype(jnp.float32))
         metrics = {k: v * done if k.startswith("episode/") else v for k, v in m.items()}
         return state.replace(info=info, metrics=metrics)
 

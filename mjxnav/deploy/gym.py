@@ -99,7 +99,7 @@ class NavGymEnv(gymnasium.Env):
         key = _key(self.np_random)
         layout = (options or {}).get("layout")
         self._state = self._reset(key) if layout is None else self._reset_to(layout, key)
-        self._layout = jax.tree_util.tree_map(np.asarray, self._state.info["layout"])
+        self._layout = jax.tree_util.tree_map(np.asarray, self._state.info["nav"].layout)
         kin = self.env.vehicle.kinematics(self._state.pipeline_state)
         self._trace = {"position": [np.asarray(kin.position)], "quat": [np.asarray(kin.quat)],
                        "obs": [np.asarray(self._state.obs)]}
@@ -117,7 +117,7 @@ class NavGymEnv(gymnasium.Env):
             # On the step an episode ends the physics state is already the next episode's.
             quat = (self._trace["quat"][-1] if done
                     else np.asarray(self.env.vehicle.kinematics(state.pipeline_state).quat))
-            self._trace["position"].append(np.asarray(state.info["final_position"]))
+            self._trace["position"].append(np.asarray(state.info["nav"].final_position))
             self._trace["quat"].append(quat)
             self._trace["obs"].append(obs)
         return obs, float(state.reward), done and not truncated, truncated, info

@@ -18,8 +18,8 @@ takes "world" only.
   `lookahead_m` around the vehicle (pure pursuit on the field), at a cruise speed that slows
   with the remaining cost-to-go, near obstacles and in sharp turns; inside the goal region it
   aims at the goal's center and stops there. It reads the vehicle's position and velocity
-  from `info["prev_xy"]` / `info["prev_velocity"]` (the env's state at the end of the last
-  step) and the layout from `info["layout"]`. The plan is made for the trial's layout at
+  from `info["nav"].prev_xy` / `info["nav"].prev_velocity` (the env's state at the end of the last
+  step) and the layout from `info["nav"].layout`. The plan is made for the trial's layout at
   reset; after the first episode ends the env draws fresh layouts that the evaluation does
   not score, and the planner is not replanned for them.
 - `LidarPlanner` (the classical baseline a learned policy must beat). It reads only the
@@ -258,8 +258,8 @@ class PrivilegedPlanner:
         return jax.vmap(self.plan)(layouts)
 
     def act(self, params, carry, obs, info, key):
-        return jax.vmap(self.command)(carry, info["layout"], info["prev_xy"],
-                                      info["prev_velocity"]), carry
+        return jax.vmap(self.command)(carry, info["nav"].layout, info["nav"].prev_xy,
+                                      info["nav"].prev_velocity), carry
 
 
 # ---------------------------------------------------------------------- the LiDAR planner

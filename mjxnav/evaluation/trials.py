@@ -137,7 +137,7 @@ def _rollout_fn(env, actor):
 
         def record(step: rollout_lib.Step):
             info = step.next_state.info
-            return (info["final_position"], info["final_velocity"], info["final_yaw"], step.alive,
+            return (info["nav"].final_position, info["nav"].final_velocity, info["nav"].final_yaw, step.alive,
                     env.obs_layout.decode(step.state.obs[0], "lidar"))
 
         def outcome(acc, step: rollout_lib.Step):
@@ -145,7 +145,7 @@ def _rollout_fn(env, actor):
             result, max_speed = acc
             metrics = step.next_state.metrics
             result = {k: jnp.where(step.first_end, metrics[k], result[k]) for k in names}
-            speed = jnp.linalg.norm(step.next_state.info["final_velocity"][:, :2], axis=-1)
+            speed = jnp.linalg.norm(step.next_state.info["nav"].final_velocity[:, :2], axis=-1)
             max_speed = jnp.where(step.alive, jnp.maximum(max_speed, speed), max_speed)
             return result, max_speed
 
@@ -157,7 +157,7 @@ def _rollout_fn(env, actor):
         result, max_speed = unroll.fold
         outcome = {k.removeprefix("episode/"): v for k, v in result.items()}
         outcome["max_speed_mps"] = max_speed
-        outcome["max_heading_drift_deg"] = heading_drift_deg(yaw, alive, state.info["final_yaw"])
+        outcome["max_heading_drift_deg"] = heading_drift_deg(yaw, alive, state.info["nav"].final_yaw)
         outcome["ended"] = unroll.ended.astype(jnp.float32)
         return Rollout(layouts=layouts, position=pos, velocity=vel, alive=alive, ranges=ranges,
                        outcome=outcome, yaw=yaw)

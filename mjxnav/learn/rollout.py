@@ -2,7 +2,7 @@
 `lax.scan` (in the spirit of brax's `brax/training/acting.py::generate_unroll`).
 
     result = rollout.rollout(jax.vmap(env.step), policy, state, key, steps,
-                             record=lambda step: {"position": step.next_state.info["final_position"]})
+                             record=lambda step: {"position": step.next_state.info["nav"].final_position})
     result.state             # the environments after `steps` steps
     result.records           # {"position": (T, B, 3)}: what `record` returned, stacked over steps
 

@@ -162,8 +162,9 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
         state = jax.vmap(trainer.init)(keys, hyper)
         info = dict(state.env_state.info)
         # Each member's reward weights, in every one of its environments.
-        info["reward_weights"] = {k: jnp.broadcast_to(weights[k][:, None], v.shape)
-                                  for k, v in info["reward_weights"].items()}
+        nav = info["nav"]
+        info["nav"] = nav.replace(reward_weights={
+            k: jnp.broadcast_to(weights[k][:, None], v.shape) for k, v in nav.reward_weights.items()})
         return state.replace(env_state=state.env_state.replace(info=info))
 
     def init_sweep(keys, hyper, weights) -> SweepState:

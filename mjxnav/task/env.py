@@ -22,22 +22,24 @@ previous action stays as the policy emitted it (`mjxnav.task.observation` says w
 Episodes end on collision (termination: the footprint of radius
 `ArenaConfig.vehicle_radius_m` touches a wall or cylinder, the vehicle leaves the arena's
 flight region, drops below `min_altitude_m` or climbs above `max_altitude_m`) or after
-`episode_steps` steps (truncation: `info["truncation"] == 1`, and learners should bootstrap
-from `info["final_obs"]`). The environment resets itself on the step an episode ends, drawing a
-*fresh* layout, start and goal; brax's AutoResetWrapper would replay the first one forever, so
-`step` refuses to run under it (for brax's trainer use `mjxnav.brax_training_wrap`). `state.obs`
-is then the new episode's first observation, and
-`info["final_obs"]` the last observation of the episode that ended (its LiDAR part is the
-scan of the step before, which saves a second scan per step; set `EnvConfig.exact_final_obs`
-to rescan). On other steps `final_obs` equals `obs`. Likewise `info["final_position"]` and
-`info["final_velocity"]` (3,) and `info["final_yaw"]` (rad, the heading) hold the vehicle's state
-at the end of the step, before any reset.
-Keys that a wrapper adds to `info` or `metrics` pass through `step` unchanged.
+`episode_steps` steps (truncation). The environment resets itself on the step an episode ends,
+drawing a *fresh* layout, start and goal; brax's AutoResetWrapper would replay the first one
+forever, so `step` refuses to run under it (for brax's trainer use `mjxnav.brax_training_wrap`).
+`state.obs` is then the new episode's first observation.
 
-Privileged information (never in `obs`): `info["privileged"]` (`PRIVILEGED_FEATURES`) of the
-state `obs` describes, `info["final_privileged"]` of the one `final_obs` describes. The reward
-weights and thresholds live in `info["reward_weights"]` (keyed by `rewards.WEIGHTS`, set from
-the config at `reset` and kept across auto-resets), so a sweep can give each member its own.
+`state.info` holds what any auto-resetting env gives a learner, and NavEnv's own state:
+- `info["truncation"]` 1.0 where the episode hit its time limit (learners bootstrap from
+  `info["final_obs"]`, the last observation of the episode that ended; its LiDAR part is the
+  scan of the step before, which saves a second scan per step; set `EnvConfig.exact_final_obs`
+  to rescan). On other steps `final_obs` equals `obs`;
+- `info["privileged"]` (`PRIVILEGED_FEATURES`, never in `obs`) of the state `obs` describes,
+  `info["final_privileged"]` of the one `final_obs` describes, for an asymmetric critic;
+- `info["nav"]`, a `NavInfo`: the episode's typed state (layout, controller state, goal events,
+  running sums, the vehicle's final position / velocity / yaw at the end of the step before any
+  reset, the reward weights, the randomization's state and the scan memory). The reward weights
+  and thresholds (keyed by `rewards.WEIGHTS`, set from the config at `reset` and kept across
+  auto-resets) let a sweep give each member its own.
+Keys that a wrapper adds to `info` or `metrics` pass through `step` unchanged.
 
 Metrics: `reward/<term>` for the five terms of Eq. 2 and R_clear every step; `episode/done` marks the step
 an episode ended, and on that step `episode/*` describe it: return, length, success (the goal
@@ -46,20 +48,23 @@ time_to_goal_s (of the first reach; 0 if never), path_length_m, mean_speed_mps,
 lidar_utilization (share of beams under 5 m, averaged over the episode) and
 min_clearance_m (least distance between the footprint and any obstacle).
 
-Domain randomization (`EnvConfig.randomization`, off by default; `mjxnav.task.randomize` says what
-each perturbation does): each episode draws a `randomize.Perturbation`, kept in
-`info["perturbation"]`, and its random processes (gust, estimate biases, latency pipelines) run
-in `info["processes"]`. With it off, neither key exists and the step is the nominal program.
+Domain randomization (`EnvConfig.randomization`, off by default; `mjxnav.task.randomize` says
+what each perturbation does) is a stage chosen at build time (`randomize.stage`): with it off,
+`randomize.Nominal`, whose every method is the identity and whose state (`NavInfo.randomization`)
+is empty, so the step is the nominal program; with it on, each episode draws a
+`randomize.Perturbation` and runs its random processes (gust, estimate biases, latency
+pipelines), kept in `NavInfo.randomization` (a `randomize.Episode`).
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
 from brax.envs.base import Env, State
+from flax import struct
 
 from mjxnav.config import EnvConfig
 from mjxnav.sim import arena, lidar, safety
@@ -142,21 +147,21 @@ class StepOutcome(NamedTuple):
 
 
 def step_outcome(config: EnvConfig, layout: arena.Layout, position: jax.Array,
-                 velocity: jax.Array, info: dict) -> StepOutcome:
+                 velocity: jax.Array, nav: NavInfo) -> StepOutcome:
     """Goal events, collision and time-limit tests and the reward of the step that left the
-    vehicle at `position`, `velocity` (3,) world frame, in the episode `info` describes before
-    the step (it reads "prev_dist", "prev_velocity", "inside", "reached", "step" and
-    "reward_weights"). `NavEnv.step` runs exactly this."""
+    vehicle at `position`, `velocity` (3,) world frame, in the episode `nav` describes before
+    the step (its prev_dist, prev_velocity, inside, reached, step and reward_weights).
+    `NavEnv.step` runs exactly this."""
     xy, velocity_xy = position[:2], velocity[:2]
     dist = jnp.linalg.norm(layout.goal - xy)
     shaping_dist = shaping_distance(config, layout, xy)
     inside = dist < config.goal_radius_m
-    entered_first = inside & ~info["reached"]
-    left = ~inside & info["inside"] & info["reached"]
-    reached = info["reached"] | inside
-    step = info["step"] + 1
+    entered_first = inside & ~nav.reached
+    left = ~inside & nav.inside & nav.reached
+    reached = nav.reached | inside
+    step = nav.step + 1
     clearance = footprint_clearance(config, layout, xy)
-    weights = info["reward_weights"]
+    weights = nav.reward_weights
     clearance_ahead = footprint_clearance(config, layout,
                                           xy + velocity_xy * weights["clear_lookahead_s"])
     collided = collision(config, layout, position, velocity, clearance)
@@ -164,8 +169,8 @@ def step_outcome(config: EnvConfig, layout: arena.Layout, position: jax.Array,
     done = collided | truncated
 
     terms = rewards.reward_terms(
-        config.reward, prev_dist_m=info["prev_dist"], dist_m=shaping_dist,
-        velocity_xy=velocity_xy, prev_velocity_xy=info["prev_velocity"],
+        config.reward, prev_dist_m=nav.prev_dist, dist_m=shaping_dist,
+        velocity_xy=velocity_xy, prev_velocity_xy=nav.prev_velocity,
         entered_first=entered_first, left=left, collided=collided,
         timed_out_unreached=truncated & ~reached, clearance_m=clearance,
         clearance_ahead_m=clearance_ahead, weights=weights)
@@ -184,20 +189,57 @@ def lidar_ranges(config: EnvConfig, layout: arena.Layout, position: jax.Array, q
     (3,) with attitude `quat` in `layout`: `lidar.scan` at its heading, and with
     `EnvConfig.randomization` on, the episode's `perturbation` (required then) applied to the
     heading and the ranges."""
+    stage = randomize.stage(config.randomization)
+    if stage.enabled and perturbation is None:
+        raise ValueError("with env.randomization on, the scan needs the episode's perturbation")
+    state = () if not stage.enabled else randomize.Episode(perturbation=perturbation,
+                                                           processes=None)
+    return _scan_with(stage, state, config, layout, position, quat, key)
+
+
+def _scan_with(stage, state, config: EnvConfig, layout: arena.Layout, position: jax.Array,
+               quat: jax.Array, key: jax.Array | None) -> jax.Array:
     # The barrier keeps XLA from constant-folding scans of fixed layouts (the walls of the
     # 6x6 arena, say) at compile time: slow to fold, and nothing to gain at run time.
     layout = jax.lax.optimization_barrier(layout)
-    yaw, lidar_cfg = quat_yaw(quat), config.lidar
-    rz = config.randomization
-    if not rz.enabled:
-        return lidar.scan(layout, position[:2], yaw, lidar_cfg, key)
-    if perturbation is None:
-        raise ValueError("with env.randomization on, the scan needs the episode's perturbation")
-    p = perturbation
-    ranges = lidar.scan(layout, position[:2], randomize.scan_yaw(yaw, p), lidar_cfg, key)
-    if rz.lidar_ground_hits:
-        ranges = randomize.ground_hits(ranges, quat, position[2], p, lidar_cfg)
-    return randomize.corrupt_scan(ranges, jax.random.fold_in(key, 1), p, lidar_cfg)
+    return stage.scan(state, layout, position, quat, quat_yaw(quat), key, config.lidar)
+
+
+@struct.dataclass
+class NavInfo:
+    """NavEnv's own state of one episode, kept in `state.info["nav"]` (typed, one field each).
+
+    Beside it `state.info` holds the keys a learner reads from any auto-resetting env:
+    "truncation", "final_obs", "privileged" and "final_privileged" (see the module doc), and
+    whatever a wrapper adds."""
+
+    rng: jax.Array  # (2,) uint32, the key of the next step
+    layout: arena.Layout  # the episode's obstacles, start and goal
+    ctrl: Any  # sim.control.ControllerState of the cascade
+    step: jax.Array  # () int32, steps of the episode so far
+    prev_action: jax.Array  # (2,) the last action, clipped (zero after a reset)
+    prev_xy: jax.Array  # (2,) m, position at the end of the last step
+    prev_velocity: jax.Array  # (2,) m/s, velocity at the end of the last step
+    prev_dist: jax.Array  # () m, `shaping_distance` at the end of the last step
+    inside: jax.Array  # () bool, inside the goal radius
+    reached: jax.Array  # () bool, the goal was reached this episode
+    first_reach_step: jax.Array  # () int32, the step of the first reach, -1 before
+    episode_return: jax.Array  # () the episode's reward so far
+    path_length: jax.Array  # () m flown so far
+    speed_sum: jax.Array  # () m/s, sum of the speeds per step
+    utilization_sum: jax.Array  # () sum of the scans' LiDAR utilization
+    min_clearance: jax.Array  # () m, least footprint clearance so far
+    final_position: jax.Array  # (3,) m, the vehicle at the end of the last step, before a reset
+    final_velocity: jax.Array  # (3,) m/s, likewise
+    final_yaw: jax.Array  # () rad, likewise
+    reward_weights: dict  # rewards.WEIGHTS -> () weight; set at reset, kept across auto-resets
+    randomization: Any  # randomize.Episode with randomization on, () when off
+    scan_history: jax.Array  # (frames, sectors) m of the scan memory; (0, 0) when off
+
+
+def nav_info(state: State) -> NavInfo:
+    """NavEnv's typed episode state of a `State` (its `info["nav"]`)."""
+    return state.info["nav"]
 
 
 class NavEnv(Env):
@@ -217,11 +259,12 @@ class NavEnv(Env):
         self.geom_ids = arena.obstacle_geom_ids(self.vehicle.mj_model, cfg.arena)
         self.obs_layout = observation.layout(cfg)
         """Where each field of the observation lies and how it is encoded (mjxnav.task.observation)."""
-        # Chosen at build time: None runs the nominal program, untouched.
-        self._randomization = cfg.randomization if cfg.randomization.enabled else None
+        self.randomization = randomize.stage(cfg.randomization)
+        """Domain randomization, chosen at build time: `randomize.Nominal` (every stage the
+        identity: the nominal program) or `randomize.Randomized`."""
         self._memory = (self.obs_layout.field("scan_memory") if cfg.scan_memory_frames
-                        else None)
-        """The observation's `ScanMemory` field, or None (the paper's observation)."""
+                        else observation.NoMemory())
+        """The observation's `ScanMemory` field, or `NoMemory` (the paper's observation)."""
 
     # --------------------------------------------------------------------- brax interface
 
@@ -258,16 +301,16 @@ class NavEnv(Env):
         `perturbation` fixes this episode's perturbation instead of drawing it from
         `EnvConfig.randomization`, which must be on (later episodes draw)."""
         k_scan, k_next = jax.random.split(rng)
-        phys, kin, info = self._begin(layout, k_next, perturbation)
-        ranges = self._scan(layout, kin, k_scan, info)
-        info, memory = self._remember(info, ranges, jnp.bool_(True))
-        obs = self._observe(layout, kin, info["prev_action"], ranges, info, memory)
-        info, obs = self._delay_observation(info, obs, jnp.bool_(True))
-        info["final_obs"] = obs
-        info["privileged"] = self._privileged(layout, kin, info["step"])
-        info["final_privileged"] = info["privileged"]
-        info["reward_weights"] = rewards.weights_of(self.config.reward)
+        phys, kin, nav = self._begin(layout, k_next, rewards.weights_of(self.config.reward),
+                                     perturbation)
+        ranges = self._scan(layout, kin, k_scan, nav)
+        nav, memory = self._remember(nav, ranges, jnp.bool_(True))
+        obs = self._observe(layout, kin, nav.prev_action, ranges, nav, memory)
+        nav, obs = self._delay_observation(nav, obs, jnp.bool_(True))
+        privileged = self._privileged(layout, kin, nav.step)
         f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+        info = {"nav": nav, "truncation": f32(0.0), "final_obs": obs, "privileged": privileged,
+                "final_privileged": privileged}
         metrics = {f"reward/{t}": f32(0.0) for t in rewards.TERMS}
         metrics["episode/done"] = f32(0.0)
         metrics.update({f"episode/{m}": f32(0.0) for m in EPISODE_METRICS})
@@ -277,88 +320,94 @@ class NavEnv(Env):
     def step(self, state: State, action: jax.Array) -> State:
         """One 0.02 s control period under the velocity command `action` (see module doc)."""
         cfg = self.config
-        info = state.info
-        if "first_obs" in info:
+        if "first_obs" in state.info:
             raise ValueError("NavEnv resets itself with a fresh layout; brax's AutoResetWrapper "
                              "would replay each environment's first one: train with "
-                             "wrap_env_fn=mjxnav.brax_training_wrap (see mjxnav/brax_training.py)")
-        layout = info["layout"]
-        k_layout, k_begin, k_scan, k_final, k_next = jax.random.split(info["rng"], 5)
+                             "wrap_env_fn=mjxnav.brax_training_wrap (see mjxnav/deploy/brax_training.py)")
+        nav = nav_info(state)
+        layout = nav.layout
+        k_layout, k_begin, k_scan, k_final, k_next = jax.random.split(nav.rng, 5)
+        rz = self.randomization
 
         action = jnp.clip(jnp.nan_to_num(jnp.asarray(action, jnp.float32), nan=0.0), -1.0, 1.0)
-        info, flown = self._delay_action(info, action)
+        randomization, flown = rz.delay_action(nav.randomization, action)
+        nav = nav.replace(randomization=randomization)
         command = self._command(state.pipeline_state, flown,
-                                self._ranges_of(self._last_sensed(state)))
-        phys, ctrl = self.vehicle.control_period(state.pipeline_state, info["ctrl"], command,
-                                                 self.physics_model(layout), self._disturbance(info))
+                                self._ranges_of(rz.last_sensed(nav.randomization, state.obs)))
+        phys, ctrl = self.vehicle.control_period(
+            state.pipeline_state, nav.ctrl, command, self.physics_model(layout),
+            rz.disturbance(nav.randomization, self.vehicle.params.mass_kg))
         kin = self.vehicle.kinematics(phys)
 
         xy, velocity = kin.position[:2], kin.velocity[:2]
-        out = step_outcome(cfg, layout, kin.position, kin.velocity, info)
+        out = step_outcome(cfg, layout, kin.position, kin.velocity, nav)
         shaping_dist, inside, entered_first = out.shaping_dist, out.inside, out.entered_first
         reached, step, clearance = out.reached, out.step, out.clearance
         collided, truncated, done = out.collided, out.truncated, out.done
         terms, reward = out.terms, out.reward
 
-        first_reach = jnp.where(entered_first & (info["first_reach_step"] < 0), step,
-                                info["first_reach_step"])
-        stepped_info = {
-            **info,
-            "ctrl": ctrl,
-            "step": step,
-            "prev_action": action,
-            "prev_xy": jnp.nan_to_num(xy),
-            "prev_velocity": jnp.nan_to_num(velocity),
-            "prev_dist": jnp.nan_to_num(shaping_dist),
-            "inside": inside,
-            "reached": reached,
-            "first_reach_step": first_reach,
-            "episode_return": info["episode_return"] + reward,
-            "path_length": info["path_length"] + jnp.nan_to_num(jnp.linalg.norm(xy - info["prev_xy"])),
-            "speed_sum": info["speed_sum"] + jnp.nan_to_num(jnp.linalg.norm(velocity)),
-            "min_clearance": jnp.minimum(info["min_clearance"], clearance),
-        }
-        stepped_info.update(self._advance_processes(info, k_next))
+        first_reach = jnp.where(entered_first & (nav.first_reach_step < 0), step,
+                                nav.first_reach_step)
+        stepped = nav.replace(
+            ctrl=ctrl,
+            step=step,
+            prev_action=action,
+            prev_xy=jnp.nan_to_num(xy),
+            prev_velocity=jnp.nan_to_num(velocity),
+            prev_dist=jnp.nan_to_num(shaping_dist),
+            inside=inside,
+            reached=reached,
+            first_reach_step=first_reach,
+            episode_return=nav.episode_return + reward,
+            path_length=nav.path_length + jnp.nan_to_num(jnp.linalg.norm(xy - nav.prev_xy)),
+            speed_sum=nav.speed_sum + jnp.nan_to_num(jnp.linalg.norm(velocity)),
+            min_clearance=jnp.minimum(nav.min_clearance, clearance),
+            randomization=rz.advance(k_next, nav.randomization, cfg.control_period_s),
+        )
 
         # Auto-reset with a fresh layout, start and goal, computed for every environment and
         # selected where done, so the traced step stays branch-free under vmap. One LiDAR scan
-        # then serves the continuing episodes and the new ones alike.
-        fresh_phys, fresh_kin, fresh_info = self._begin(self._sample_layout(k_layout), k_begin)
+        # then serves the continuing episodes and the new ones alike. The reward weights are
+        # the run's, kept across resets.
+        fresh_phys, fresh_kin, fresh = self._begin(self._sample_layout(k_layout), k_begin,
+                                                   nav.reward_weights)
         pick = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
             lambda a, b: jnp.where(done, a, b), new, old)
-        # Keys a wrapper added to info (brax's EpisodeWrapper, say) pass through unchanged.
-        next_info = {**stepped_info, **pick(fresh_info, {k: stepped_info[k] for k in fresh_info})}
+        next_nav = pick(fresh, stepped)
         next_kin = pick(fresh_kin, kin)
-        ranges = self._scan(next_info["layout"], next_kin, k_scan, next_info)
-        next_info, memory = self._remember(next_info, ranges, next_info["step"] == 0)
-        obs = self._observe(next_info["layout"], next_kin, next_info["prev_action"], ranges,
-                            next_info, memory)
-        next_info, obs = self._delay_observation(next_info, obs, next_info["step"] == 0)
+        ranges = self._scan(next_nav.layout, next_kin, k_scan, next_nav)
+        next_nav, memory = self._remember(next_nav, ranges, next_nav.step == 0)
+        obs = self._observe(next_nav.layout, next_kin, next_nav.prev_action, ranges, next_nav,
+                            memory)
+        next_nav, obs = self._delay_observation(next_nav, obs, next_nav.step == 0)
 
         # The ended episode's last observation, for bootstrapping truncations. By default its
         # LiDAR part is the previous step's scan (the vehicle moved at most 8.5 cm since),
         # which saves a second scan per step; EnvConfig.exact_final_obs rescans instead.
         if cfg.exact_final_obs:
-            final_ranges = self._scan(layout, kin, k_final, stepped_info)
+            final_ranges = self._scan(layout, kin, k_final, stepped)
         else:
-            final_ranges = jnp.where(done, self._ranges_of(self._last_sensed(state)), ranges)
-        _, ended_memory = self._remember(stepped_info, final_ranges, False)
+            last = rz.last_sensed(nav_info(state).randomization, state.obs)
+            final_ranges = jnp.where(done, self._ranges_of(last), ranges)
+        _, ended_memory = self._remember(stepped, final_ranges, False)
         _, ended_obs = self._delay_observation(
-            stepped_info, self._observe(layout, kin, action, final_ranges, stepped_info,
-                                        ended_memory), False)
+            stepped, self._observe(layout, kin, action, final_ranges, stepped, ended_memory), False)
         final_obs = jnp.where(done, ended_obs, obs)
 
-        utilization = info["utilization_sum"] + lidar.utilization(final_ranges, cfg.lidar)
-        next_info["utilization_sum"] = jnp.where(done, 0.0, utilization)
-        next_info["rng"] = k_next
-        next_info["truncation"] = truncated.astype(jnp.float32)
-        next_info["final_obs"] = final_obs
-        next_info["privileged"] = self._privileged(next_info["layout"], next_kin, next_info["step"])
-        next_info["final_privileged"] = jnp.where(
-            done, self._privileged(layout, kin, step), next_info["privileged"])
-        next_info["final_position"] = jnp.nan_to_num(kin.position)
-        next_info["final_velocity"] = jnp.nan_to_num(kin.velocity)
-        next_info["final_yaw"] = jnp.nan_to_num(self._heading(kin))
+        utilization = nav.utilization_sum + lidar.utilization(final_ranges, cfg.lidar)
+        privileged = self._privileged(next_nav.layout, next_kin, next_nav.step)
+        next_nav = next_nav.replace(
+            utilization_sum=jnp.where(done, 0.0, utilization),
+            rng=k_next,
+            final_position=jnp.nan_to_num(kin.position),
+            final_velocity=jnp.nan_to_num(kin.velocity),
+            final_yaw=jnp.nan_to_num(self._heading(kin)),
+        )
+        # Keys a wrapper added to info (brax's EpisodeWrapper, say) pass through unchanged.
+        info = {**state.info, "nav": next_nav, "truncation": truncated.astype(jnp.float32),
+                "final_obs": final_obs, "privileged": privileged,
+                "final_privileged": jnp.where(done, self._privileged(layout, kin, step),
+                                              privileged)}
 
         steps_f = step.astype(jnp.float32)
         # Metrics a wrapper added (brax's EvalWrapper: "reward") keep their place in the
@@ -366,7 +415,7 @@ class NavEnv(Env):
         metrics = {**state.metrics, **{f"reward/{t}": v for t, v in terms.items()}}
         metrics.update({
             "episode/done": done.astype(jnp.float32),
-            "episode/return": stepped_info["episode_return"],
+            "episode/return": stepped.episode_return,
             "episode/length": steps_f,
             "episode/success": (truncated & inside).astype(jnp.float32),
             "episode/collision": collided.astype(jnp.float32),
@@ -374,10 +423,10 @@ class NavEnv(Env):
             "episode/reached": reached.astype(jnp.float32),
             "episode/time_to_goal_s": jnp.maximum(first_reach, 0).astype(jnp.float32)
             * cfg.control_period_s,
-            "episode/path_length_m": stepped_info["path_length"],
-            "episode/mean_speed_mps": stepped_info["speed_sum"] / steps_f,
+            "episode/path_length_m": stepped.path_length,
+            "episode/mean_speed_mps": stepped.speed_sum / steps_f,
             "episode/lidar_utilization": utilization / steps_f,
-            "episode/min_clearance_m": stepped_info["min_clearance"],
+            "episode/min_clearance_m": stepped.min_clearance,
         })
         return state.replace(
             pipeline_state=pick(fresh_phys, phys),
@@ -385,7 +434,7 @@ class NavEnv(Env):
             reward=reward,
             done=done.astype(jnp.float32),
             metrics=metrics,
-            info=next_info,
+            info=info,
         )
 
     def physics_model(self, layout: arena.Layout):
@@ -396,116 +445,63 @@ class NavEnv(Env):
         return arena.write_geoms(self.vehicle.mjx_model, layout, self.geom_ids,
                                  self.config.arena)
 
-    def _begin(self, layout: arena.Layout, rng: jax.Array,
+    def _begin(self, layout: arena.Layout, rng: jax.Array, reward_weights: dict,
                perturbation: randomize.Perturbation | None = None):
-        """Physics state, kinematics and info of a new episode in `layout`, before any scan;
-        with randomization on, the episode's perturbation is `perturbation` or a fresh draw."""
+        """Physics state, kinematics and `NavInfo` of a new episode in `layout`, before any
+        scan; with randomization on, the episode's perturbation is `perturbation` or a fresh
+        draw."""
         cfg = self.config
-        rz = self._randomization
         start = jnp.concatenate([layout.start, jnp.array([cfg.control.flight_height_m])])
-        if rz is None:
-            if perturbation is not None:
-                raise ValueError("a perturbation needs env.randomization on (some range nonzero)")
-            phys, ctrl = self.vehicle.init(start, layout.start_yaw)
-        else:
-            k_draw, k_start = jax.random.split(jax.random.fold_in(rng, 1))
-            p = randomize.draw(k_draw, rz) if perturbation is None else perturbation
-            velocity = jnp.concatenate([p.start_velocity_mps, jnp.zeros(1, jnp.float32)])
-            phys, ctrl = self.vehicle.init(start, layout.start_yaw + p.yaw_offset_rad, velocity)
+        randomization, yaw_offset, velocity = self.randomization.begin(
+            rng, self.obs_layout.sensed_size, perturbation)
+        phys, ctrl = self.vehicle.init(start, layout.start_yaw + yaw_offset, velocity)
         kin = self.vehicle.kinematics(phys)
         dist = jnp.linalg.norm(layout.goal - kin.position[:2])
         inside = dist < cfg.goal_radius_m
         f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-        info = {
-            "rng": rng,
-            "layout": layout,
-            "ctrl": ctrl,
-            "step": jnp.zeros((), jnp.int32),
-            "prev_action": jnp.zeros(2, jnp.float32),
-            "prev_xy": kin.position[:2],
-            "prev_velocity": kin.velocity[:2],
-            "prev_dist": self._shaping_distance(layout, kin.position[:2]),
-            "inside": inside,
-            "reached": inside,
-            "first_reach_step": jnp.where(inside, 0, -1).astype(jnp.int32),
-            "episode_return": f32(0.0),
-            "path_length": f32(0.0),
-            "speed_sum": f32(0.0),
-            "utilization_sum": f32(0.0),
-            "min_clearance": self._clearance(layout, kin),
-            "truncation": f32(0.0),
-            "final_obs": jnp.zeros(self.observation_size, jnp.float32),
-            "final_position": kin.position,
-            "final_velocity": kin.velocity,
-            "final_yaw": self._heading(kin),
-        }
-        if rz is not None:
-            info["perturbation"] = p
-            info["processes"] = randomize.start(k_start, p, rz, self._sensed_size)
-        if self._memory is not None:  # filled from the episode's first scan (_remember)
-            info["scan_history"] = jnp.zeros((self._memory.length, self._memory.sectors),
-                                             jnp.float32)
-        return phys, kin, info
-
-    # ------------------------------------------------------------- domain randomization
-    # Each of these is the identity (or None) when randomization is off, decided at build time.
-
-    @property
-    def _sensed_size(self) -> int:
-        """The observation's sensed part: goal offset, velocity and ranges (not prev. action)."""
-        return self.obs_layout.sensed_size
-
-    def _delay_action(self, info: dict, action: jax.Array) -> tuple[dict, jax.Array]:
-        """(info, the action the controller flies this step) under action latency."""
-        if self._randomization is None:
-            return info, action
-        proc, flown = randomize.delay_action(info["processes"], info["perturbation"], action)
-        return {**info, "processes": proc}, flown
-
-    def _disturbance(self, info: dict):
-        """The vehicle's `quadrotor.Disturbance` for this step, None when off."""
-        if self._randomization is None:
-            return None
-        return randomize.disturbance(info["perturbation"], info["processes"], self._randomization,
-                                     self.vehicle.params.mass_kg)
-
-    def _advance_processes(self, info: dict, key: jax.Array) -> dict:
-        """{"processes": advanced one step} (empty when off)."""
-        if self._randomization is None:
-            return {}
-        return {"processes": randomize.advance(jax.random.fold_in(key, 1), info["processes"],
-                                               info["perturbation"], self._randomization,
-                                               self.config.control_period_s)}
-
-    def _delay_observation(self, info: dict, obs: jax.Array, fresh) -> tuple[dict, jax.Array]:
-        """(info, the observation the policy gets) under observation latency: the sensed part
-        lags, the previous action is current. `fresh` marks an episode's first observation."""
-        if self._randomization is None:
-            return info, obs
-        n = self._sensed_size
-        proc, sensed = randomize.delay_observation(info["processes"], info["perturbation"],
-                                                   obs[:n], fresh)
-        return {**info, "processes": proc}, jnp.concatenate([sensed, obs[n:]])
-
-    def _last_sensed(self, state: State) -> jax.Array:
-        """The newest sensed observation before this step (undelayed)."""
-        if self._randomization is None:
-            return state.obs
-        return state.info["processes"].obs_history[0]
+        nav = NavInfo(
+            rng=rng,
+            layout=layout,
+            ctrl=ctrl,
+            step=jnp.zeros((), jnp.int32),
+            prev_action=jnp.zeros(2, jnp.float32),
+            prev_xy=kin.position[:2],
+            prev_velocity=kin.velocity[:2],
+            prev_dist=shaping_distance(cfg, layout, kin.position[:2]),
+            inside=inside,
+            reached=inside,
+            first_reach_step=jnp.where(inside, 0, -1).astype(jnp.int32),
+            episode_return=f32(0.0),
+            path_length=f32(0.0),
+            speed_sum=f32(0.0),
+            utilization_sum=f32(0.0),
+            min_clearance=self._clearance(layout, kin),
+            final_position=kin.position,
+            final_velocity=kin.velocity,
+            final_yaw=self._heading(kin),
+            reward_weights=reward_weights,
+            randomization=randomization,
+            # Filled from the episode's first scan (`_remember`); (0, 0) without a memory.
+            scan_history=self._memory.empty(jnp),
+        )
+        return phys, kin, nav
 
     # ------------------------------------------------------------------------- internals
 
-    def _scan(self, layout, kin, key, info):
-        return lidar_ranges(self.config, layout, kin.position, kin.quat, key,
-                            info.get("perturbation"))
+    def _delay_observation(self, nav: NavInfo, obs: jax.Array, fresh) -> tuple[NavInfo, jax.Array]:
+        """(nav, the observation the policy gets) under observation latency: the sensed part
+        lags, the previous action is current. `fresh` marks an episode's first observation."""
+        randomization, obs = self.randomization.delay_observation(
+            nav.randomization, obs, fresh, self.obs_layout.sensed_size)
+        return nav.replace(randomization=randomization), obs
+
+    def _scan(self, layout, kin, key, nav: NavInfo):
+        return _scan_with(self.randomization, nav.randomization, self.config, layout,
+                          kin.position, kin.quat, key)
 
     def _clearance(self, layout, kin):
         """Distance between the footprint and the nearest obstacle (negative: overlapping)."""
         return footprint_clearance(self.config, layout, kin.position[:2])
-
-    def _shaping_distance(self, layout, xy):
-        """The distance R_dis is paid on: straight-line, or along the path (distance_mode)."""
-        return shaping_distance(self.config, layout, xy)
 
     def _privileged(self, layout, kin, step):
         """`PRIVILEGED_FEATURES` (7,) of the vehicle in `layout` after `step` steps."""
@@ -548,22 +544,19 @@ class NavEnv(Env):
         return safety.limit_command(cfg.collision_prevention, cfg.lidar, command, ranges, heading,
                                     kin.velocity[:2], jnp)
 
-    def _remember(self, info, ranges, fresh):
-        """(info with this scan pushed into the scan memory's history, the remembered scans
-        (frames * sectors,) m before it), or (info, None) without a memory. `fresh` (an
-        episode's first scan) starts the history from `ranges`."""
+    def _remember(self, nav: NavInfo, ranges, fresh):
+        """(nav with this scan pushed into the scan memory's history, the remembered scans
+        (frames * sectors,) m before it; None without a memory). `fresh` (an episode's first
+        scan) starts the history from `ranges`."""
         m = self._memory
-        if m is None:
-            return info, None
-        history = jnp.where(fresh, m.start(ranges, jnp), info["scan_history"])
-        return {**info, "scan_history": m.push(history, ranges, jnp)}, m.read(history)
+        history = jnp.where(fresh, m.start(ranges, jnp), nav.scan_history)
+        return nav.replace(scan_history=m.push(history, ranges, jnp)), m.read(history)
 
-    def _observe(self, layout, kin, prev_action, ranges, info, memory=None):
+    def _observe(self, layout, kin, prev_action, ranges, nav: NavInfo, memory=None):
         """The undelayed observation; with randomization on, of the state estimate. `memory`:
         the remembered scans (`_remember`), when the observation holds them."""
-        position, velocity = kin.position, kin.velocity
-        if self._randomization is not None:
-            position, velocity = randomize.estimate(position, velocity, info["processes"])
+        position, velocity = self.randomization.estimate(nav.randomization, kin.position,
+                                                         kin.velocity)
         values = {"goal": layout.goal - position[:2], "velocity": velocity[:2], "lidar": ranges,
                   "prev_action": prev_action}
         if memory is not None:

@@ -212,6 +212,27 @@ class ScanMemory(Ranges):
         pooled = sector_minima(ranges, self.beams, xp)
         return xp.concatenate([pooled[..., None, :], history[..., :-1, :]], axis=-2)
 
+    def empty(self, xp):
+        """A history (length, sectors) of zeros, before an episode's first scan."""
+        return xp.zeros((self.length, self.sectors), xp.float32)
+
+
+class NoMemory:
+    """The observation without a scan memory (the paper's): the same methods as `ScanMemory`,
+    over an empty (0, 0) history, remembering nothing."""
+
+    def empty(self, xp):
+        return xp.zeros((0, 0), xp.float32)
+
+    def start(self, ranges, xp=None):
+        return self.empty(xp or _namespace(ranges))
+
+    def read(self, history):
+        return None
+
+    def push(self, history, ranges, xp=None):
+        return history
+
 
 @dataclasses.dataclass(frozen=True)
 class ObservationLayout:

@@ -47,6 +47,7 @@ from flax import struct
 from mjxnav.config import LidarConfig, RandomizationConfig
 from mjxnav.sim import rotations
 from mjxnav.sim.lidar import beam_angles
+from mjxnav.sim.lidar import scan as _lidar_scan
 from mjxnav.sim.quadrotor import Disturbance
 
 
@@ -272,3 +273,109 @@ def delay_observation(proc: Processes, p: Perturbation, sensed: jax.Array, fresh
     pushed = jnp.concatenate([sensed[None], proc.obs_history[:-1]])
     history = jnp.where(fresh, jnp.broadcast_to(sensed, pushed.shape), pushed)
     return proc.replace(obs_history=history), history[p.obs_latency]
+
+
+# ------------------------------------------------------------------ the stage NavEnv runs
+# Chosen once, at build time (`stage(config)`): `Nominal` when every range is off, whose every
+# method is the identity and whose per-episode state is empty, so the nominal step is the
+# paper's program untouched; `Randomized` otherwise. NavEnv's step calls the same methods either
+# way, with no branch on whether randomization is on.
+
+
+@struct.dataclass
+class Episode:
+    """Randomization's state of one episode: its draw and its running processes."""
+
+    perturbation: Perturbation
+    processes: Processes
+
+
+class Nominal:
+    """Randomization off: nothing drawn, nothing perturbed, an empty per-episode state `()`."""
+
+    enabled = False
+
+    def begin(self, key: jax.Array, sensed_size: int, perturbation: Perturbation | None = None):
+        """(state, start yaw offset rad, start velocity (3,) m/s) of a new episode."""
+        if perturbation is not None:
+            raise ValueError("a perturbation needs env.randomization on (some range nonzero)")
+        return (), jnp.float32(0.0), None
+
+    def delay_action(self, state, action: jax.Array):
+        return state, action
+
+    def disturbance(self, state, mass_kg) -> Disturbance | None:
+        return None
+
+    def advance(self, key: jax.Array, state, dt_s: float):
+        return state
+
+    def delay_observation(self, state, obs: jax.Array, fresh, sensed_size: int):
+        return state, obs
+
+    def last_sensed(self, state, obs: jax.Array) -> jax.Array:
+        """The newest sensed observation before this step, undelayed: `obs` itself."""
+        return obs
+
+    def estimate(self, state, position: jax.Array, velocity: jax.Array):
+        return position, velocity
+
+    def scan(self, state, layout, position: jax.Array, quat: jax.Array, yaw: jax.Array,
+             key: jax.Array, lidar_config: LidarConfig) -> jax.Array:
+        return _lidar_scan(layout, position[:2], yaw, lidar_config, key)
+
+
+class Randomized:
+    """Randomization on (`RandomizationConfig.enabled`): one draw per episode and the
+    processes of the module docstring, run through every method."""
+
+    enabled = True
+
+    def __init__(self, config: RandomizationConfig):
+        self.config = config
+
+    def begin(self, key: jax.Array, sensed_size: int, perturbation: Perturbation | None = None):
+        """(state, start yaw offset rad, start velocity (3,) m/s) of a new episode: `perturbation`
+        if given, else a fresh draw."""
+        k_draw, k_start = jax.random.split(jax.random.fold_in(key, 1))
+        p = draw(k_draw, self.config) if perturbation is None else perturbation
+        velocity = jnp.concatenate([p.start_velocity_mps, jnp.zeros(1, jnp.float32)])
+        return (Episode(perturbation=p, processes=start(k_start, p, self.config, sensed_size)),
+                p.yaw_offset_rad, velocity)
+
+    def delay_action(self, state: Episode, action: jax.Array):
+        proc, flown = delay_action(state.processes, state.perturbation, action)
+        return state.replace(processes=proc), flown
+
+    def disturbance(self, state: Episode, mass_kg) -> Disturbance:
+        return disturbance(state.perturbation, state.processes, self.config, mass_kg)
+
+    def advance(self, key: jax.Array, state: Episode, dt_s: float) -> Episode:
+        return state.replace(processes=advance(jax.random.fold_in(key, 1), state.processes,
+                                               state.perturbation, self.config, dt_s))
+
+    def delay_observation(self, state: Episode, obs: jax.Array, fresh, sensed_size: int):
+        """The sensed part (the first `sensed_size` values) lags; the previous action is current."""
+        proc, sensed = delay_observation(state.processes, state.perturbation, obs[:sensed_size],
+                                         fresh)
+        return state.replace(processes=proc), jnp.concatenate([sensed, obs[sensed_size:]])
+
+    def last_sensed(self, state: Episode, obs: jax.Array) -> jax.Array:
+        return state.processes.obs_history[0]
+
+    def estimate(self, state: Episode, position: jax.Array, velocity: jax.Array):
+        return estimate(position, velocity, state.processes)
+
+    def scan(self, state: Episode, layout, position: jax.Array, quat: jax.Array, yaw: jax.Array,
+             key: jax.Array, lidar_config: LidarConfig) -> jax.Array:
+        p = state.perturbation
+        ranges = _lidar_scan(layout, position[:2], scan_yaw(yaw, p), lidar_config, key)
+        if self.config.lidar_ground_hits:
+            ranges = ground_hits(ranges, quat, position[2], p, lidar_config)
+        return corrupt_scan(ranges, jax.random.fold_in(key, 1), p, lidar_config)
+
+
+def stage(config: RandomizationConfig) -> Nominal | Randomized:
+    """The randomization stage of a config: `Randomized(config)` if any range is on, else
+    `Nominal()`."""
+    return Randomized(config) if config.enabled else Nominal()

@@ -92,9 +92,9 @@ def record_flight(policy, scenario: str = "env1", trial: int = 0, seed: int = 0,
             # last scan of this one (final_obs) and the attitude of the reset state is unused.
             quat = env.vehicle.kinematics(state.pipeline_state).quat
             ranges = ranges_of(jnp.where(done, state.info["final_obs"], state.obs))
-            return (state.info["final_position"], quat, ranges, step.alive, done,
+            return (state.info["nav"].final_position, quat, ranges, step.alive, done,
                     state.metrics["episode/success"], state.metrics["episode/collision"],
-                    jnp.where(done, state.metrics["episode/reached"] > 0, state.info["reached"]))
+                    jnp.where(done, state.metrics["episode/reached"] > 0, state.info["nav"].reached))
 
         unroll = rollout.rollout(env.step, rollout.stateless(act), state, k_act, cfg.episode_steps,
                                  record=record)
