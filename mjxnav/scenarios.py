@@ -42,6 +42,9 @@ class Scenario:
     """The layout ignores the key (Table 3): one deterministic trial stands for all."""
     places_cylinders: bool = False
     """The scenario puts cylinders in the arena (so a model needs cylinder slots for it)."""
+    in_default: bool = True
+    """Flown by an evaluation that names no scenarios (`default_names`); a study's own test
+    scenarios are registered with False, so a default evaluation stays the paper's set."""
 
     @property
     def generate(self) -> Callable[..., Any]:
@@ -63,7 +66,7 @@ _REGISTRY: dict[str, Scenario] = {}
 
 def register_scenario(name: str, fn: Callable[..., Any] | str, *, kwargs: Mapping[str, Any] | None = None,
                       description: str = "", fixed: bool = False, places_cylinders: bool = False,
-                      replace: bool = False) -> Scenario:
+                      in_default: bool = True, replace: bool = False) -> Scenario:
     """Register `fn(config, key, **kwargs) -> Layout` under `name`; returns its `Scenario`.
 
     Names may not contain ',' or ':' (the separators of a weighted mix such as "6x6:1,random:3").
@@ -76,7 +79,8 @@ def register_scenario(name: str, fn: Callable[..., Any] | str, *, kwargs: Mappin
         raise ValueError(f"scenario {name!r} is already registered (pass replace=True to replace it)")
     if not (callable(fn) or (isinstance(fn, str) and ":" in fn)):
         raise ValueError(f"scenario {name!r}: fn must be callable or 'module:function' (got {fn!r})")
-    spec = Scenario(name, fn, dict(kwargs or {}), description, fixed, places_cylinders)
+    spec = Scenario(name, fn, dict(kwargs or {}), description, fixed, places_cylinders,
+                    in_default)
     _REGISTRY[name] = spec
     return spec
 
@@ -89,6 +93,11 @@ def unregister_scenario(name: str) -> None:
 def names() -> tuple[str, ...]:
     """Registered names, in registration order (the built-ins first)."""
     return tuple(_REGISTRY)
+
+
+def default_names() -> tuple[str, ...]:
+    """The registered names an evaluation flies when it names none (`Scenario.in_default`)."""
+    return tuple(n for n, spec in _REGISTRY.items() if spec.in_default)
 
 
 def get(name: str) -> Scenario:
@@ -129,13 +138,15 @@ quarter of `random`'s 6-12 m at each training arena's side (6 m at the bottom, 1
 top, 9 m in the middle), and the whole range."""
 for _name, (_lo, _hi) in ROOM_SIDE_RANGES_M.items():
     register_scenario(_name, _ARENA + "rooms_layout", kwargs={"side_range_m": (_lo, _hi)},
+                      in_default=False,
                       description=f"random's room, wall and gap with each side {_lo:g}-{_hi:g} m, "
                                   "a 1.5 m gap and no cylinders")
 for _env in ("env1u", "env2u", "env3u", "env4u"):
     register_scenario(_env, _ARENA + "table3_unseen_layout", kwargs={"name": _env}, fixed=True,
-                      places_cylinders=True,
+                      places_cylinders=True, in_default=False,
                       description=f"Table 3's room and {_env[:-1]}'s gap with unseen obstacles: a "
                                   "free-standing turned box, a cylinder of another radius")
 register_scenario("table3-unseen", _ARENA + "table3_unseen_layout", places_cylinders=True,
+                  in_default=False,
                   description="one of env1u..env4u per key, start and goal jittered by +-0.15 m")
 del _side, _env, _cyl, _name, _lo, _hi

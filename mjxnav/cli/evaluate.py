@@ -104,7 +104,7 @@ def _parse(argv):
     who.add_argument("--policy", help="run directory, policy.json/policy.npz or checkpoint")
     who.add_argument("--planner", choices=("privileged", "lidar"),
                      help="fly a reference planner of mjxnav.evaluation.planners instead of a policy")
-    p.add_argument("--scenarios", default=",".join(registry.names()),
+    p.add_argument("--scenarios", default=",".join(registry.default_names()),
                    help="comma-separated scenario names (default: all)")
     p.add_argument("--trials", type=int, default=100, help="trials per scenario (default 100)")
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation layouts and noise")

@@ -160,7 +160,8 @@ def evaluate(policy, scenarios=None, trials: int = 100, seed: int = 0,
              deterministic: bool = True, jitter_m: float = 0.0, env=None, arena_config=None):
     """Summaries and rollouts of a policy on each scenario: ({name: summary}, {name: Rollout}).
 
-    `scenarios` defaults to every registered one (`mjxnav.scenarios.names()`, asked at the call).
+    `scenarios` defaults to the registry's default list (`mjxnav.scenarios.default_names()`, asked
+    at the call).
 
     `policy` is a `Policy` or an `Actor` (a planner of `mjxnav.evaluation.planners`, say). Without `env`,
     it flies in its own environment config (a Policy's `env_config`, an Actor's `env_config`
@@ -174,7 +175,7 @@ def evaluate(policy, scenarios=None, trials: int = 100, seed: int = 0,
         env_config = dataclasses.replace(own, arena=arena_config or ArenaConfig())
         env = NavEnv(env_config)
     summaries, rollouts = {}, {}
-    for name in registry.names() if scenarios is None else scenarios:
+    for name in registry.default_names() if scenarios is None else scenarios:
         layouts = scenario_layouts(name, trials, seed, env.config.arena, jitter_m)
         rollout = run_trials(policy, env, layouts, seed, deterministic)
         lidar_cfg = env.config.lidar
