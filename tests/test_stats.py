@@ -82,3 +82,24 @@ def test_chunk_means_weight_episodes_not_iterations(fresh_seed):
     two = loop.chunk_means({"episode/count": np.stack([counts, counts]),
                             "episode/success": np.stack([success, success])}, axis=1)
     assert two["episode/success"].shape == (2,)
+
+
+def test_sweep_aggregate_reports_seed_level_beside_pooled(fresh_seed):
+    """Per setting: the pooled Wilson interval over all trials and the t interval over seeds."""
+    from types import SimpleNamespace
+
+    from mjxnav.runs import sweep_report
+
+    rng = np.random.default_rng(fresh_seed)
+    n = 200
+    wins = rng.integers(20, 180, 4)
+    members = [SimpleNamespace(setting_name="base", seed=s) for s in range(3)]
+    members.append(SimpleNamespace(setting_name="other", seed=0))
+    finals = [{"trials": n, "success_rate": w / n, "collision_rate": 0.0,
+               "timeout_rate": 1 - w / n, "reached_rate": w / n} for w in wins]
+    groups = sweep_report.aggregate(members, finals)
+    base = groups["base"]
+    assert base["success_rate_seeds"] == pytest.approx(list(wins[:3] / n))
+    assert base["success_ci95"] == pytest.approx(stats.wilson_interval(int(wins[:3].sum()), 3 * n))
+    assert base["success_ci95_seeds"] == pytest.approx(list(stats.seed_interval(wins[:3] / n)[1:]))
+    assert all(math.isnan(v) for v in groups["other"]["success_ci95_seeds"])

@@ -12,7 +12,7 @@ from mjxnav.config import (
     TrainConfig,
     to_dict,
 )
-from mjxnav.evaluation.stats import wilson_interval
+from mjxnav.evaluation.stats import seed_interval, wilson_interval
 from mjxnav.learn import checkpoint as ckpt
 from mjxnav.runs.sweep import SweepResult, grid_of, member_config, write_curves
 from mjxnav.viz import plots
@@ -21,7 +21,9 @@ from mjxnav.viz import plots
 
 
 def aggregate(members, finals) -> dict:
-    """Per setting: mean rate over its seeds, each seed's rate, the pooled 95 % Wilson interval."""
+    """Per setting: mean rate over its seeds, each seed's rate, the pooled 95 % Wilson interval
+    (trials; every seed flies the same layouts, so it leaves seed-to-seed variance out) and the
+    seed-level 95 % t interval over the seeds' rates (`<rate>_ci95_seeds`; NaN for one seed)."""
 
     groups: dict[str, list[int]] = {}
     for i, m in enumerate(members):
@@ -36,6 +38,7 @@ def aggregate(members, finals) -> dict:
             entry[f"{rate}_rate"] = float(np.mean(values))
             entry[f"{rate}_rate_seeds"] = values
             entry[f"{rate}_ci95"] = list(wilson_interval(k, n * len(idx)))
+            entry[f"{rate}_ci95_seeds"] = list(seed_interval(values)[1:])
         out[name] = entry
     return out
 
@@ -46,12 +49,15 @@ def markdown(result: SweepResult, groups: dict, config: TrainConfig) -> str:
     lines = [f"Held-out evaluation: {config.eval_trials} `{config.eval_scenario}` layouts per member "
              f"(seed {config.eval_seed}), policy mean, after "
              f"{result.timing['env_steps_per_member']:,} env steps per member.", "",
-             "| setting | seeds | success (mean) | per seed | pooled 95 % CI | collision | timeout |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+             "| setting | seeds | success (mean) | per seed | pooled 95 % CI (trials) "
+             "| 95 % t over seeds | collision | timeout |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, g in groups.items():
+        over_seeds = (ci(g["success_ci95_seeds"]) if len(g["seeds"]) > 1 else "(one seed)")
         lines.append(f"| {name} | {','.join(map(str, g['seeds']))} | {pct(g['success_rate'])} | "
                      f"{' / '.join(f'{100 * v:.0f}' for v in g['success_rate_seeds'])} | "
-                     f"{ci(g['success_ci95'])} | {pct(g['collision_rate'])} | {pct(g['timeout_rate'])} |")
+                     f"{ci(g['success_ci95'])} | {over_seeds} | {pct(g['collision_rate'])} | "
+                     f"{pct(g['timeout_rate'])} |")
     lines += ["", "| member | success [95 % CI] | collision | timeout | reached |", "| --- | --- | --- | --- | --- |"]
     for m, s in zip(result.members, result.finals):
         lines.append(f"| {m.name} | {pct(s['success_rate'])} {ci(s['success_ci95'])} | "
