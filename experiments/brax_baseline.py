@@ -101,6 +101,12 @@ def main(argv=None) -> int:
     steps = int(args.steps)
     per_update = settings["batch_size"] * settings["num_minibatches"] * settings["unroll_length"]
     try:
+        for flag, value in (("--seed", args.seed), ("--trials", args.trials),
+                            ("--num-envs", args.num_envs), ("--batch-size", args.batch_size),
+                            ("--num-minibatches", args.num_minibatches)):
+            if not (0 if flag == "--seed" else 1) <= value < 2**31:
+                raise ConfigError(f"{flag} must be a whole number in "
+                                  f"[{0 if flag == '--seed' else 1}, 2**31) (got {value})")
         if settings["batch_size"] * settings["num_minibatches"] % settings["num_envs"]:
             raise ConfigError("--batch-size x --num-minibatches must be a multiple of --num-envs "
                               f"(got {settings['batch_size']} x {settings['num_minibatches']} and "

@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments import common
 from mjxnav import evaluation
 from mjxnav.cli import evaluate as evaluate_cli
 from mjxnav.learn.checkpoint import CheckpointError, atomic_write, atomic_write_json, load_policy
@@ -149,8 +150,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True)
     a = p.parse_args(argv)
     try:
-        if a.trials < 1:
-            raise ValueError(f"--trials must be >= 1 (got {a.trials})")
+        common.check_whole(a.trials, "--trials", 1, common.MAX_TRIALS)
+        common.check_whole(a.seed, "--seed", 0)
         if not 0 < a.warn_m <= 5:
             raise ValueError(f"--warn-m must be in (0, 5] m (got {a.warn_m})")
         policy = load_policy(a.policy)

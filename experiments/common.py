@@ -107,14 +107,25 @@ def train_config(budget: Budget, arena: str, seed: int = 0) -> TrainConfig:
     return validate(dataclasses.replace(cfg, env=env, seed=seed, progress=False))
 
 
+MAX_TRIALS = 1_000_000
+"""Most trials per scenario an experiment's command line takes (a million batched flights)."""
+
+
+def check_whole(value: int, flag: str, low: int = 1, high: int = 2**31 - 1) -> int:
+    """`value`, or a ValueError naming `flag` and the range, unless low <= value <= high."""
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise ValueError(f"{flag} must be a whole number in [{low}, {high}] (got {value!r})")
+    return value
+
+
 def parse_seeds(text: str) -> list[int]:
     """"0,1,2" -> [0, 1, 2]; raises ValueError on anything else."""
     try:
         seeds = [int(s) for s in text.split(",") if s.strip()]
     except ValueError:
         raise ValueError(f"--seeds must be comma-separated integers (got {text!r})") from None
-    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
-        raise ValueError(f"--seeds must list distinct integers >= 0 (got {text!r})")
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0 or max(seeds) >= 2**31:
+        raise ValueError(f"--seeds must list distinct integers in [0, 2**31) (got {text!r})")
     return seeds
 
 
@@ -145,8 +156,8 @@ def check_common_args(args: argparse.Namespace) -> list[int]:
     """Validates the shared options (ValueError naming the flag); returns the parsed seeds."""
     get_budget(args.budget, getattr(args, "backend", None))
     seeds = parse_seeds(args.seeds)
-    if args.trials is not None and args.trials < 1:
-        raise ValueError(f"--trials must be >= 1 (got {args.trials})")
+    if args.trials is not None and not 1 <= args.trials <= MAX_TRIALS:
+        raise ValueError(f"--trials must be a whole number in [1, {MAX_TRIALS}] (got {args.trials})")
     return seeds
 
 

@@ -149,8 +149,8 @@ def main(argv=None) -> int:
 
     try:
         common.check_scenario(args.scenario)
-        if args.trials < 1:
-            raise ValueError(f"--trials must be >= 1 (got {args.trials})")
+        common.check_whole(args.trials, "--trials", 1, common.MAX_TRIALS)
+        common.check_whole(args.seed, "--seed", 0)
         load_policy(args.policy)
     except (ValueError, CheckpointError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -88,6 +88,10 @@ def main(argv=None) -> int:
         if unknown or not names:
             raise ConfigError(f"--variants must name some of {', '.join(VARIANTS)} (got {args.variants!r})")
         seeds = sweep_cli.parse_seeds(args.seeds)
+        for flag, value, low in (("--num-envs", args.num_envs, 1), ("--steps", args.steps, 1),
+                                 ("--eval-every", args.eval_every, 0), ("--trials", args.trials, 1)):
+            if not low <= value < 2**31:
+                raise ConfigError(f"{flag} must be a whole number in [{low}, 2**31) (got {value})")
         base = base_config(args.backend, args.num_envs, args.steps, args.eval_every, args.trials)
         configs = {v: validate(apply(base, VARIANTS[v])) for v in names}
     except ConfigError as e:

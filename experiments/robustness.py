@@ -324,8 +324,9 @@ def main(argv=None) -> int:
 
     try:
         common.check_scenario(args.scenario)
-        if args.trials < 1 or args.batch < 1:
-            raise ValueError(f"--trials and --batch must be >= 1 (got {args.trials}, {args.batch})")
+        common.check_whole(args.trials, "--trials", 1, common.MAX_TRIALS)
+        common.check_whole(args.batch, "--batch", 1, common.MAX_TRIALS)
+        common.check_whole(args.seed, "--seed", 0)
         sweep = SWEEP
         if args.only:
             names = [n.strip() for n in args.only.split(",") if n.strip()]

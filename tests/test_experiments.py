@@ -297,3 +297,28 @@ def test_utilization_claim_cli(tmp_path, capsys):
     assert saved["analysis"]["correlation_enclosed"]["policies"] == 3
     assert (tmp_path / "claim" / "claim.png").stat().st_size > 5_000
     assert "Spearman" in (tmp_path / "claim" / "results.md").read_text()
+
+
+@pytest.mark.parametrize("module,argv,needle", [
+    ("recipe", ["--num-envs", "0", "--out", "x"], "--num-envs must be a whole number"),
+    ("recipe", ["--seeds", "-1", "--out", "x"], "--seeds"),
+    ("robustness", ["--policy", "policies/cpu", "--trials", "0", "--out", "x"], "--trials must be"),
+    ("robustness", ["--policy", "policies/cpu", "--seed", "-1", "--out", "x"], "--seed must be"),
+    ("heading_frame", ["--policy", "policies/cpu", "--seed", "99999999999", "--out", "x"],
+     "--seed must be"),
+    ("collision_approach", ["--policy", "policies/cpu", "--seed", "-3", "--out", "x"], "--seed must be"),
+    ("wall_size_ablation", ["--seeds", "4294967296"], "--seeds must list distinct integers"),
+    ("brax_baseline", ["--num-envs", "0", "--out", "x"], "--num-envs must be a whole number"),
+])
+def test_out_of_range_counts_and_seeds_get_one_line(module, argv, needle, tmp_path, capsys,
+                                                    monkeypatch):
+    """Seeds and counts out of range in the experiments' command lines: one line, status 2,
+    nothing written."""
+    import importlib
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "policies").symlink_to(Path(__file__).resolve().parents[1] / "policies")
+    code = importlib.import_module(f"experiments.{module}").main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and needle in err[0], err
+    assert not (tmp_path / "x").exists()
