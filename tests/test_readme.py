@@ -45,8 +45,9 @@ def test_every_flag_is_known(doc, argv, capsys):
     """Each command's flags are ones its parser knows: its --help lists every long option used
     (placeholders such as runs/<run> are not run here; the slow tier runs the commands)."""
     module = importlib.import_module(argv[0])
+    subcommand = argv[1:2] if len(argv) > 1 and not argv[1].startswith("-") else []
     try:
-        code = module.main(["--help"])
+        code = module.main([*subcommand, "--help"])
     except SystemExit as stop:
         code = stop.code
     assert code in (0, None)
