@@ -208,7 +208,8 @@ def test_state_estimate_error_enters_the_observation_and_the_velocity_loop(fligh
     ended = np.cumsum(np.maximum(est["done"], flights["zero"]["done"])) > 0
     flown = int(np.argmax(ended)) if ended.any() else len(ended)
     assert flown >= 50, f"flight ended after {flown} steps"
-    err_p, err_v = est["processes"].pos_error_m[:flown], est["processes"].vel_error_mps[:flown]
+    proc = est["processes"].processes  # the recorded randomize.Episode's running processes
+    err_p, err_v = proc.pos_error_m[:flown], proc.vel_error_mps[:flown]
     position, velocity, obs = est["position"][:flown, :2], est["velocity"][:flown, :2], est["obs"][1:flown + 1]
     goal = np.clip((np.asarray(layout.goal) - (position + err_p)) / 15.0, -1, 1)
     np.testing.assert_allclose(obs[:, :2], goal, atol=1e-5)

@@ -403,7 +403,6 @@ def test_explicit_mujoco_renderer_never_falls_back(finished, tmp_path, monkeypat
 
     no_gl = lambda: (False, "no GL context (MUJOCO_GL=egl): test")  # noqa: E731
     monkeypatch.setattr(render, "gl_available", no_gl)
-    monkeypatch.setattr(render_cli, "gl_available", no_gl)  # the command line holds its own name
     out = tmp_path / "f.png"
     assert render_cli.main(["--policy", str(finished), "--renderer", "mujoco", "--out", str(out)]) == 2
     _one_error_line(capsys, "--renderer mujoco: no GL context")
