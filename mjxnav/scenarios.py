@@ -149,4 +149,11 @@ for _env in ("env1u", "env2u", "env3u", "env4u"):
 register_scenario("table3-unseen", _ARENA + "table3_unseen_layout", places_cylinders=True,
                   in_default=False,
                   description="one of env1u..env4u per key, start and goal jittered by +-0.15 m")
+# Issue 39's harder static levels (mjxnav.sim.levels).
+register_scenario("clutter", "mjxnav.sim.levels:clutter_layout", places_cylinders=True,
+                  in_default=False,
+                  description="random's room with 8-16 cylinders of radius 0.2-0.5 m (capped by "
+                              "max_cylinders) and free-standing turned boxes")
+register_scenario("narrow", "mjxnav.sim.levels:narrow_layout", in_default=False,
+                  description="an S-bend: two interior walls with 0.7-1.0 m gaps on opposite sides")
 del _side, _env, _cyl, _name, _lo, _hi

@@ -69,6 +69,29 @@ class ArenaConfig:
     """Least distance between start and goal."""
     placement_tries: int = 16
     """Candidate positions drawn per start, goal or cylinder before a slot is left empty."""
+    clutter_num_cylinders: tuple[int, int] = (8, 16)
+    """The `clutter` level draws this many cylinders (inclusive), capped by max_cylinders (so
+    8 every draw with the default 8 slots; max_cylinders >= 16 gives the whole range)."""
+    clutter_cylinder_radius_range_m: tuple[float, float] = (0.2, 0.5)
+    """Range of the `clutter` level's cylinder radii, drawn per cylinder."""
+    clutter_num_boxes: int = 2
+    """Free-standing, turned boxes of the `clutter` level, capped by the wall slots past the
+    room's six (max_walls - 6: 2 by default)."""
+    clutter_box_half_range_m: tuple[float, float] = (0.2, 0.6)
+    """Range of each half-extent of the `clutter` level's boxes."""
+    clutter_placement_tries: int = 64
+    """Candidate positions per `clutter` obstacle before its slot is left empty."""
+    narrow_size_range_m: tuple[float, float] = (8.0, 12.0)
+    """Range of each side of the `narrow` level's enclosure, sampled independently."""
+    narrow_gap_width_range_m: tuple[float, float] = (0.7, 1.0)
+    """Range of the `narrow` level's two gap widths (never under 2 vehicle_radius_m +
+    narrow_gap_margin_m: 0.6 m by default, so a 0.7 m gap leaves 0.1 m a side)."""
+    narrow_gap_margin_m: float = 0.1
+    """Least play (both sides together) a `narrow` gap leaves around the vehicle's footprint."""
+    narrow_corridor_range_m: tuple[float, float] = (1.5, 2.5)
+    """Range of the distance between the `narrow` level's two interior walls."""
+    narrow_gap_offset_m: float = 2.0
+    """Least distance between the centres of the `narrow` level's two gaps (the S-bend)."""
 
     def __post_init__(self):
         validate_arena(self, "env.arena.")

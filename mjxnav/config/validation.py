@@ -115,6 +115,28 @@ def validate_arena(cfg: ArenaConfig, prefix: str = "arena.") -> None:
            f"able to hold the interior wall and two sides (low > {room:g} m)", cfg.random_size_range_m)
     _check(cfg.open_bounds_m > cfg.open_span_m, f"{prefix}open_bounds_m",
            f"> open_span_m={cfg.open_span_m}", cfg.open_bounds_m)
+    lo, hi = cfg.clutter_num_cylinders
+    _check(0 <= lo <= hi, f"{prefix}clutter_num_cylinders", "0 <= low <= high", cfg.clutter_num_cylinders)
+    _check(cfg.clutter_num_boxes >= 0, f"{prefix}clutter_num_boxes", ">= 0", cfg.clutter_num_boxes)
+    _check(cfg.clutter_placement_tries >= 1, f"{prefix}clutter_placement_tries", ">= 1",
+           cfg.clutter_placement_tries)
+    _range_pair(cfg.clutter_cylinder_radius_range_m, f"{prefix}clutter_cylinder_radius_range_m")
+    _range_pair(cfg.clutter_box_half_range_m, f"{prefix}clutter_box_half_range_m")
+    _range_pair(cfg.narrow_size_range_m, f"{prefix}narrow_size_range_m")
+    _range_pair(cfg.narrow_gap_width_range_m, f"{prefix}narrow_gap_width_range_m")
+    _range_pair(cfg.narrow_corridor_range_m, f"{prefix}narrow_corridor_range_m")
+    _check(cfg.narrow_gap_margin_m >= 0, f"{prefix}narrow_gap_margin_m", ">= 0", cfg.narrow_gap_margin_m)
+    _check(cfg.narrow_corridor_range_m[0] > 2 * cfg.vehicle_radius_m + cfg.wall_thickness_m,
+           f"{prefix}narrow_corridor_range_m", "wider than the vehicle and a wall",
+           cfg.narrow_corridor_range_m)
+    fit = 2 * cfg.side_margin_m + cfg.wall_thickness_m + cfg.narrow_corridor_range_m[1]
+    _check(cfg.narrow_size_range_m[0] > fit, f"{prefix}narrow_size_range_m",
+           f"able to hold two walls, the corridor and two sides (low > {fit:g} m)",
+           cfg.narrow_size_range_m)
+    widest = max(cfg.narrow_gap_width_range_m[1], 2 * cfg.vehicle_radius_m + cfg.narrow_gap_margin_m)
+    _check(cfg.narrow_size_range_m[0] / 2 - widest / 2 >= cfg.narrow_gap_offset_m / 2,
+           f"{prefix}narrow_gap_offset_m", "small enough for both gaps to fit their halves",
+           cfg.narrow_gap_offset_m)
 
 
 def validate_collision_prevention(cfg: CollisionPreventionConfig, range_m: float,
