@@ -84,7 +84,23 @@ def test_path_check_sees_a_blocked_gap():
 
 @pytest.mark.parametrize("name", LEVELS)
 def test_guarantees_over_many_seeds(name):
+    """Start and goal clear, in bounds, over 10,000 seeds; a path over the first 200 (the
+    slow tier's test below checks the path over all 10,000: about 4 min a level on 2 cores)."""
     lays = _batch(name, SEEDS)
+    _check_clear(lays)
+    first = jax.tree_util.tree_map(lambda x: x[:200], lays)
+    ok = _all_paths(first)
+    assert ok.all(), f"no path in {np.flatnonzero(~ok)[:10]}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", LEVELS)
+def test_path_over_many_seeds(name):
+    ok = _all_paths(_batch(name, SEEDS))
+    assert ok.all(), f"no path in {np.flatnonzero(~ok)[:10]}"
+
+
+def _check_clear(lays):
     assert all(np.isfinite(np.asarray(x, float)).all() for x in jax.tree_util.tree_leaves(lays))
     dist = jax.vmap(arena.distance_to_obstacles)
     margin = CFG.vehicle_radius_m + CFG.clearance_m - 1e-4
@@ -92,8 +108,6 @@ def test_guarantees_over_many_seeds(name):
     assert np.all(dist(lays, lays.goal) >= margin), "an obstacle overlaps the goal"
     assert np.all(jax.vmap(arena.in_bounds)(lays, lays.start))
     assert np.all(jax.vmap(arena.in_bounds)(lays, lays.goal))
-    ok = _all_paths(lays)
-    assert ok.all(), f"no path in {np.flatnonzero(~ok)[:10]}"
 
 
 def test_clutter_draws_its_obstacles():
