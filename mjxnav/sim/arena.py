@@ -26,7 +26,10 @@ Scenarios (`scenario(name, key)`; the names live in the registry `mjxnav.scenari
   draws with no cylinders, a 1.5 m gap and each side in 6-7.5, 8.25-9.75, 10.5-12 or 6-12 m;
 - `env1u`..`env4u`: Table 3's room with obstacles training never shows (free-standing, turned
   boxes; cylinders of radius 0.1-0.6 m), and `table3-unseen`, one of the four per key with
-  start and goal jittered.
+  start and goal jittered;
+- `clutter`, `narrow` (issue 39's harder levels, generated in `mjxnav.sim.levels`): `random`'s
+  room with 8-16 cylinders of varied radius and free-standing boxes; an S-bend through two
+  interior walls with 0.7-1.0 m gaps.
 
 With a key, the fixed arenas (6x6, 9x9, 12x12, open) draw start and goal at random on the two
 sides of the interior wall; with `key=None` they use canonical positions (the middle of each
