@@ -3,6 +3,7 @@ conv-encoder policy on random weights), and the export CLI's errors."""
 
 import dataclasses
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -115,8 +116,12 @@ def test_the_frame_is_in_the_metadata_and_policy_json(policy, tmp_path):
 
 
 def run_cli(*args):
+    """The export command line in a fresh process. Without the tests' compile cache: XLA logs
+    warnings to stderr when it loads a cached CPU program, beside the one line a bad input
+    must print."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
     return subprocess.run([sys.executable, "-m", "mjxnav.export", *args], capture_output=True,
-                          text=True, timeout=300)
+                          text=True, timeout=300, env=env)
 
 
 def test_cli_writes_the_graph(tmp_path):
