@@ -1,32 +1,10 @@
-"""Procedural walled arenas: scenario generators and MJCF export of `mjxnav.sim.layout.Layout`.
+"""`python -m mjxnav.arena`: one scenario's layout, written as MJCF and drawn with the LiDAR scan
+from its start.
 
-A `Layout` (defined in `mjxnav.sim.layout` with its distance queries, and re-exported here) has a
-fixed shape (`ArenaConfig.max_walls` wall boxes, `max_cylinders` cylinders), so every arena
-fits one compiled model. Unused slots are marked invalid and parked far below
-the floor, outside every sensor's reach. The LiDAR (`mjxnav.sim.lidar`), the collision check
-(`distance_to_obstacles`) and the batched MJX model (`write_geoms`) all read the same Layout
-arrays: one source of truth for the geometry.
+    python -m mjxnav.arena --scenario random --seed 4 --out arena.xml --png arena.png
 
-Coordinates: x forward (start side at -x, goal side at +x), y left, z up, metres. Walls are
-boxes that stand on the floor and are `wall_height_m` tall; cylinders likewise.
-
-Scenarios (`scenario(name, key)`; the names live in the registry `mjxnav.scenarios`, where
-`register_scenario` adds new generators):
-- `6x6`, `9x9`, `12x12`: square enclosures of that inner side centered at the origin, with the
-  paper's interior wall at x = 1.0 and its opening at y = 0.5..2.0 (Figure 7);
-- `open`: the same interior wall, `open_span_m` long, with no enclosure; the flight region is a
-  square of side `open_bounds_m`;
-- `random`: Figure 10's randomized environment: enclosure sides, interior-wall position, gap
-  position and width, start, goal and 0..`random_num_cylinders` cylinders all drawn per key;
-  `random-dense` draws the same with `random_num_cylinders`..`max_cylinders` cylinders (for
-  training mixes such as "random:1,random-dense:1": more cylinders in the way);
-- `env1`..`env4`: Table 3's test layouts exactly as printed. The paper flew them indoors and
-  does not give the room, so we assume a 6 m x 6 m enclosure around them.
-
-With a key, the fixed arenas (6x6, 9x9, 12x12, open) draw start and goal at random on the two
-sides of the interior wall; with `key=None` they use canonical positions (the middle of each
-side, y = 0). `random` has no canonical layout: `key=None` gives the draw of `PRNGKey(0)`.
-Table 3 layouts always use the table's positions.
+The generators, the Layout and the MJCF export are `mjxnav.sim.arena`'s (its docstring lists
+every scenario); bad input prints one line and exits with status 2.
 """
 
 from __future__ import annotations

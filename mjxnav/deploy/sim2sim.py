@@ -1,37 +1,9 @@
-"""Sim-to-sim: the exported policy flown by C MuJoCo, checked against the MJX evaluation.
+"""Sim-to-sim: the exported policy flown by C MuJoCo with no JAX in the loop (`fly`), beside the
+MJX evaluation on the same held-out layouts (`compare`), and the policy's latency per action on
+one CPU core (`latency_on_one_core`).
 
-`python -m mjxnav.sim2sim --policy RUN_DIR --out DIR` flies the policy's ONNX graph
-(`mjxnav.export`, run by onnxruntime, or `--runtime numpy`) in every scenario twice, on the
-same held-out layouts (`mjxnav.evaluate.scenario_layouts`):
-
-- **C MuJoCo**: each layout's scene is its `arena.to_mjcf` export, compiled by
-  `mujoco.MjModel.from_xml_string` and stepped by `mujoco.mj_step` at the scene's 1 ms; the
-  LiDAR is `mujoco.mj_multiRay` on that scene (all beams in one call, obstacle geom group only,
-  the vehicle's body excluded), an implementation independent of `mjxnav.sim.lidar`; collisions
-  are read from the compiled scene's geoms (`SceneObstacles`), not from the Layout. The
-  controller is the cascade of `mjxnav.sim.control` (velocity 50 Hz, attitude 250 Hz, rate 1 kHz)
-  in NumPy (`mjxnav.deploy.control_numpy`), batched over the trials. No JAX runs in the loop (it only
-  draws the layouts and the controller gains beforehand). Observations and commands are
-  built as `NavEnv` builds them, through the same `mjxnav.task.observation` layout, in the policy's
-  `EnvConfig.obs_frame` (the "heading" frame's rotations by the vehicle's yaw included). The
-  episode rules are `mjxnav.task.env`'s: a collision (footprint touching an obstacle, leaving the
-  flight region or the altitude band) ends a trial, and a trial that lasts `episode_steps`
-  steps succeeds if it ends inside the goal radius.
-- **MJX**: `mjxnav.evaluate.run_trials` of the JAX policy in `NavEnv` with the `mjx` backend
-  (`--mjx-backend rigid` for the hand-written one).
-
-Table 3's layouts (env1..env4) are fixed and the policy is deterministic, so their start
-positions are jittered by +-`--table3-jitter-m` (0.2 m) for distinct trials; the other
-scenarios draw fresh layouts per trial. Per scenario the results give both success rates with
-95 % Wilson intervals, collision and timeout rates, the paired trials whose outcome differs,
-how far apart the vehicle ends in the two engines (median and maximum over the trials), and
-whether the two rates agree (each lies inside the other's 95 % interval). It also measures
-the policy's inference latency per action (batch 1) on one CPU core, onnxruntime and NumPy, in
-a child process pinned to that core with one thread.
-
-Writes DIR/results.json, DIR/results.md and DIR/policy.onnx (and, for a policy read from a
-checkpoint, DIR/policy.npz and DIR/policy.json, the files the NumPy latency reads).
-`onnxruntime` comes with the `export` extra.
+The scene, sensor, controller and comparison are described in `mjxnav.cli.sim2sim`, the
+command line `python -m mjxnav.sim2sim`.
 """
 
 from __future__ import annotations

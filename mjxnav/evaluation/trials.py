@@ -1,54 +1,12 @@
-"""Batched, reproducible evaluation of a policy on named scenarios.
+"""Held-out trials of a policy or a planner, batched and reproducible.
 
-Each trial is the first episode of one environment: `trials` layouts are drawn from the
-scenario with keys derived from `seed` and the scenario's name (so they are held out from
-training, whose layouts come from the training seed), every environment starts with
-`NavEnv.reset_to(layout)`, and all of them fly `episode_steps` steps in one `lax.scan`
-(`mjxnav.learn.rollout.rollout`), by which time every first episode has ended. Actions are the policy
-mean (deterministic, the default) or samples.
-
-Per scenario it reports success, collision and timeout rates with 95 % Wilson intervals, time
-to the first goal reach (over the trials that reached it), path length, mean and maximum
-speed, minimum clearance between the footprint and any obstacle, and LiDAR utilization (the
-share of beams returning under the maximum range, averaged over the flights), and the heading
-drift: per trial the largest turn of the heading away from its start (`heading_drift_deg`;
-the controller holds the start heading, and in aggressive flight it drifts), as its mean, 90th
-percentile and maximum over the trials.
-
-Every failed trial also gets exactly one failure class (`FAILURE_CLASSES`, computed from the
-recorded positions and the layout by `failure_classes`), reported as `failure/<class>_rate`
-(a share of all trials, so the classes sum to 1 - success rate) with Wilson intervals. Across
-the classes, `collision_unseen_rate` counts the collisions whose contact point lay outside the
-LiDAR's 270-degree fan at contact (the rear blind sector): the obstacle hit was not in the scan,
-which separates a policy that ignores what it sees from one that backs or slides into what it
-can no longer see (its observation has no memory).
-
-Anything with the `Actor` interface flies the same harness: a trained `Policy` (wrapped in
-`PolicyActor`) or one of the reference planners of `mjxnav.evaluation.planners`.
-
-`python -m mjxnav.evaluate --policy RUN_DIR` (or `--planner privileged|lidar`) writes
-DIR/results.json, DIR/results.md, the figures of `mjxnav.viz.plots` and, per scenario with
-failures, `<scenario>_failures.png` (a few example flights of each failure class). The default
-DIR is RUN_DIR/eval, or, when that already holds an evaluation (the training run's own, say),
-the first free RUN_DIR/eval-2, eval-3, ...: nothing is replaced unless `--out` names it.
-
-`--perturb NAME=VALUE` (repeatable) flies under fixed perturbations of
-`EnvConfig.randomization` (`mjxnav.task.randomize`): `--perturb lidar_noise=0.05 --perturb
-obs_latency=2 --perturb mass=0.15 --perturb gust=1.0`; `NAME=LOW:HIGH` draws each trial's value
-from the range instead. They replace the ranges a policy was trained with (`--preset gpu-dr`),
-under which it flies otherwise; `--perturb off` flies it nominally. `python -m
-experiments.robustness` sweeps the magnitudes.
-
-`--obs-frame world|heading` flies a policy with the other frame of `EnvConfig.obs_frame` than
-its own (goal offset, velocity and action in the world or the vehicle's heading frame): a
-world-frame policy flown in the heading frame sees and does the same at yaw 0, and becomes
-indifferent to a heading offset (`--perturb yaw_offset_deg=20`).
-
-`--collision-prevention DIST_M[:DELAY_S]` flies it (or a planner) through the LiDAR velocity
-limiter of `mjxnav.sim.safety` (`EnvConfig.collision_prevention`, after PX4's Collision
-Prevention): the command's speed toward what the scan sees is limited so that the vehicle
-stops DIST_M from it, allowing DELAY_S (default 0.4 s) for the controller's lag; `off` flies a
-policy trained with the limiter without it.
+Each trial is the first episode of one environment: `scenario_layouts` draws `trials` layouts of
+a scenario with keys derived from the evaluation seed and the scenario's name (so they are held
+out from training, whose layouts come from the training seed); `run_trials` starts every
+environment with `NavEnv.reset_to(layout)` and flies them all `episode_steps` steps in one
+`lax.scan` (`mjxnav.learn.rollout.rollout`), with the policy mean (the default) or samples, and
+returns the per-trial record (`mjxnav.evaluation.outcomes.Rollout`). `mjxnav.cli.evaluate`
+(`python -m mjxnav.evaluate`) describes what an evaluation reports.
 """
 
 from __future__ import annotations
