@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import common
+from mjxnav.errors import check_count
 from mjxnav import evaluation
 from mjxnav.cli import evaluate as evaluate_cli
 from mjxnav.learn.checkpoint import CheckpointError, atomic_write, atomic_write_json, load_policy
@@ -150,8 +151,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True)
     a = p.parse_args(argv)
     try:
-        common.check_whole(a.trials, "--trials", 1, common.MAX_TRIALS)
-        common.check_whole(a.seed, "--seed", 0)
+        check_count(a.trials, "--trials", 1, common.MAX_TRIALS)
+        check_count(a.seed, "--seed", 0)
         if not 0 < a.warn_m <= 5:
             raise ValueError(f"--warn-m must be in (0, 5] m (got {a.warn_m})")
         policy = load_policy(a.policy)

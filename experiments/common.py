@@ -111,13 +111,6 @@ MAX_TRIALS = 1_000_000
 """Most trials per scenario an experiment's command line takes (a million batched flights)."""
 
 
-def check_whole(value: int, flag: str, low: int = 1, high: int = 2**31 - 1) -> int:
-    """`value`, or a ValueError naming `flag` and the range, unless low <= value <= high."""
-    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
-        raise ValueError(f"{flag} must be a whole number in [{low}, {high}] (got {value!r})")
-    return value
-
-
 def parse_seeds(text: str) -> list[int]:
     """"0,1,2" -> [0, 1, 2]; raises ValueError on anything else."""
     try:

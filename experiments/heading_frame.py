@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments import common
+from mjxnav.errors import check_count
 
 NAME = "heading_frame"
 
@@ -149,8 +150,8 @@ def main(argv=None) -> int:
 
     try:
         common.check_scenario(args.scenario)
-        common.check_whole(args.trials, "--trials", 1, common.MAX_TRIALS)
-        common.check_whole(args.seed, "--seed", 0)
+        check_count(args.trials, "--trials", 1, common.MAX_TRIALS)
+        check_count(args.seed, "--seed", 0)
         load_policy(args.policy)
     except (ValueError, CheckpointError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)

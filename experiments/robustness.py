@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments import common
+from mjxnav.errors import check_count
 
 NAME = "robustness"
 
@@ -324,9 +325,9 @@ def main(argv=None) -> int:
 
     try:
         common.check_scenario(args.scenario)
-        common.check_whole(args.trials, "--trials", 1, common.MAX_TRIALS)
-        common.check_whole(args.batch, "--batch", 1, common.MAX_TRIALS)
-        common.check_whole(args.seed, "--seed", 0)
+        check_count(args.trials, "--trials", 1, common.MAX_TRIALS)
+        check_count(args.batch, "--batch", 1, common.MAX_TRIALS)
+        check_count(args.seed, "--seed", 0)
         sweep = SWEEP
         if args.only:
             names = [n.strip() for n in args.only.split(",") if n.strip()]
