@@ -484,6 +484,16 @@ class PPOConfig:
     an asymmetric actor-critic. The actor, and so the deployed policy, sees the observation only."""
     action_variance: float = 0.6
     """Variance of each action component (Eq. 1: 0.6 I, so std ~0.775); initial value if learned."""
+    collision_budget: float = -1.0
+    """Collisions per episode the policy may keep, a constraint the learner enforces with a
+    Lagrangian multiplier charged per collision on top of k_obs (`mjxnav.learn.constraint`);
+    in [0, 1]. Negative (the default): off, the paper's fixed k_obs only."""
+    collision_multiplier_init: float = 0.0
+    """The multiplier at the start of a run (reward per collision, >= 0)."""
+    collision_multiplier_lr: float = 5.0
+    """The multiplier's ascent step per unit of (collision rate - budget) per iteration."""
+    collision_multiplier_max: float = 50.0
+    """Upper bound of the multiplier (reward per collision)."""
     total_timesteps: int = 2_000_000
     """Environment steps to train for (Table 1: 2e8)."""
 

@@ -289,6 +289,14 @@ def validate_ppo(cfg: PPOConfig, prefix: str = "ppo.") -> None:
            f"one width per layer of conv_channels ({len(cfg.conv_channels)})", cfg.conv_kernels)
     _check(len(cfg.conv_strides) == len(cfg.conv_channels), f"{prefix}conv_strides",
            f"one stride per layer of conv_channels ({len(cfg.conv_channels)})", cfg.conv_strides)
+    _check(cfg.collision_budget < 0 or cfg.collision_budget <= 1, f"{prefix}collision_budget",
+           "in [0, 1] (negative: off)", cfg.collision_budget)
+    for name in ("collision_multiplier_init", "collision_multiplier_lr", "collision_multiplier_max"):
+        _check(getattr(cfg, name) >= 0, f"{prefix}{name}", ">= 0", getattr(cfg, name))
+    _check(cfg.collision_multiplier_init <= cfg.collision_multiplier_max,
+           f"{prefix}collision_multiplier_init",
+           f"<= collision_multiplier_max ({cfg.collision_multiplier_max})",
+           cfg.collision_multiplier_init)
     _literal_fields(cfg, prefix)
 
 

@@ -65,6 +65,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from mjxnav.config import ConfigError, PPOConfig, TrainConfig
+from mjxnav.learn import constraint as constraint_lib
 from mjxnav.learn import rollout as rollout_lib
 from mjxnav.learn.losses import (
     Batch,
@@ -134,6 +135,9 @@ class TrainState:
     """() int32 environment steps collected over all members (exact below MAX_ENV_STEPS)."""
     hyper: Hyperparams
     """The run's `HYPERPARAMS` (`PPOConfig`'s values unless `init` was given others)."""
+    constraint: constraint_lib.CollisionConstraint | None = None
+    """The collision budget's multiplier (`mjxnav.learn.constraint`); None (no leaf) when
+    `PPOConfig.collision_budget` is off, so checkpoints of runs without it are unchanged."""
 
 
 @struct.dataclass
@@ -312,11 +316,14 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
             iteration=jnp.zeros((), jnp.int32),
             env_steps=jnp.zeros((), jnp.int32),
             hyper=Hyperparams.create(ppo) if hyper is None else _strong_types(hyper),
+            constraint=constraint_lib.init(ppo),
         )
 
-    def rollout(params: Params, env_state: State, key: jax.Array
+    def rollout(params: Params, env_state: State, key: jax.Array,
+                constraint: constraint_lib.CollisionConstraint | None = None
                 ) -> tuple[State, Transition, Metrics]:
-        """unroll_length steps of every env; env metrics come back per step, each [T, B]."""
+        """unroll_length steps of every env; env metrics come back per step, each [T, B].
+        With a collision budget, each step's reward is charged the multiplier on a collision."""
 
         env_ids = member_envs(env_state.obs.shape[0])
 
@@ -337,7 +344,9 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
                 obs=state.obs,
                 actions=u,
                 log_probs=gaussian_log_prob(mean, std, u),
-                rewards=next_state.reward,
+                rewards=constraint_lib.penalize(
+                    next_state.reward, next_state.metrics.get(constraint_lib.COLLISION_METRIC, 0.0),
+                    constraint),
                 dones=next_state.done,
                 truncations=next_state.info["truncation"],
                 values=networks.value(params, critic_obs),
@@ -384,7 +393,11 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
 
     def iteration(state: TrainState) -> tuple[TrainState, Metrics]:
         rng, rollout_key, update_key = jax.random.split(state.rng, 3)
-        env_state, traj, env_metrics = rollout(state.params, state.env_state, rollout_key)
+        if state.constraint is not None and constraint_lib.COLLISION_METRIC not in state.env_state.metrics:
+            raise ConfigError("ppo.collision_budget needs an env whose metrics hold "
+                              f"{constraint_lib.COLLISION_METRIC!r}")
+        env_state, traj, env_metrics = rollout(state.params, state.env_state, rollout_key,
+                                               state.constraint)
 
         terminations = traj.dones * (1.0 - traj.truncations)
         # The barrier keeps XLA from folding the settings into constants when a whole run is
@@ -420,6 +433,11 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
         metrics["rollout/value"] = pmean(jnp.mean(traj.values))
         metrics.update(aggregate_env_metrics(env_metrics, axis_name))
         metrics["nan"] = nan
+        constraint = constraint_lib.update(state.constraint,
+                                           metrics[constraint_lib.COLLISION_METRIC]
+                                           if state.constraint is not None else None, ppo)
+        if constraint is not None:
+            metrics["constraint/multiplier"] = state.constraint.multiplier
 
         new_state = TrainState(
             params=params,
@@ -429,6 +447,7 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
             iteration=state.iteration + 1,
             env_steps=state.env_steps + steps_per_iteration,
             hyper=hyper,
+            constraint=constraint,
         )
         return new_state, metrics
 
@@ -456,12 +475,13 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
     )
 
 
-def state_partition(axis: str) -> TrainState:
-    """PartitionSpecs of a data-parallel TrainState: env_state split along `axis`, the rest
-    replicated."""
+def state_partition(axis: str, ppo: PPOConfig | None = None) -> TrainState:
+    """PartitionSpecs of a data-parallel TrainState of `ppo`: env_state split along `axis`, the
+    rest replicated."""
 
+    constraint = P() if ppo is not None and constraint_lib.enabled(ppo) else None
     return TrainState(params=P(), opt_state=P(), env_state=P(axis), rng=P(), iteration=P(),
-                      env_steps=P(), hyper=P())
+                      env_steps=P(), hyper=P(), constraint=constraint)
 
 
 def make_parallel_train(config: TrainConfig, env: Env, devices=None, axis: str = "data") -> Trainer:
@@ -481,7 +501,7 @@ def make_parallel_train(config: TrainConfig, env: Env, devices=None, axis: str =
                           f"(got {config.ppo.num_envs})")
     base = make_train(config, env, axis_name=axis)
     mesh = Mesh(np.asarray(devices), (axis,))
-    spec = state_partition(axis)
+    spec = state_partition(axis, config.ppo)
     init = jax.jit(_shard_map(base.init, mesh, in_specs=P(), out_specs=spec))
     chunk = _shard_map(base.chunk, mesh, in_specs=(spec,), out_specs=(spec, P()))
     train = _shard_map(base.train, mesh, in_specs=P(), out_specs=(spec, P()))
