@@ -68,7 +68,7 @@ def test_trainer_charges_collisions_and_steps_the_multiplier():
     key = jax.random.PRNGKey(seed)
     s_on, s_off = on.init(key), off.init(key)
     assert s_off.constraint is None
-    assert len(jax.tree.leaves(s_on)) == len(jax.tree.leaves(s_off)) + 1
+    assert len(jax.tree.leaves(s_on)) == len(jax.tree.leaves(s_off)) + 2  # multiplier, budget
     s_on, met_on = jax.jit(on.iteration)(s_on)
     _, met_off = jax.jit(off.iteration)(s_off)
     steps = 16 * 16

@@ -253,3 +253,23 @@ def test_resume_refuses_a_finished_sweep_and_other_folders(cli_sweep, tmp_path, 
         err = capsys.readouterr().err.strip()
         assert err.startswith("error:") and match in err and "\n" not in err, err
     assert {p: p.stat().st_mtime_ns for p in cli_sweep.rglob("*")} == before
+
+
+@pytest.mark.slow
+def test_a_collision_budget_of_one_is_no_budget():
+    """`--set ppo.collision_budget=1,0`: budget 1 never binds and trains what the plain trainer
+    trains; budget 0 charges the collisions a tiny policy makes, so its multiplier rises (the
+    floor raised to 2 cm under the flight height, so that a dip is a collision)."""
+    config = dataclasses.replace(TINY, env=dataclasses.replace(TINY.env, min_altitude_m=0.98))
+    members = sweep.make_members([0], {"ppo.collision_budget": [1.0, 0.0]})
+    result = sweep.run_sweep(config, members, log=lambda m: None)
+    plain, _ = jax.jit(make_train(config, NavEnv(config.env)).train)(jax.random.PRNGKey(0))
+    for x, y in zip(_leaves(result.params, 0), _leaves(plain.params)):
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
+    multiplier = np.asarray(result.curves["train"]["constraint/multiplier"])  # (chunks, members)
+    collisions = np.asarray(result.curves["train"]["episode/collision"])
+    assert np.all(multiplier[:, 0] == 0.0)
+    assert collisions[:, 1].max() > 0 and multiplier[-1, 1] > 0
+    with pytest.raises(ConfigError, match="ppo.collision_budget"):
+        sweep.run_sweep(TINY, sweep.make_members([0], {"ppo.collision_budget": [-1.0, 0.1]}),
+                        log=lambda m: None)

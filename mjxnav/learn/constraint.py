@@ -32,6 +32,7 @@ class CollisionConstraint:
     """The multiplier's state, carried in `TrainState.constraint` (None when off)."""
 
     multiplier: jax.Array  # () float32 >= 0, reward charged per collision
+    budget: jax.Array  # () float32 in [0, 1], collisions per episode allowed (a sweep varies it)
 
 
 def enabled(ppo: PPOConfig) -> bool:
@@ -42,7 +43,8 @@ def init(ppo: PPOConfig) -> CollisionConstraint | None:
     """The state at the start of a run: the multiplier at `collision_multiplier_init`, or None."""
     if not enabled(ppo):
         return None
-    return CollisionConstraint(multiplier=jnp.asarray(ppo.collision_multiplier_init, jnp.float32))
+    return CollisionConstraint(multiplier=jnp.asarray(ppo.collision_multiplier_init, jnp.float32),
+                               budget=jnp.asarray(ppo.collision_budget, jnp.float32))
 
 
 def penalize(rewards: jax.Array, collisions: jax.Array,
@@ -56,9 +58,10 @@ def penalize(rewards: jax.Array, collisions: jax.Array,
 
 def update(constraint: CollisionConstraint | None, collision_rate: jax.Array,
            ppo: PPOConfig) -> CollisionConstraint | None:
-    """One projected ascent step of the multiplier on (collision_rate - budget)."""
+    """One projected ascent step of the multiplier on (collision_rate - budget). A budget of 1
+    never binds: from 0 the multiplier stays 0, the run of no budget at all."""
     if constraint is None:
         return None
-    step = ppo.collision_multiplier_lr * (collision_rate - ppo.collision_budget)
-    return CollisionConstraint(multiplier=jnp.clip(constraint.multiplier + step, 0.0,
-                                                   ppo.collision_multiplier_max))
+    step = ppo.collision_multiplier_lr * (collision_rate - constraint.budget)
+    return constraint.replace(multiplier=jnp.clip(constraint.multiplier + step, 0.0,
+                                                  ppo.collision_multiplier_max))

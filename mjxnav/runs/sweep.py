@@ -31,7 +31,11 @@ from mjxnav.runs.rundir import load_resume_state
 from mjxnav.task.env import NavEnv
 from mjxnav.task.rewards import WEIGHTS
 
-SWEEPABLE = tuple(f"ppo.{k}" for k in HYPERPARAMS) + tuple(f"env.reward.{k}" for k in WEIGHTS)
+BUDGET = "ppo.collision_budget"
+"""A `--set` field kept in `TrainState.constraint` (`mjxnav.learn.constraint`), not in the
+hyperparameters: every member of a sweep that sets it runs with a budget, 1 never binding."""
+SWEEPABLE = (tuple(f"ppo.{k}" for k in HYPERPARAMS) + tuple(f"env.reward.{k}" for k in WEIGHTS)
+             + (BUDGET,))
 """Fields `--set` accepts."""
 TRAIN_CURVES = ("episode/success", "episode/collision", "episode/timeout", "episode/reached",
                 "episode/return", "episode/count", "ppo/policy_std", "ppo/approx_kl",
@@ -39,6 +43,8 @@ TRAIN_CURVES = ("episode/success", "episode/collision", "episode/timeout", "epis
                 "episode/lidar_utilization")
 """Training figures recorded per chunk and member (`loop.chunk_means`: the `episode/*`
 figures per episode that ended in the chunk, the rest per iteration)."""
+OPTIONAL_CURVES = ("constraint/multiplier",)
+"""Figures recorded as TRAIN_CURVES are when the run has them (a collision budget's multiplier)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,6 +160,13 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
     if resume and out is None:
         raise ValueError("run_sweep: resume=True needs the folder `out` to resume from")
     env = NavEnv(config.env)
+    budgets = [member_config(config, m).ppo.collision_budget for m in members]
+    if any(b < 0 for b in budgets) and any(b >= 0 for b in budgets):
+        raise ConfigError(f"{BUDGET} must be in [0, 1] for every member of a sweep that sets it "
+                          f"(1 never binds: the run without a budget; got {budgets})")
+    if budgets and budgets[0] >= 0 and config.ppo.collision_budget < 0:
+        config = dataclasses.replace(config, ppo=dataclasses.replace(
+            config.ppo, collision_budget=budgets[0]))
     trainer = ppo.make_train(config, env)
     hyper, weights = member_hyper(config, members)
     keys = jnp.stack([jax.random.PRNGKey(m.seed) for m in members])
@@ -165,7 +178,11 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
         nav = info["nav"]
         info["nav"] = nav.replace(reward_weights={
             k: jnp.broadcast_to(weights[k][:, None], v.shape) for k, v in nav.reward_weights.items()})
-        return state.replace(env_state=state.env_state.replace(info=info))
+        state = state.replace(env_state=state.env_state.replace(info=info))
+        if state.constraint is not None:
+            state = state.replace(constraint=state.constraint.replace(
+                budget=jnp.asarray(budgets, jnp.float32)))
+        return state
 
     def init_sweep(keys, hyper, weights) -> SweepState:
         state = init(keys, hyper, weights)
@@ -237,9 +254,10 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
         steps = (chunk.index + 1) * chunk_steps
         curves["env_steps"].append(steps)
         curves["wall_s"].append(prior["train_s"] + chunk.train_s)
-        means = loop.chunk_means({k: chunk.metrics[k] for k in TRAIN_CURVES}, axis=1)
-        for k in TRAIN_CURVES:
-            curves["train"][k].append(np.asarray(means[k]).tolist())
+        kept = TRAIN_CURVES + tuple(k for k in OPTIONAL_CURVES if k in chunk.metrics)
+        means = loop.chunk_means({k: chunk.metrics[k] for k in kept}, axis=1)
+        for k in kept:
+            curves["train"].setdefault(k, []).append(np.asarray(means[k]).tolist())
         summaries = chunk.evaluation
         if summaries is not None:
             ev = curves["eval"]
