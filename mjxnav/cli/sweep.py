@@ -13,7 +13,8 @@ floating-point sums). `--set` takes the fields a run keeps as arrays: the PPO se
 `mjxnav.learn.ppo.HYPERPARAMS` (ppo.learning_rate, ppo.entropy_coef, ppo.clip_epsilon,
 ppo.gae_lambda, ppo.gamma, ppo.value_coef) and the reward fields `mjxnav.task.rewards.WEIGHTS`
 (env.reward.k_dis, ..., env.reward.k_clear, and the thresholds env.reward.speed_max_mps,
-env.reward.clear_margin_m and env.reward.clear_lookahead_s). Anything structural (network widths, env counts,
+env.reward.clear_margin_m and env.reward.clear_lookahead_s), and ppo.collision_budget
+(`mjxnav.learn.constraint`; every member then runs with a budget, 1 never binding). Anything structural (network widths, env counts,
 the arena, the critic's inputs) is one config for every member: set it with
 `--section.field value` as for `mjxnav.train`, and run another sweep to compare it.
 
