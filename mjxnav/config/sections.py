@@ -15,6 +15,7 @@ from mjxnav.config.validation import (
     validate,
     validate_arena,
     validate_control,
+    validate_curriculum,
     validate_env,
     validate_lidar,
     validate_ppo,
@@ -350,6 +351,33 @@ class CollisionPreventionConfig:
 
 
 @dataclass(frozen=True)
+class CurriculumConfig:
+    """Prioritized level replay over the procedural layouts (`mjxnav.task.curriculum`; Jiang,
+    Grefenstette and Rocktaschel 2021, "Prioritized Level Replay", arXiv:2010.03934). Not in
+    the paper; off by default (`replay_prob` 0), and then the environment runs the program it
+    ran before the curriculum existed: every episode in a fresh layout."""
+
+    replay_prob: float = 0.0
+    """Probability that a reset replays a buffered layout instead of drawing a fresh one (0: off)."""
+    buffer_size: int = 16
+    """Layouts each environment keeps, with their scores and staleness."""
+    temperature: float = 0.1
+    """PLR's beta: rank prioritization weights (1 / rank) ** (1 / temperature) (0.1 in PLR)."""
+    staleness_weight: float = 0.1
+    """PLR's rho: the replay distribution's share given to levels by staleness (0.1 in PLR)."""
+    score_ema: float = 0.5
+    """Weight of the newest episode in a replayed level's score (1: the newest alone)."""
+
+    def __post_init__(self):
+        validate_curriculum(self, "env.curriculum.")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether resets may replay buffered layouts (else every layout is fresh)."""
+        return self.replay_prob > 0
+
+
+@dataclass(frozen=True)
 class EnvConfig:
     """The navigation task: arena, sensor, controller, reward and episode."""
 
@@ -410,6 +438,8 @@ class EnvConfig:
         default_factory=CollisionPreventionConfig)
     """The LiDAR velocity limiter of the flight stack (PX4's Collision Prevention); off by
     default (`dist_m` < 0)."""
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    """Prioritized level replay of the layouts the policy fails; off by default."""
 
     def __post_init__(self):
         validate_env(self)

@@ -23,6 +23,7 @@ if TYPE_CHECKING:
         ArenaConfig,
         CollisionPreventionConfig,
         ControlConfig,
+        CurriculumConfig,
         EnvConfig,
         LidarConfig,
         PPOConfig,
@@ -184,6 +185,21 @@ def validate_randomization(cfg: RandomizationConfig, prefix: str = "randomizatio
     _positive(cfg, prefix, "gust_time_constant_s", "bias_time_constant_s")
     _check(cfg.wind_drag_per_s >= 0 and math.isfinite(cfg.wind_drag_per_s),
            f"{prefix}wind_drag_per_s", ">= 0", cfg.wind_drag_per_s)
+
+
+def validate_curriculum(cfg: CurriculumConfig, prefix: str = "curriculum.") -> None:
+    """Raise ValueError naming the first out-of-range field of a CurriculumConfig."""
+    _finite_fields(cfg, prefix)
+    _check(0 <= cfg.replay_prob <= 1, f"{prefix}replay_prob", "in [0, 1] (0: off)",
+           cfg.replay_prob)
+    whole = isinstance(cfg.buffer_size, int) and not isinstance(cfg.buffer_size, bool)
+    _check(whole and 1 <= cfg.buffer_size <= 1024, f"{prefix}buffer_size",
+           "a whole number in [1, 1024]", cfg.buffer_size)
+    _check(0.01 <= cfg.temperature <= 100, f"{prefix}temperature", "in [0.01, 100]",
+           cfg.temperature)
+    _check(0 <= cfg.staleness_weight <= 1, f"{prefix}staleness_weight", "in [0, 1]",
+           cfg.staleness_weight)
+    _check(0 < cfg.score_ema <= 1, f"{prefix}score_ema", "in (0, 1]", cfg.score_ema)
 
 
 def validate_control(cfg: ControlConfig, prefix: str = "control.") -> None:

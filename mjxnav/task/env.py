@@ -70,7 +70,7 @@ from mjxnav.config import EnvConfig
 from mjxnav.sim import arena, lidar, safety
 from mjxnav.sim.quadrotor import Quadrotor
 from mjxnav.sim.rotations import quat_yaw
-from mjxnav.task import observation, randomize, rewards
+from mjxnav.task import curriculum, observation, randomize, rewards
 
 PRIVILEGED_FEATURES = ("path_distance", "wall_dx", "window_lo_dy", "window_hi_dy", "must_cross",
                        "clearance", "time_left")
@@ -235,6 +235,7 @@ class NavInfo:
     reward_weights: dict  # rewards.WEIGHTS -> () weight; set at reset, kept across auto-resets
     randomization: Any  # randomize.Episode with randomization on, () when off
     scan_history: jax.Array  # (frames, sectors) m of the scan memory; (0, 0) when off
+    curriculum: Any  # curriculum.Levels (the layout buffer) with it on, () when off
 
 
 def nav_info(state: State) -> NavInfo:
@@ -262,6 +263,9 @@ class NavEnv(Env):
         self.randomization = randomize.stage(cfg.randomization)
         """Domain randomization, chosen at build time: `randomize.Nominal` (every stage the
         identity: the nominal program) or `randomize.Randomized`."""
+        self.curriculum = curriculum.stage(cfg.curriculum)
+        """The layouts' curriculum, chosen at build time: `curriculum.Fresh` (every layout
+        fresh) or `curriculum.Replay` (prioritized level replay)."""
         self._memory = (self.obs_layout.field("scan_memory") if cfg.scan_memory_frames
                         else observation.NoMemory())
         """The observation's `ScanMemory` field, or `NoMemory` (the paper's observation)."""
@@ -293,7 +297,11 @@ class NavEnv(Env):
     def reset(self, rng: jax.Array) -> State:
         """A new episode in a layout drawn from the configured arena."""
         k_layout, k_episode = jax.random.split(rng)
-        return self.reset_to(self._sample_layout(k_layout), k_episode)
+        state = self.reset_to(self._sample_layout(k_layout), k_episode)
+        if not self.curriculum.enabled:
+            return state
+        nav = nav_info(state).replace(curriculum=self.curriculum.start(k_layout, True))
+        return state.replace(info={**state.info, "nav": nav})
 
     def reset_to(self, layout: arena.Layout, rng: jax.Array,
                  perturbation: randomize.Perturbation | None = None) -> State:
@@ -303,6 +311,8 @@ class NavEnv(Env):
         k_scan, k_next = jax.random.split(rng)
         phys, kin, nav = self._begin(layout, k_next, rewards.weights_of(self.config.reward),
                                      perturbation)
+        # A given layout is no key's: its episode never enters the curriculum's buffer.
+        nav = nav.replace(curriculum=self.curriculum.start(k_next, False))
         ranges = self._scan(layout, kin, k_scan, nav)
         nav, memory = self._remember(nav, ranges, jnp.bool_(True))
         obs = self._observe(layout, kin, nav.prev_action, ranges, nav, memory)
@@ -314,6 +324,7 @@ class NavEnv(Env):
         metrics = {f"reward/{t}": f32(0.0) for t in rewards.TERMS}
         metrics["episode/done"] = f32(0.0)
         metrics.update({f"episode/{m}": f32(0.0) for m in EPISODE_METRICS})
+        metrics.update(self.curriculum.metrics(nav.curriculum))
         return State(pipeline_state=phys, obs=obs, reward=f32(0.0), done=f32(0.0),
                      metrics=metrics, info=info)
 
@@ -368,9 +379,12 @@ class NavEnv(Env):
         # Auto-reset with a fresh layout, start and goal, computed for every environment and
         # selected where done, so the traced step stays branch-free under vmap. One LiDAR scan
         # then serves the continuing episodes and the new ones alike. The reward weights are
-        # the run's, kept across resets.
+        # the run's, kept across resets. The curriculum (`curriculum.stage`) records the ended
+        # episode and picks the key of the next layout: fresh (k_layout) or a replayed one.
+        levels, k_layout = self.curriculum.next_key(nav.curriculum, k_layout, done,
+                                                    truncated & inside)
         fresh_phys, fresh_kin, fresh = self._begin(self._sample_layout(k_layout), k_begin,
-                                                   nav.reward_weights)
+                                                   nav.reward_weights, curriculum=levels)
         pick = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
             lambda a, b: jnp.where(done, a, b), new, old)
         next_nav = pick(fresh, stepped)
@@ -428,6 +442,7 @@ class NavEnv(Env):
             "episode/lidar_utilization": utilization / steps_f,
             "episode/min_clearance_m": stepped.min_clearance,
         })
+        metrics.update(self.curriculum.metrics(levels))
         return state.replace(
             pipeline_state=pick(fresh_phys, phys),
             obs=obs,
@@ -446,10 +461,10 @@ class NavEnv(Env):
                                  self.config.arena)
 
     def _begin(self, layout: arena.Layout, rng: jax.Array, reward_weights: dict,
-               perturbation: randomize.Perturbation | None = None):
+               perturbation: randomize.Perturbation | None = None, curriculum=()):
         """Physics state, kinematics and `NavInfo` of a new episode in `layout`, before any
         scan; with randomization on, the episode's perturbation is `perturbation` or a fresh
-        draw."""
+        draw. `curriculum` is the curriculum's state to carry (`()` when off)."""
         cfg = self.config
         start = jnp.concatenate([layout.start, jnp.array([cfg.control.flight_height_m])])
         randomization, yaw_offset, velocity = self.randomization.begin(
@@ -483,6 +498,7 @@ class NavEnv(Env):
             randomization=randomization,
             # Filled from the episode's first scan (`_remember`); (0, 0) without a memory.
             scan_history=self._memory.empty(jnp),
+            curriculum=curriculum,
         )
         return phys, kin, nav
 
