@@ -13,7 +13,9 @@ floating-point sums). `--set` takes the fields a run keeps as arrays: the PPO se
 `mjxnav.learn.ppo.HYPERPARAMS` (ppo.learning_rate, ppo.entropy_coef, ppo.clip_epsilon,
 ppo.gae_lambda, ppo.gamma, ppo.value_coef) and the reward fields `mjxnav.task.rewards.WEIGHTS`
 (env.reward.k_dis, ..., env.reward.k_clear, and the thresholds env.reward.speed_max_mps,
-env.reward.clear_margin_m and env.reward.clear_lookahead_s). Anything structural (network widths, env counts,
+env.reward.clear_margin_m and env.reward.clear_lookahead_s), and the layout curriculum's
+env.curriculum.replay_prob (`--set env.curriculum.replay_prob=0,0.5`: the member at 0 draws
+every layout fresh, as with the curriculum off). Anything structural (network widths, env counts,
 the arena, the critic's inputs) is one config for every member: set it with
 `--section.field value` as for `mjxnav.train`, and run another sweep to compare it.
 

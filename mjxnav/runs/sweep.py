@@ -28,10 +28,12 @@ from mjxnav.learn import loop, ppo
 from mjxnav.learn.networks import Params
 from mjxnav.learn.ppo import HYPERPARAMS, Hyperparams, TrainState
 from mjxnav.runs.rundir import load_resume_state
+from mjxnav.task import curriculum
 from mjxnav.task.env import NavEnv
 from mjxnav.task.rewards import WEIGHTS
 
-SWEEPABLE = tuple(f"ppo.{k}" for k in HYPERPARAMS) + tuple(f"env.reward.{k}" for k in WEIGHTS)
+SWEEPABLE = (tuple(f"ppo.{k}" for k in HYPERPARAMS) + tuple(f"env.reward.{k}" for k in WEIGHTS)
+             + ("env.curriculum.replay_prob",))
 """Fields `--set` accepts."""
 TRAIN_CURVES = ("episode/success", "episode/collision", "episode/timeout", "episode/reached",
                 "episode/return", "episode/count", "ppo/policy_std", "ppo/approx_kl",
@@ -87,13 +89,25 @@ def member_config(config: TrainConfig, member: Member) -> TrainConfig:
 
 
 def member_hyper(config: TrainConfig, members) -> tuple[Hyperparams, dict[str, jax.Array]]:
-    """Stacked Hyperparams (M,) and reward weights (M,) of the members."""
+    """Stacked Hyperparams (M,) and reward weights (M,) of the members; the weights' dict also
+    holds "replay_prob" (M,), each member's `env.curriculum.replay_prob`."""
     per_member = [member_config(config, m) for m in members]
     hyper = jax.tree.map(lambda *xs: jnp.stack(xs),
                          *[Hyperparams.create(c.ppo) for c in per_member])
     weights = {k: jnp.asarray([getattr(c.env.reward, k) for c in per_member], jnp.float32)
                for k in WEIGHTS}
+    weights["replay_prob"] = jnp.asarray([c.env.curriculum.replay_prob for c in per_member],
+                                         jnp.float32)
     return hyper, weights
+
+
+def sweep_env_config(config: TrainConfig, members):
+    """The EnvConfig every member's environments are built from: the base one, with the
+    curriculum on if any member's is (the largest `replay_prob`; each member's own goes into
+    its environments' state, so a member at 0 draws every layout fresh, as with it off)."""
+    probs = [member_config(config, m).env.curriculum.replay_prob for m in members]
+    curriculum = dataclasses.replace(config.env.curriculum, replay_prob=max(probs, default=0.0))
+    return dataclasses.replace(config.env, curriculum=curriculum)
 
 
 @struct.dataclass
@@ -153,7 +167,7 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
 
     if resume and out is None:
         raise ValueError("run_sweep: resume=True needs the folder `out` to resume from")
-    env = NavEnv(config.env)
+    env = NavEnv(sweep_env_config(config, members))
     trainer = ppo.make_train(config, env)
     hyper, weights = member_hyper(config, members)
     keys = jnp.stack([jax.random.PRNGKey(m.seed) for m in members])
@@ -163,8 +177,13 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
         info = dict(state.env_state.info)
         # Each member's reward weights, in every one of its environments.
         nav = info["nav"]
-        info["nav"] = nav.replace(reward_weights={
+        nav = nav.replace(reward_weights={
             k: jnp.broadcast_to(weights[k][:, None], v.shape) for k, v in nav.reward_weights.items()})
+        if env.curriculum.enabled:  # and each member's replay probability
+            levels = nav.curriculum
+            nav = nav.replace(curriculum=levels.replace(replay_prob=jnp.broadcast_to(
+                weights["replay_prob"][:, None], levels.replay_prob.shape)))
+        info["nav"] = nav
         return state.replace(env_state=state.env_state.replace(info=info))
 
     def init_sweep(keys, hyper, weights) -> SweepState:
@@ -189,7 +208,9 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
 
     names = [m.name for m in members]
     nan_members: set[str] = set()
-    curves = {"env_steps": [], "wall_s": [], "train": {k: [] for k in TRAIN_CURVES},
+    # With the curriculum on, its figures (`curriculum.METRICS`) are curves too.
+    train_curves = TRAIN_CURVES + (curriculum.METRICS if env.curriculum.enabled else ())
+    curves = {"env_steps": [], "wall_s": [], "train": {k: [] for k in train_curves},
               "eval": {"env_steps": [], "success": [], "collision": [], "timeout": [], "wall_s": []}}
     chunk_steps = trainer.steps_per_iteration * config.iterations_per_chunk
     finals = None
@@ -237,8 +258,8 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
         steps = (chunk.index + 1) * chunk_steps
         curves["env_steps"].append(steps)
         curves["wall_s"].append(prior["train_s"] + chunk.train_s)
-        means = loop.chunk_means({k: chunk.metrics[k] for k in TRAIN_CURVES}, axis=1)
-        for k in TRAIN_CURVES:
+        means = loop.chunk_means({k: chunk.metrics[k] for k in train_curves}, axis=1)
+        for k in train_curves:
             curves["train"][k].append(np.asarray(means[k]).tolist())
         summaries = chunk.evaluation
         if summaries is not None:

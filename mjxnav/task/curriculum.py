@@ -14,7 +14,7 @@ Jiang, Grefenstette and Rocktaschel 2021, "Prioritized Level Replay" (ICML; arXi
 - P_replay = (1 - rho) P_S + rho P_C, rho = `staleness_weight`.
 
 With an unbounded generator the buffer has a fixed size and a fresh level enters it only if it
-scores above the buffer's lowest (or a slot is empty), and the replay decision is a coin of
+scores at least the buffer's lowest (or a slot is empty), and the replay decision is a coin of
 fixed probability: the "robust PLR" form of Jiang, Dennis, Parker-Holder, Foerster, Grefenstette
 and Rocktaschel 2021, "Replay-Guided Adversarial Environment Design" (NeurIPS;
 arXiv:2110.02439).
@@ -25,8 +25,9 @@ not succeed (a collision, or the time limit away from the goal) and 0 if it did.
 enters with its episode's score; a replayed level's score moves toward the new one,
 score <- (1 - a) score + a new, a = `score_ema` (the reference implementation's
 `level_replay_alpha`), so a level failed once and then flown stays above the levels never
-failed until it is flown again. When the buffer is full, the entering level replaces the one
-of lowest score, the stalest among ties.
+failed until it is flown again. When the buffer is full, a fresh level scoring at least the lowest
+replaces the one of lowest score, the stalest among ties (so a buffer of failures still takes
+in new failures).
 
 The buffer is per environment (vmapped with it; no cross-environment or host traffic), not one
 global buffer as in PLR. Evaluation's `NavEnv.reset_to` layouts are not keys: their episodes
@@ -104,7 +105,7 @@ def replay_distribution(config: CurriculumConfig, levels: Levels) -> jax.Array:
 def record(config: CurriculumConfig, levels: Levels, score: jax.Array) -> Levels:
     """The buffer after the running episode ended with `score` (): a replayed level's score moves
     toward it; a fresh keyed level takes the first empty slot, or else replaces the lowest-scoring
-    (stalest among ties) if it scores higher."""
+    (stalest among ties) if it scores at least as high (so recent failures displace old ones)."""
     score = jnp.asarray(score, jnp.float32)
     k = config.buffer_size
     empty_slot = jnp.argmin(levels.filled)  # the first empty one, if any
@@ -113,14 +114,14 @@ def record(config: CurriculumConfig, levels: Levels, score: jax.Array) -> Levels
     lowest = jnp.argmin(jnp.where(ties, levels.last_drawn, jnp.iinfo(jnp.int32).max))
     has_room = ~levels.filled.all()
     target = jnp.where(has_room, empty_slot, lowest)
-    enters = levels.keyed & (levels.slot < 0) & (has_room | (score > levels.scores[lowest]))
+    enters = levels.keyed & (levels.slot < 0) & (has_room | (score >= levels.scores[lowest]))
     replayed = levels.slot >= 0
     slot = jnp.where(replayed, levels.slot, target)
     blended = (1 - config.score_ema) * levels.scores[slot] + config.score_ema * score
     new_score = jnp.where(replayed, blended, score)
     write = (replayed | enters) & (jnp.arange(k) == slot)
     return levels.replace(
-        keys=jnp.where(write[:, None], levels.key, levels.keys),
+        keys=jnp.where((write & ~replayed)[:, None], levels.key, levels.keys),
         scores=jnp.where(write, new_score, levels.scores),
         last_drawn=jnp.where(write & ~replayed, levels.episodes, levels.last_drawn),
         filled=levels.filled | write,
