@@ -105,7 +105,9 @@ def test_draws_follow_the_priorities_and_only_filled_slots(fresh_seed):
 
 def test_the_buffer_keeps_failures_and_updates_replayed_scores():
     config = CurriculumConfig(replay_prob=0.5, buffer_size=2, score_ema=0.5)
-    key = lambda i: jnp.array([0, i], jnp.uint32)  # noqa: E731
+    def key(i):
+        return jnp.array([0, i], jnp.uint32)
+
     levels = curriculum.empty(config, key(1), True)
     levels = curriculum.record(config, levels, 0.0)  # a success enters an empty slot
     levels = curriculum.record(config, levels.replace(key=key(2)), 1.0)
@@ -290,7 +292,9 @@ def test_it_trains_tiny():
 def test_a_sweep_member_at_zero_trains_what_the_curriculum_off_trains():
     """`--set env.curriculum.replay_prob=0,0.5`: the member at 0 trains what a plain run with
     the curriculum off trains, and the curriculum figures are curves."""
-    tiny = dataclasses.replace(preset("tiny"), eval_trials=4)
+    tiny = preset("tiny")  # with episodes short enough to end, and so to be replayed
+    tiny = dataclasses.replace(tiny, eval_trials=4,
+                               env=dataclasses.replace(tiny.env, episode_steps=16))
     members = sweep.make_members([0], {"env.curriculum.replay_prob": [0.0, 0.5]})
     result = sweep.run_sweep(tiny, members, log=None, final_eval=False)
     state, _ = jax.jit(make_train(tiny, NavEnv(tiny.env)).train)(jax.random.PRNGKey(0))

@@ -23,7 +23,8 @@ Episodes end on collision (termination: the footprint of radius
 `ArenaConfig.vehicle_radius_m` touches a wall or cylinder, the vehicle leaves the arena's
 flight region, drops below `min_altitude_m` or climbs above `max_altitude_m`) or after
 `episode_steps` steps (truncation). The environment resets itself on the step an episode ends,
-drawing a *fresh* layout, start and goal; brax's AutoResetWrapper would replay the first one
+drawing a *fresh* layout, start and goal (or, with `EnvConfig.curriculum` on, at times a buffered
+one it failed: `mjxnav.task.curriculum`); brax's AutoResetWrapper would replay the first one
 forever, so `step` refuses to run under it (for brax's trainer use `mjxnav.brax_training_wrap`).
 `state.obs` is then the new episode's first observation.
 
