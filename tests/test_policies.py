@@ -1,5 +1,5 @@
-"""The committed policies load and fly: `policies/gpu/` (the `gpu` preset, 2e8 steps of the rigid
-backend on an H100, 96 % on 1000 held-out random layouts), `policies/gpu-cp/` (the same preset
+"""The committed policies load and fly: `policies/gpu/` (the `gpu` preset with its layout
+curriculum, 2e8 steps of the rigid backend on an H100, 96 % on 1000 held-out random layouts), `policies/gpu-cp/` (the same preset
 trained and flown with the LiDAR velocity limiter at 0.28 m, H200, 97 %) and `policies/cpu/`
 (the `cpu` default, 6x6).
 
@@ -65,6 +65,8 @@ def test_gpu_cp_policy_is_the_preset_with_the_limiter():
     cfg = preset("gpu")
     limiter = dataclasses.replace(cfg.env.collision_prevention, dist_m=0.28)
     assert policy.env_config.collision_prevention.enabled
+    # Trained before the preset took the layout curriculum (issue 38): the preset without it.
     assert policy.env_config == dataclasses.replace(
-        cfg.env, backend=policy.env_config.backend, collision_prevention=limiter)
+        cfg.env, backend=policy.env_config.backend, collision_prevention=limiter,
+        curriculum=dataclasses.replace(cfg.env.curriculum, replay_prob=0.0))
     assert policy.ppo_config == cfg.ppo

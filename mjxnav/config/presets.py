@@ -7,6 +7,7 @@ import dataclasses
 from mjxnav.config.base import ConfigError
 from mjxnav.config.sections import (
     ArenaConfig,
+    CurriculumConfig,
     EnvConfig,
     PPOConfig,
     RandomizationConfig,
@@ -50,13 +51,14 @@ def _gpu() -> TrainConfig:
     R_clear at -0.3 with a 0.3 s look-ahead, the min-pool LiDAR encoder (the nearest range of
     each 9-beam sector), 256-256 hidden layers, 4,096 environments at lr 3e-3 decayed linearly,
     the velocity command limited to 2 m/s per axis (the paper gives R_v's 3 m/s threshold and no
-    bound on the action), and half the training layouts `random-dense` (4-8 cylinders in place
-    of 0-4). Only the reward and the critic read the layout; the actor reads the paper's
-    observation, pooled. Evaluation stays on `random`.
+    bound on the action), half the training layouts `random-dense` (4-8 cylinders in place
+    of 0-4), and half the resets replaying a layout the policy failed (prioritized level replay,
+    `CurriculumConfig.replay_prob` 0.5). Only the reward and the critic read the layout; the
+    actor reads the paper's observation, pooled. Evaluation stays on `random`.
     """
     return TrainConfig(
         env=EnvConfig(scenario="random:1,random-dense:1", backend="mjx", goal_scale_m=5.0,
-                      max_speed_cmd_mps=2.0,
+                      max_speed_cmd_mps=2.0, curriculum=CurriculumConfig(replay_prob=0.5),
                       reward=RewardConfig(distance_mode="path", k_clear=-0.3,
                                           clear_lookahead_s=0.3)),
         ppo=PPOConfig(
