@@ -63,6 +63,7 @@ import numpy as np
 
 from mjxnav import io_safe
 from mjxnav import scenarios as registry
+from mjxnav.cli import compile_cache
 from mjxnav.config import (
     RANDOMIZATION_LIMITS,
     ArenaConfig,
@@ -235,6 +236,8 @@ def _claim_out(out: Path | None, series: Path) -> Path:
 
 def main(argv=None) -> int:
     try:
+        argv, cache_choice = compile_cache.pop_flags(sys.argv[1:] if argv is None else list(argv))
+        compile_cache.enable(cache_choice)
         args, scenarios = _parse(argv)
         if args.planner:
             policy = planners.make(args.planner, EnvConfig(

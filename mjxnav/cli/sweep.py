@@ -62,6 +62,7 @@ import math
 import sys
 from pathlib import Path
 
+from mjxnav.cli import compile_cache
 from mjxnav.cli.train import default_preset, parse_config_options
 from mjxnav.config import (
     ConfigError,
@@ -179,6 +180,8 @@ def main(argv=None) -> int:
 
 def _main(argv: list[str], held: list[Path]) -> int:
     try:
+        argv, cache_choice = compile_cache.pop_flags(argv)
+        compile_cache.enable(cache_choice)
         folder = resume_folder(argv)
         if folder is None:
             config, members, out = parse_args(argv)

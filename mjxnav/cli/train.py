@@ -10,8 +10,11 @@
 Every field of `mjxnav.config.TrainConfig` can be set as `--section.field value` (see
 `--help`); `--preset` (paper, gpu, cpu, tiny, gpu-dr, cpu-dr) picks the starting values,
 `--scenario` is short for `--env.scenario` (`--arena`, its name before, still works but is
-deprecated). A run directory holds config.json (the full config), meta.json (versions,
-device, command line), metrics.jsonl and TensorBoard events (tb/), checkpoints/ (written
+deprecated). Compiled programs are kept in JAX's persistent compilation cache (on an accelerator
+by default), so a second run of the same config skips most of its compilation: `--compile-cache
+DIR` picks the folder (default `~/.cache/mjxnav/xla`), `--no-compile-cache` turns it off
+(`mjxnav.cli.compile_cache`). A run directory holds config.json (the full config), meta.json
+(versions, device, command line), metrics.jsonl and TensorBoard events (tb/), checkpoints/ (written
 atomically), and at the end policy.npz + policy.json (the final policy, see
 `mjxnav.learn.checkpoint`) and eval/ (the final evaluation on held-out layouts; eval-2, ... when eval/ holds an
 evaluation this training did not write).
@@ -42,6 +45,7 @@ from pathlib import Path
 import jax
 import tyro
 
+from mjxnav.cli import compile_cache
 from mjxnav.config import (
     PRESETS,
     ConfigError,
@@ -161,6 +165,8 @@ def _peek_physics_dt(args: list[str]) -> None:
 def main(argv: list[str] | None = None) -> int:
     run_dir, locked = None, False
     try:
+        argv, cache_choice = compile_cache.pop_flags(sys.argv[1:] if argv is None else list(argv))
+        compile_cache.enable(cache_choice)
         cfg, preset_name, resume_dir = parse_args(argv)
         if cfg.distributed:
             jax.distributed.initialize()
