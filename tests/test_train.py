@@ -44,9 +44,14 @@ def test_run_directory_contents(full_run):
     assert meta["device"]["backend"] == "cpu"
     config = json.loads((full_run / "config.json").read_text())
     assert config["preset"] == "tiny" and config["config"]["ppo"]["num_envs"] == 16
-    records = [json.loads(line) for line in (full_run / "metrics.jsonl").read_text().splitlines()]
+    lines = [json.loads(line) for line in (full_run / "metrics.jsonl").read_text().splitlines()]
+    records, final = lines[:-1], lines[-1]
     assert [r["iteration"] for r in records] == [2, 4]
     assert all(np.isfinite(r["ppo/loss"]) and "episode/success" in r for r in records)
+    assert "compile_s" in records[0] and "compile_s" not in records[1]
+    assert 0 < records[0]["since_start_s"] < records[1]["since_start_s"]
+    assert final["final_eval"] and final["env_steps"] == TINY_STEPS
+    assert final["eval/since_start_s"] > records[1]["since_start_s"]
     summary = json.loads((full_run / "summary.json").read_text())
     assert summary["env_steps"] == TINY_STEPS
     assert summary["compilations_of_train_chunk"] == 1, "train_chunk recompiled"
@@ -83,8 +88,8 @@ def test_resume_reproduces_uninterrupted_run(full_run, tmp_path):
     assert leaves == [k for k in b.files if k.startswith("leaf_")]
     for k in leaves:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-    rows = [json.loads(line)["iteration"] for line in (half / "metrics.jsonl").read_text().splitlines()]
-    assert rows == [2, 4]
+    rows = [json.loads(line) for line in (half / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows if not r.get("final_eval")] == [2, 4]
 
 
 @pytest.mark.slow

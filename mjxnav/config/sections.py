@@ -358,6 +358,15 @@ class EnvConfig:
     env1..env4) or a weighted mix such as "6x6:1,random:3"; every reset draws from it."""
     backend: Backend = "mjx"
     """Physics backend: "mjx" (mujoco.mjx, the reference) or "rigid" (hand-written, faster)."""
+    substep_unroll: int = 4
+    """Physics substeps unrolled per iteration of the control period's substep loop (lax.scan's
+    `unroll`, either backend), 1 to `substeps`: 1 a rolled loop, 4 each attitude period's
+    substeps, 20 the whole period. The same arithmetic; compile time and speed differ."""
+    mjx_trim: bool = False
+    """Backend "mjx": step MuJoCo on the vehicle alone (`mjxnav.sim.vehicle.trimmed_model`: no
+    arena, visual geoms or cameras, passive forces off), so a substep computes no geometry
+    nothing reads; the same dynamics (tested against C mj_step). `NavEnv.physics_model` is then
+    None; the obstacles stay in the layout, which the LiDAR and the collision test read."""
     episode_steps: int = 800
     """Control steps per episode before truncation (Table 1: 800)."""
     control_period_s: float = 0.02
@@ -513,6 +522,9 @@ class TrainConfig:
     """Trials of each evaluation."""
     eval_seed: int = 12345
     """Seed of the held-out evaluation layouts (disjoint from training draws)."""
+    eval_warmup: bool = True
+    """Compile the evaluation in a background thread while the first chunk trains (by flying
+    the initial policy once), so the first evaluation does not wait for its compilation."""
     progress: bool = True
     """Show a live progress line."""
     num_devices: int = 0

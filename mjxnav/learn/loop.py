@@ -28,13 +28,31 @@ hooks; nothing of the loop runs on the device but `chunk_fn`.
 from __future__ import annotations
 
 import dataclasses
+import os
 import signal
 import threading
 import time
+from pathlib import Path
 from typing import Any, Callable
 
 import jax
 import numpy as np
+
+_IMPORTED_AT = time.time()
+
+
+def process_start_time() -> float:
+    """Epoch seconds at which this process started (to 10 ms, from Linux's /proc: the kernel's
+    start tick of the process against the uptime), so that "seconds since the command's start"
+    include the interpreter's start and the imports; where /proc cannot be read, the time this
+    module was imported."""
+    try:
+        fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+        started_after_boot = int(fields[19]) / os.sysconf("SC_CLK_TCK")  # field 22, starttime
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return _IMPORTED_AT
+    return min(time.time() - (uptime - started_after_boot), _IMPORTED_AT)
 
 
 @dataclasses.dataclass

@@ -10,7 +10,9 @@ import datetime
 import json
 import math
 import sys
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -176,6 +178,36 @@ def _chunk_summary(metrics: dict) -> dict:
     return {k: float(v) for k, v in loop.chunk_means(metrics).items()}
 
 
+class EvalWarmup:
+    """The held-out evaluation flown once with the initial policy in a background thread, so
+    that its programs (layouts, the batched rollout, the failure classes) compile while the
+    first chunk trains and the first evaluation finds them compiled (`TrainConfig.eval_warmup`).
+
+    `wait()` blocks until it is done and returns the seconds it waited; `seconds` is how long
+    the warm-up took (None before it ended). A failed warm-up is ignored: the evaluation that
+    follows compiles for itself and raises what is wrong."""
+
+    def __init__(self, evaluate: Callable[[], object]):
+        self.seconds: float | None = None
+        self.error: Exception | None = None
+        self._thread = threading.Thread(target=self._run, args=(evaluate,), daemon=True,
+                                        name="mjxnav-eval-warmup")
+        self._thread.start()
+
+    def _run(self, evaluate) -> None:
+        t0 = time.time()
+        try:
+            evaluate()
+        except Exception as e:  # noqa: BLE001 - the real evaluation reports it
+            self.error = e
+        self.seconds = time.time() - t0
+
+    def wait(self) -> float:
+        t0 = time.time()
+        self._thread.join()
+        return time.time() - t0
+
+
 DIVERGENCE_METRICS = ("ppo/loss", "ppo/value_loss", "ppo/grad_norm")
 """Per-iteration metrics whose magnitude above `divergence_limit` stops the run."""
 
@@ -240,6 +272,16 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
         logger.close(quiet=True)  # already closed unless an error is on its way out
 
 
+def _log_final(run_dir: Path, state, final: dict, since_start_s: float) -> None:
+    """The final evaluation as the last record of metrics.jsonl (`"final_eval": true`), with
+    when it ended: `eval/since_start_s` as the periodic evaluations have it."""
+    record = {"iteration": int(state.iteration), "env_steps": int(state.env_steps),
+              "final_eval": True, "eval/since_start_s": since_start_s,
+              **{f"eval/{k}": v for k, v in final.items() if isinstance(v, (int, float))}}
+    with io_safe.open_append(run_dir / "metrics.jsonl") as f:
+        f.write(json.dumps(record) + "\n")
+
+
 def _record_budget(run_dir: Path, meta: dict) -> None:
     """Rewrite config.json with a resume's `--ppo.total-timesteps` when it changed the budget,
     so that a later `--resume` without the flag continues to the same end."""
@@ -270,6 +312,27 @@ def _train(cfg: TrainConfig, run_dir: Path, built: Built, meta: dict, state, pri
           file=sys.stderr)
 
     clock = loop.Clock()
+    started = loop.process_start_time()
+
+    def since_start() -> float:
+        """Seconds since the command started (the interpreter's start and imports included)."""
+        return time.time() - started
+    warm = {"wait_s": 0.0}
+
+    def evaluate(params) -> dict:
+        """The held-out evaluation of a policy mean: `evaluate.summarize`'s figures."""
+        if "warmup" in warm:
+            warm["wait_s"] += warm["warmup"].wait()
+        policy = ckpt.Policy(trainer.networks, params, cfg.env, cfg.ppo, str(run_dir))
+        results, _ = evaluation.evaluate(policy, (cfg.eval_scenario,), cfg.eval_trials, cfg.eval_seed, env=env)
+        return results
+
+    def host_params(state):
+        return trainer.to_host(state).params if trainer.num_devices > 1 else state.params
+
+    if cfg.eval_warmup and jax.process_count() == 1:
+        initial = host_params(state)
+        warm["warmup"] = EvalWarmup(lambda: evaluate(initial))
 
     def timing() -> dict:
         """The run's time so far, over every segment."""
@@ -297,12 +360,9 @@ def _train(cfg: TrainConfig, run_dir: Path, built: Built, meta: dict, state, pri
                                      f"stopped, {where}")
 
     def periodic_eval(chunk: loop.Chunk) -> dict:
-        """The held-out evaluation of the chunk's policy mean: `evaluate.summarize`'s figures."""
-        state = chunk.state
-        params = trainer.to_host(state).params if trainer.num_devices > 1 else state.params
-        policy = ckpt.Policy(trainer.networks, params, cfg.env, cfg.ppo, str(run_dir))
-        results, _ = evaluation.evaluate(policy, (cfg.eval_scenario,), cfg.eval_trials, cfg.eval_seed, env=env)
-        return results[cfg.eval_scenario]
+        """The held-out evaluation of the chunk's policy mean, and when it ended."""
+        result = evaluate(host_params(chunk.state))[cfg.eval_scenario]
+        return {**result, "since_start_s": since_start()}
 
     def log(chunk: loop.Chunk, clock: loop.Clock) -> None:
         """One metrics.jsonl / TensorBoard record and the progress line."""
@@ -312,7 +372,11 @@ def _train(cfg: TrainConfig, run_dir: Path, built: Built, meta: dict, state, pri
         rate = (clock.steady_chunks * chunk_steps / clock.steady_s if clock.steady_s > 0
                 else chunk_steps / chunk.seconds)
         record = {"iteration": int(chunk.state.iteration), "env_steps": env_steps,
-                  "wall_s": prior["wall_s"] + chunk.wall_s, "steps_per_s": rate, **summary}
+                  "wall_s": prior["wall_s"] + chunk.wall_s,
+                  "since_start_s": chunk.wall_s + (clock.start - started), "steps_per_s": rate,
+                  **summary}
+        if clock.chunks == 1:  # the segment's first chunk: its time is mostly compilation
+            record["compile_s"] = clock.compile_s
         if chunk.evaluation is not None:
             record.update({f"eval/{k}": v for k, v in chunk.evaluation.items()
                            if isinstance(v, (int, float))})
@@ -348,7 +412,8 @@ def _train(cfg: TrainConfig, run_dir: Path, built: Built, meta: dict, state, pri
     policy = ckpt.Policy(trainer.networks, params, cfg.env, cfg.ppo, str(run_dir))
     if writer:  # before the final evaluation, which must not be able to lose it
         ckpt.save_policy(run_dir, params, cfg, {"env_steps": int(state.env_steps), "seed": cfg.seed})
-    results, _ = evaluation.evaluate(policy, (cfg.eval_scenario,), cfg.eval_trials, cfg.eval_seed, env=env)
+    results = evaluate(params)
+    final_at = since_start()
     if not writer:
         return {}
     eval_dir = io_safe.claim_folder(run_dir / ("eval" if i == 1 else f"eval-{i}") for i in range(1, 10_000))
@@ -357,6 +422,7 @@ def _train(cfg: TrainConfig, run_dir: Path, built: Built, meta: dict, state, pri
               file=sys.stderr)
     evaluation.write_results(eval_dir, results, policy, cfg.eval_trials, cfg.eval_seed, True)
     final = results[cfg.eval_scenario]
+    _log_final(run_dir, state, final, final_at)
     if total["steady_time_s"] > 0:
         steps_per_s, rate_note = total["steady_steps"] / total["steady_time_s"], "after compilation"
     elif total["chunk_time_s"] > 0:  # every segment ran a single chunk
@@ -375,8 +441,11 @@ def _train(cfg: TrainConfig, run_dir: Path, built: Built, meta: dict, state, pri
         "compilations_of_train_chunk": cache_size,
         "final_train_metrics": last_metrics,
         "eval": {"scenario": cfg.eval_scenario, "trials": cfg.eval_trials, "folder": eval_dir.name,
-                 **final},
+                 "since_start_s": final_at, **final},
+        "eval_warmup_s": warm["warmup"].seconds if "warmup" in warm else None,
+        "eval_warmup_wait_s": warm["wait_s"],
         "total_wall_s": prior["wall_s"] + clock.elapsed(),
+        "since_start_s": since_start(),
     }
     ckpt.atomic_write_json(run_dir / "summary.json", summary)
     lo, hi = final["success_ci95"]
