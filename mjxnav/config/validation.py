@@ -228,6 +228,10 @@ def validate_env(cfg: EnvConfig, prefix: str = "env.") -> None:
     _check(0 <= cfg.min_altitude_m < cfg.control.flight_height_m < cfg.max_altitude_m,
            f"{prefix}control.flight_height_m", "between min_altitude_m and max_altitude_m",
            cfg.control.flight_height_m)
+    unroll = cfg.substep_unroll
+    _check(isinstance(unroll, int) and not isinstance(unroll, bool) and 1 <= unroll <= cfg.substeps,
+           f"{prefix}substep_unroll", f"a whole number in [1, substeps={cfg.substeps}]", unroll)
+    _check(isinstance(cfg.mjx_trim, bool), f"{prefix}mjx_trim", "true or false", cfg.mjx_trim)
     beams = cfg.lidar.num_beams
     for name, low, high in (("scan_memory_frames", 0, 16), ("scan_memory_period_steps", 1, 50),
                             ("scan_memory_beams", 1, beams)):

@@ -27,12 +27,14 @@ from mjxnav.config import EnvConfig
 from mjxnav.sim import control, rotations
 from mjxnav.sim.vehicle import (  # noqa: F401 (re-exported: the vehicle's model and parameters)
     MJX_DISABLED,
+    MJX_TRIMMED,
     VEHICLE_BODY,
     VehicleParams,
     _vehicle_ids,
     load_model,
     prepare_model,
     quadrotor_xml_path,
+    trimmed_model,
 )
 
 
@@ -136,13 +138,13 @@ def _uncommitted(tree):
     return jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)), tree)
 
 
-def _repeat(block, count: int, carry, unroll: bool = False):
-    """Apply block to carry count times: a lax.scan (unrolled if asked), or one plain call when
-    count is 1."""
+def _repeat(block, count: int, carry, unroll: int = 1):
+    """Apply block to carry count times: a lax.scan unrolling `unroll` blocks per iteration
+    (clipped to [1, count]), or one plain call when count is 1."""
     if count == 1:
         return block(carry)
     return jax.lax.scan(lambda c, _: (block(c), None), carry, None, length=count,
-                        unroll=count if unroll else 1)[0]
+                        unroll=max(1, min(count, unroll)))[0]
 
 
 class Quadrotor:
@@ -154,9 +156,14 @@ class Quadrotor:
       hover_thrust_n: (4,) rotor thrusts that hold the vehicle still, N.
       gains: control.Gains from env_config.control and params.
       mj_model: the model with MJX_DISABLED applied (a copy; the caller's is not changed).
-      mjx_model: mjx.put_model(mj_model). A per-environment model passed to control_period
-        should be derived from it (e.g. `mjx_model.tree_replace({"geom_pos": ...})`).
+      mjx_model: mjx.put_model of the model MJX steps: mj_model, or with env_config.mjx_trim
+        the vehicle alone (`vehicle.trimmed_model`). A per-environment model passed to
+        control_period should be derived from it (e.g.
+        `mjx_model.tree_replace({"geom_pos": ...})`).
+      arena_in_model: whether mjx_model holds the arena's geoms (False when trimmed: there is
+        nothing to write a layout into, and NavEnv.physics_model is None).
       substeps: physics steps per control period.
+      unroll: physics steps unrolled per iteration of the substep loop (env_config.substep_unroll).
 
     The physics state is an `mjx.Data` ("mjx") or a `RigidState` ("rigid"); `kinematics(state)`
     reads either the same way. The methods are pure functions of their arguments: jit and vmap
@@ -169,7 +176,11 @@ class Quadrotor:
                              f"timestep {mj_model.opt.timestep}")
         self.backend = env_config.backend
         self.substeps = env_config.substeps
+        self.unroll = env_config.substep_unroll
         self.mj_model = prepare_model(mj_model)
+        trim = env_config.mjx_trim and self.backend == "mjx"
+        self.arena_in_model = not trim
+        physics = trimmed_model(self.mj_model) if trim else self.mj_model
         self.params = VehicleParams.from_model(self.mj_model)
         # Computed once here: init runs at every auto-reset and should not redo the pinv.
         self.hover_thrust_n = np.asarray(self.params.hover_thrust_n(), np.float32)
@@ -180,12 +191,12 @@ class Quadrotor:
                              "attitude | velocity | control period); got "
                              f"{g.rate_period}, {g.attitude_period}, {g.velocity_period}, "
                              f"{self.substeps} physics steps")
-        self._body, joint, actuators = _vehicle_ids(self.mj_model, VEHICLE_BODY)
-        self._qpos = int(self.mj_model.jnt_qposadr[joint])
-        self._dof = int(self.mj_model.jnt_dofadr[joint])
+        self._body, joint, actuators = _vehicle_ids(physics, VEHICLE_BODY)
+        self._qpos = int(physics.jnt_qposadr[joint])
+        self._dof = int(physics.jnt_dofadr[joint])
         self._ctrl = actuators
-        self._act = self.mj_model.actuator_actadr[actuators]
-        self.mjx_model = _uncommitted(mjx.put_model(self.mj_model))
+        self._act = physics.actuator_actadr[actuators]
+        self.mjx_model = _uncommitted(mjx.put_model(physics))
         match self.backend:
             case "mjx":
                 self._data0 = _uncommitted(mjx.make_data(self.mjx_model))
@@ -292,6 +303,10 @@ class Quadrotor:
 
         `model` is a per-environment mjx.Model (obstacle geometry written into it); the vehicle
         ignores obstacles since contacts are off, and the rigid backend ignores `model`.
+
+        Each scan unrolls `self.unroll` physics steps' worth of its blocks per iteration
+        (`EnvConfig.substep_unroll`: with the default 4, an attitude period's 4 rate periods;
+        with 20, the whole period), which changes how XLA fuses, not what is computed.
         `disturbance` (held over the period) perturbs the vehicle and the velocity the
         velocity loop reads; None runs the model as it is.
         """
@@ -304,24 +319,28 @@ class Quadrotor:
             phys, ctrl = carry
             return self._step(phys, ctrl.rotor_cmd, model, disturbance), ctrl
 
+        u = self.unroll  # physics steps per scan iteration; a block of n steps unrolls u // n
+
         def rate_period(carry):
             phys, ctrl = carry
             ctrl = control.rate_stage(g, ctrl, self.kinematics(phys).body_rates)
-            return _repeat(physics, g.rate_period, (phys, ctrl))
+            return _repeat(physics, g.rate_period, (phys, ctrl), u)
 
         def attitude_period(carry):
             phys, ctrl = carry
             ctrl = control.attitude_stage(g, ctrl, self.kinematics(phys).quat)
-            # Unrolling the 4 rate periods of an attitude period lets XLA fuse across physics
-            # steps (docs/sources.md: an unroll of 4 is the fastest MJX substep loop on an H200).
+            # Unrolling lets XLA fuse across physics steps (docs/sources.md: an unroll of 4 is
+            # the fastest MJX substep loop on an H200).
             return _repeat(rate_period, g.attitude_period // g.rate_period, (phys, ctrl),
-                           unroll=True)
+                           u // g.rate_period)
 
         def velocity_period(carry):
             phys, ctrl = carry
             kin = self.kinematics(phys)
             velocity = kin.velocity if disturbance is None else kin.velocity + disturbance.velocity_error_mps
             ctrl = control.velocity_stage(g, ctrl, kin.position, velocity, velocity_cmd)
-            return _repeat(attitude_period, g.velocity_period // g.attitude_period, (phys, ctrl))
+            return _repeat(attitude_period, g.velocity_period // g.attitude_period, (phys, ctrl),
+                           u // g.attitude_period)
 
-        return _repeat(velocity_period, self.substeps // g.velocity_period, (state, ctrl_state))
+        return _repeat(velocity_period, self.substeps // g.velocity_period, (state, ctrl_state),
+                       u // g.velocity_period)

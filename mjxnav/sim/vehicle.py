@@ -65,6 +65,11 @@ them off leaves the result unchanged (EULERDAMP with zero damping refactors the 
 matrix) and lets MJX skip building an empty constraint problem and a second factorization."""
 
 
+MJX_TRIMMED = (mujoco.mjtDisableBit.mjDSBL_SPRING, mujoco.mjtDisableBit.mjDSBL_DAMPER)
+"""What `EnvConfig.mjx_trim` turns off beyond MJX_DISABLED: passive forces (the vehicle has no
+springs or dampers, so MJX's spring-damper pass adds zeros)."""
+
+
 def quadrotor_xml_path() -> Path:
     """Path of the vehicle MJCF, assets/quadrotor.xml (honours MJXNAV_ASSETS)."""
     return asset_path("quadrotor.xml")
@@ -80,6 +85,28 @@ def prepare_model(mj_model: mujoco.MjModel) -> mujoco.MjModel:
     model = mj_model.__copy__()
     for flag in MJX_DISABLED:
         model.opt.disableflags |= int(flag)
+    return model
+
+
+def trimmed_model(mj_model: mujoco.MjModel) -> mujoco.MjModel:
+    """The vehicle alone, for stepping MJX (`EnvConfig.mjx_trim`): assets/quadrotor.xml without
+    its geoms (visual only: no contacts, no mass) and cameras, with MJX_DISABLED and MJX_TRIMMED
+    off, so a substep computes no geometry, camera or passive force that nothing reads. Raises
+    ValueError when mj_model's vehicle, timestep, integrator or gravity differ from the file's
+    (a model built from another vehicle cannot be trimmed this way)."""
+    spec = mujoco.MjSpec.from_file(str(quadrotor_xml_path()))
+    for element in [*spec.geoms, *spec.cameras, *spec.lights]:
+        spec.delete(element)
+    model = prepare_model(spec.compile())
+    for flag in MJX_TRIMMED:
+        model.opt.disableflags |= int(flag)
+    ours, theirs = VehicleParams.from_model(model), VehicleParams.from_model(mj_model)
+    same = (ours.timestep_s == theirs.timestep_s and model.opt.integrator == mj_model.opt.integrator
+            and all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in
+                    zip(jax.tree_util.tree_leaves(ours), jax.tree_util.tree_leaves(theirs))))
+    if not same:
+        raise ValueError("env.mjx_trim steps the vehicle of assets/quadrotor.xml; this model's "
+                         "vehicle, timestep, integrator or gravity differ from it")
     return model
 
 

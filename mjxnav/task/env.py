@@ -439,8 +439,9 @@ class NavEnv(Env):
 
     def physics_model(self, layout: arena.Layout):
         """The mjx.Model an environment in `layout` steps its vehicle on: the shared model with
-        the layout's obstacles written into its geoms (backend "mjx"), or None (rigid)."""
-        if self.config.backend != "mjx":
+        the layout's obstacles written into its geoms (backend "mjx"), or None (rigid, or a
+        trimmed MJX model without the arena, `EnvConfig.mjx_trim`)."""
+        if self.config.backend != "mjx" or not self.vehicle.arena_in_model:
             return None
         return arena.write_geoms(self.vehicle.mjx_model, layout, self.geom_ids,
                                  self.config.arena)
