@@ -36,17 +36,21 @@ import argparse
 import dataclasses
 import math
 import re
+import shlex
 import sys
 import traceback
 from pathlib import Path
 
 import jax
 
-from benchmarks.harness import (SECTIONS, Clock, Settings, default_settings, env_config,
-                                fmt_rate, guarded, log, make_env, measure_env_step, skipped)
+from benchmarks.harness import (DEFAULT_SECTIONS, SECTIONS, Clock, Settings, default_settings,
+                                env_config, fmt_rate, guarded, log, make_env, measure_env_step,
+                                skipped)
+from benchmarks.mjx_variants import mjx_variants_section
 from benchmarks.report import Report, points_with_status
 from benchmarks.scaling import scaling_section
 from benchmarks.stages import stages_section
+from benchmarks.time_to_success import time_to_success_section
 from benchmarks.training import brax_section, encoders_section, members_section, ppo_section
 from mjxnav.learn import checkpoint
 from mjxnav.config import to_dict
@@ -95,9 +99,11 @@ def env_section(settings: Settings, clock: Clock, report: Report, key: jax.Array
 
 # ------------------------------------------------------------------------------------- CLI
 
-SECTION_FUNCTIONS = {"env": env_section, "stages": stages_section, "ppo": ppo_section,
+SECTION_FUNCTIONS = {"env": env_section, "stages": stages_section,
+                     "mjx_variants": mjx_variants_section, "ppo": ppo_section,
                      "members": members_section, "encoders": encoders_section,
-                     "brax": brax_section, "scaling": scaling_section}
+                     "brax": brax_section, "scaling": scaling_section,
+                     "time_to_success": time_to_success_section}
 
 
 def _int_list(text: str) -> tuple[int, ...]:
@@ -131,8 +137,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m benchmarks.bench",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="benchmarks/results", help="folder of the JSON and markdown")
-    p.add_argument("--sections", type=_name_list(SECTIONS), default=SECTIONS,
-                   help=f"comma-separated subset of {','.join(SECTIONS)} (default all)")
+    p.add_argument("--sections", type=_name_list(SECTIONS), default=DEFAULT_SECTIONS,
+                   help=f"comma-separated subset of {','.join(SECTIONS)} (default "
+                        f"{','.join(DEFAULT_SECTIONS)})")
     p.add_argument("--num-envs", type=_int_list, default=None, help="env sweep, e.g. 4096,16384")
     p.add_argument("--stage-num-envs", type=int, default=None, help="num_envs of the stages")
     p.add_argument("--scaling-num-envs", type=int, default=None, help="num_envs of the scaling")
@@ -149,6 +156,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--quick", action="store_true", help="tiny sizes (tests, CPU smoke runs)")
     p.add_argument("--tag", default=None, help="short name in the file names (default full/quick)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--preset", choices=tuple(PRESETS), default=None,
+                   help="training preset of the time_to_success section (default gpu)")
+    p.add_argument("--seeds", type=_int_list, default=None,
+                   help="seeds of the time_to_success section (default 0,1,2)")
+    p.add_argument("--train-args", default=None,
+                   help="more mjxnav.train options of time_to_success, one string, e.g. "
+                        "'--ppo.total-timesteps 100000000 --eval-every-chunks 5'")
+    p.add_argument("--tts-cache", choices=("warm", "cold", "user"), default=None,
+                   help="compile cache of time_to_success: one fresh folder for all seeds "
+                        "(warm, the default), one per seed (cold), or the user's")
     args = p.parse_args(argv)
     for name in ("repeats", "scan_steps", "stage_num_envs", "scaling_num_envs"):
         value = getattr(args, name)
@@ -177,6 +194,8 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
         "scaling_num_envs": args.scaling_num_envs, "backends": args.backends,
         "presets": args.presets, "repeats": args.repeats, "scan_steps": args.scan_steps,
         "budget_s": args.budget_s, "member_splits": args.member_splits,
+        "tts_preset": args.preset, "tts_seeds": args.seeds, "tts_cache": args.tts_cache,
+        "tts_args": None if args.train_args is None else tuple(shlex.split(args.train_args)),
     }
     return dataclasses.replace(s, **{k: v for k, v in over.items() if v is not None})
 

@@ -22,11 +22,15 @@ import jax.numpy as jnp
 from mjxnav.config import ArenaConfig, EnvConfig, LidarConfig
 from mjxnav.task.env import NavEnv
 
-SECTIONS = ("env", "stages", "ppo", "members", "encoders", "brax", "scaling")
+SECTIONS = ("env", "stages", "mjx_variants", "ppo", "members", "encoders", "brax", "scaling",
+            "time_to_success")
 """Section names, in the order a run measures them."""
 
-SECTION_WEIGHTS = {"env": 3.0, "stages": 1.5, "ppo": 2.0, "members": 1.0, "encoders": 1.0, "brax": 2.0,
-                   "scaling": 1.0}
+DEFAULT_SECTIONS = ("env", "stages", "ppo", "members", "encoders", "brax", "scaling")
+"""What a run without --sections measures (mjx_variants and time_to_success only on request)."""
+
+SECTION_WEIGHTS = {"env": 3.0, "stages": 1.5, "mjx_variants": 3.0, "ppo": 2.0, "members": 1.0,
+                   "encoders": 1.0, "brax": 2.0, "scaling": 1.0, "time_to_success": 10.0}
 """Relative share of the time budget of each section (about 2.3, 1.2, 1.6, 0.8, 0.8, 1.6, 0.8 min of 9)."""
 
 
@@ -70,6 +74,14 @@ class Settings:
     """Tiny sizes for tests and CPU smoke runs."""
     cpu_scaled: bool
     """Presets' num_envs and iterations_per_chunk scaled down (no accelerator)."""
+    tts_preset: str = "gpu"
+    """Training preset of the time_to_success section."""
+    tts_seeds: tuple[int, ...] = (0, 1, 2)
+    """Seeds of the time_to_success section, trained one after the other."""
+    tts_args: tuple[str, ...] = ()
+    """More `python -m mjxnav.train` options of the time_to_success section."""
+    tts_cache: str = "warm"
+    """Compile cache of the time_to_success section: warm, cold or user (its module says)."""
 
 
 def default_settings(platform: str, quick: bool = False) -> Settings:

@@ -242,6 +242,9 @@ def render_markdown(data: dict) -> str:
         parts += [f"## Scaling with scene complexity at num_envs = {s['num_envs']}", "",
                   _md_table(["what", "backend", "primitives", "beams", "slots",
                              "per s (scans or env steps)", "ms/step", "status"], rows), ""]
+    for name in ("mjx_variants", "time_to_success"):  # sections that render their own table
+        if sec.get(name, {}).get("markdown"):
+            parts += [sec[name]["markdown"], ""]
     if data.get("errors"):
         parts += ["## Section errors", ""]
         parts += [f"- {k}: {str(e).splitlines()[0]}" for k, e in data["errors"].items()]

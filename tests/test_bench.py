@@ -156,7 +156,7 @@ def test_member_splits_flag_is_checked(tmp_path, capsys):
 def test_budget_skips_points_and_keeps_the_shape(tmp_path, capsys):
     code, _, data = _run(tmp_path, "--budget-s", "0.001")
     assert code == 0 and data["status"] == "complete" and data["errors"] == {}
-    assert set(data["sections"]) == set(bench.SECTIONS)
+    assert set(data["sections"]) == set(bench.DEFAULT_SECTIONS)
     statuses = {r["status"] for r in data["sections"]["env"]["points"]}
     statuses |= {r["status"] for r in data["sections"]["stages"]["stages"].values()}
     statuses |= {r["status"] for r in data["sections"]["ppo"]["presets"].values()}

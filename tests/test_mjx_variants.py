@@ -134,3 +134,24 @@ def test_trimmed_env_has_no_per_env_model():
 def test_substep_unroll_range(value):
     with pytest.raises((ConfigError, ValueError), match="substep_unroll"):
         dataclasses.replace(EnvConfig(), substep_unroll=value)
+
+
+def test_warp_needs_the_trimmed_model():
+    with pytest.raises((ConfigError, ValueError), match="mjx_impl"):
+        EnvConfig(mjx_impl="warp")
+    EnvConfig(mjx_impl="warp", mjx_trim=True)
+
+
+@pytest.mark.slow
+def test_warp_control_period_matches_c(mj_model):
+    """MuJoCo Warp (on the CPU here) flies the cascade as C MuJoCo does; skipped without
+    warp-lang (the `cuda` extra)."""
+    pytest.importorskip("warp")
+    quad = quadrotor.Quadrotor(mj_model, EnvConfig(mjx_trim=True, mjx_impl="warp"))
+    rng, _ = fresh_rng()
+    position = rng.uniform(-3.0, 3.0, (BATCH, 3)).astype(np.float32)
+    position[:, 2] = rng.uniform(0.8, 1.6, BATCH)
+    yaw = rng.uniform(-np.pi, np.pi, BATCH).astype(np.float32)
+    commands = rng.uniform(-3.0, 3.0, (BATCH, PERIODS, 2)).astype(np.float32)
+    _compare(_jax_control_periods(quad, position, yaw, commands),
+             _c_control_periods(quad, position, yaw, commands), "warp control_period vs C")

@@ -367,6 +367,10 @@ class EnvConfig:
     arena, visual geoms or cameras, passive forces off), so a substep computes no geometry
     nothing reads; the same dynamics (tested against C mj_step). `NavEnv.physics_model` is then
     None; the obstacles stay in the layout, which the LiDAR and the collision test read."""
+    mjx_impl: Literal["jax", "warp"] = "jax"
+    """Backend "mjx": MJX's implementation, "jax" or "warp" (MuJoCo Warp, `mujoco.mjx`'s
+    impl="warp"; needs warp-lang, the `cuda` extra, an NVIDIA GPU or the CPU, `mjx_trim` on and
+    randomization off: it steps one shared model)."""
     episode_steps: int = 800
     """Control steps per episode before truncation (Table 1: 800)."""
     control_period_s: float = 0.02

@@ -232,6 +232,9 @@ def validate_env(cfg: EnvConfig, prefix: str = "env.") -> None:
     _check(isinstance(unroll, int) and not isinstance(unroll, bool) and 1 <= unroll <= cfg.substeps,
            f"{prefix}substep_unroll", f"a whole number in [1, substeps={cfg.substeps}]", unroll)
     _check(isinstance(cfg.mjx_trim, bool), f"{prefix}mjx_trim", "true or false", cfg.mjx_trim)
+    _check(cfg.mjx_impl == "jax" or (cfg.mjx_trim and not cfg.randomization.enabled),
+           f"{prefix}mjx_impl", "jax unless mjx_trim is on and randomization off (MuJoCo Warp "
+           "steps one shared model)", cfg.mjx_impl)
     beams = cfg.lidar.num_beams
     for name, low, high in (("scan_memory_frames", 0, 16), ("scan_memory_period_steps", 1, 50),
                             ("scan_memory_beams", 1, beams)):

@@ -196,10 +196,11 @@ class Quadrotor:
         self._dof = int(physics.jnt_dofadr[joint])
         self._ctrl = actuators
         self._act = physics.actuator_actadr[actuators]
-        self.mjx_model = _uncommitted(mjx.put_model(physics))
+        impl = env_config.mjx_impl if self.backend == "mjx" else "jax"
+        self.mjx_model = _uncommitted(mjx.put_model(physics, impl=impl))
         match self.backend:
             case "mjx":
-                self._data0 = _uncommitted(mjx.make_data(self.mjx_model))
+                self._data0 = _uncommitted(mjx.make_data(physics, impl=impl))
                 self._make_state, self._read, self._step = (
                     self._mjx_state, self._mjx_kinematics, self._mjx_step)
             case "rigid":
