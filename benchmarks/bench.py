@@ -46,7 +46,7 @@ import jax
 from benchmarks.harness import (DEFAULT_SECTIONS, SECTIONS, Clock, Settings, default_settings,
                                 env_config, fmt_rate, guarded, log, make_env, measure_env_step,
                                 skipped)
-from benchmarks.mjx_variants import mjx_variants_section
+from benchmarks.mjx_variants import VARIANTS, mjx_variants_section
 from benchmarks.report import Report, points_with_status
 from benchmarks.scaling import scaling_section
 from benchmarks.stages import stages_section
@@ -156,6 +156,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--quick", action="store_true", help="tiny sizes (tests, CPU smoke runs)")
     p.add_argument("--tag", default=None, help="short name in the file names (default full/quick)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--mjx-variants", type=_name_list(tuple(VARIANTS)), default=None,
+                   help="variants of the mjx_variants section, e.g. unroll4,trim_unroll4 (default all)")
     p.add_argument("--preset", choices=tuple(PRESETS), default=None,
                    help="training preset of the time_to_success section (default gpu)")
     p.add_argument("--seeds", type=_int_list, default=None,
@@ -196,6 +198,7 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
         "budget_s": args.budget_s, "member_splits": args.member_splits,
         "tts_preset": args.preset, "tts_seeds": args.seeds, "tts_cache": args.tts_cache,
         "tts_args": None if args.train_args is None else tuple(shlex.split(args.train_args)),
+        "mjx_variants": args.mjx_variants,
     }
     return dataclasses.replace(s, **{k: v for k, v in over.items() if v is not None})
 

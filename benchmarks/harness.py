@@ -82,6 +82,8 @@ class Settings:
     """More `python -m mjxnav.train` options of the time_to_success section."""
     tts_cache: str = "warm"
     """Compile cache of the time_to_success section: warm, cold or user (its module says)."""
+    mjx_variants: tuple[str, ...] = ()
+    """Variants of the mjx_variants section, in order (empty: all of its VARIANTS)."""
 
 
 def default_settings(platform: str, quick: bool = False) -> Settings:

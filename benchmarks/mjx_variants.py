@@ -80,7 +80,7 @@ def mjx_variants_section(settings: Settings, clock: Clock, report: Report, key: 
                    "jax.vmap over num_envs, lax.scan of scan_steps calls",
            "num_envs": n, "variants": {}, "config": to_dict(env_config("mjx"))}
     report.data["sections"]["mjx_variants"] = out
-    for i, name in enumerate(VARIANTS):
+    for i, name in enumerate(settings.mjx_variants or tuple(VARIANTS)):
         unroll, trim, impl = VARIANTS[name]
         row = {"substep_unroll": unroll, "mjx_trim": trim, "mjx_impl": impl}
         out["variants"][name] = row

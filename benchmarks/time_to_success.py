@@ -94,7 +94,13 @@ def time_to_success_section(settings: Settings, clock: Clock, report: Report,
             try:
                 command, proc, wall = _train(seed, settings, run_dir, cache, remaining)
             except subprocess.TimeoutExpired:
-                out["seeds"][str(seed)] = {"status": "error", "error": "timed out"}
+                # The evaluations it made before the budget ran out still tell the times.
+                record = {"status": "error", "error": "timed out", "wall_s": remaining}
+                if (run_dir / "metrics.jsonl").exists():
+                    curve = evaluations(run_dir / "metrics.jsonl")
+                    record.update(curve=curve, **{f"time_to_{round(100 * t)}": time_to(curve, t)
+                                                  for t in THRESHOLDS})
+                out["seeds"][str(seed)] = record
                 continue
             record = {"command": command[1:], "wall_s": wall, "returncode": proc.returncode}
             if proc.returncode != 0:
