@@ -31,7 +31,7 @@ def synthetic_layouts(key: jax.Array, num_envs: int, num_walls: int, num_cylinde
         wall_valid=jnp.full((n, w), valid),
         cyl_center=u(ks[3], (n, c, 2), -6.0, 6.0),
         cyl_radius=jnp.full((n, c), 0.3),
-        cyl_valid=jnp.full((n, c), valid),
+        cyl_valid=jnp.full((n, c), valid), cyl_velocity=jnp.zeros((n, c, 2)),
         start=jnp.zeros((n, 2)), start_yaw=jnp.zeros((n,)), goal=jnp.ones((n, 2)),
         bounds=jnp.tile(jnp.array([[-6.0, -6.0], [6.0, 6.0]]), (n, 1, 1)),
         gap=jnp.zeros((n, 3)), has_gap=jnp.zeros((n,), bool),

@@ -45,6 +45,9 @@ class Scenario:
     in_default: bool = True
     """Flown by an evaluation that names no scenarios (`default_names`); a study's own test
     scenarios are registered with False, so a default evaluation stays the paper's set."""
+    moves: bool = False
+    """Its cylinders move (`Layout.cyl_velocity`): an environment on it runs the obstacle
+    motion (`mjxnav.sim.motion.stage`); static scenarios do not pay for it."""
 
     @property
     def generate(self) -> Callable[..., Any]:
@@ -66,7 +69,8 @@ _REGISTRY: dict[str, Scenario] = {}
 
 def register_scenario(name: str, fn: Callable[..., Any] | str, *, kwargs: Mapping[str, Any] | None = None,
                       description: str = "", fixed: bool = False, places_cylinders: bool = False,
-                      in_default: bool = True, replace: bool = False) -> Scenario:
+                      in_default: bool = True, moves: bool = False,
+                      replace: bool = False) -> Scenario:
     """Register `fn(config, key, **kwargs) -> Layout` under `name`; returns its `Scenario`.
 
     Names may not contain ',' or ':' (the separators of a weighted mix such as "6x6:1,random:3").
@@ -80,7 +84,7 @@ def register_scenario(name: str, fn: Callable[..., Any] | str, *, kwargs: Mappin
     if not (callable(fn) or (isinstance(fn, str) and ":" in fn)):
         raise ValueError(f"scenario {name!r}: fn must be callable or 'module:function' (got {fn!r})")
     spec = Scenario(name, fn, dict(kwargs or {}), description, fixed, places_cylinders,
-                    in_default)
+                    in_default, moves)
     _REGISTRY[name] = spec
     return spec
 
@@ -156,4 +160,12 @@ register_scenario("clutter", "mjxnav.sim.levels:clutter_layout", places_cylinder
                               "max_cylinders) and free-standing turned boxes")
 register_scenario("narrow", "mjxnav.sim.levels:narrow_layout", in_default=False,
                   description="an S-bend: two interior walls with 0.7-1.0 m gaps on opposite sides")
+register_scenario("dynamic", "mjxnav.sim.levels:dynamic_layout", places_cylinders=True,
+                  in_default=False, moves=True,
+                  description="random's room with 4-12 cylinders (capped by max_cylinders) moving "
+                              "at 0.3-1.5 m/s, bouncing off the walls and each other")
+LEVELS_MIX = "random:1,clutter:1,narrow:1,dynamic:1"
+"""The `levels` training mix of issue 39: every level, equally often."""
+register_scenario("levels", "mjxnav.sim.levels:levels_layout", places_cylinders=True,
+                  in_default=False, moves=True, description=f"the mix {LEVELS_MIX}")
 del _side, _env, _cyl, _name, _lo, _hi

@@ -92,6 +92,14 @@ class ArenaConfig:
     """Range of the distance between the `narrow` level's two interior walls."""
     narrow_gap_offset_m: float = 2.0
     """Least distance between the centres of the `narrow` level's two gaps (the S-bend)."""
+    dynamic_num_cylinders: tuple[int, int] = (4, 12)
+    """The `dynamic` level draws this many moving cylinders (inclusive), capped by max_cylinders."""
+    dynamic_cylinder_radius_range_m: tuple[float, float] = (0.2, 0.4)
+    """Range of the `dynamic` level's cylinder radii, drawn per cylinder."""
+    dynamic_speed_range_mps: tuple[float, float] = (0.3, 1.5)
+    """Range of the `dynamic` level's cylinder speeds (kept through every bounce)."""
+    dynamic_start_clear_s: float = 1.0
+    """No `dynamic` cylinder can reach the start footprint (plus clearance_m) before this."""
 
     def __post_init__(self):
         validate_arena(self, "env.arena.")

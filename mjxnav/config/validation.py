@@ -137,6 +137,12 @@ def validate_arena(cfg: ArenaConfig, prefix: str = "arena.") -> None:
     _check(cfg.narrow_size_range_m[0] / 2 - widest / 2 >= cfg.narrow_gap_offset_m / 2,
            f"{prefix}narrow_gap_offset_m", "small enough for both gaps to fit their halves",
            cfg.narrow_gap_offset_m)
+    lo, hi = cfg.dynamic_num_cylinders
+    _check(0 <= lo <= hi, f"{prefix}dynamic_num_cylinders", "0 <= low <= high", cfg.dynamic_num_cylinders)
+    _range_pair(cfg.dynamic_cylinder_radius_range_m, f"{prefix}dynamic_cylinder_radius_range_m")
+    _range_pair(cfg.dynamic_speed_range_mps, f"{prefix}dynamic_speed_range_mps")
+    _check(cfg.dynamic_start_clear_s >= 0, f"{prefix}dynamic_start_clear_s", ">= 0",
+           cfg.dynamic_start_clear_s)
 
 
 def validate_collision_prevention(cfg: CollisionPreventionConfig, range_m: float,

@@ -30,7 +30,7 @@ from mjxnav.io_safe import load_json
 from mjxnav.evaluation.trials import run_trials, scenario_layouts
 from mjxnav.learn.checkpoint import POLICY_JSON
 from mjxnav.learn.networks import Policy
-from mjxnav.sim import arena, control, safety
+from mjxnav.sim import arena, control, motion, safety
 from mjxnav.sim.vehicle import VehicleParams
 from mjxnav.task import observation
 from mjxnav.task.env import NavEnv
@@ -65,8 +65,10 @@ class SceneObstacles:
     @classmethod
     def of(cls, model, data) -> SceneObstacles:
 
-        static = model.body_weldid[model.geom_bodyid] == 0
-        group = static & (model.geom_group == arena.OBSTACLE_GROUP)
+        # Static geoms and those of mocap bodies (moving cylinders, at their current place).
+        body = model.geom_bodyid
+        fixed = (model.body_weldid[body] == 0) | (model.body_mocapid[body] >= 0)
+        group = fixed & (model.geom_group == arena.OBSTACLE_GROUP)
         box = group & (model.geom_type == mujoco.mjtGeom.mjGEOM_BOX)
         cyl = group & (model.geom_type == mujoco.mjtGeom.mjGEOM_CYLINDER)
         return cls(box_center=data.geom_xpos[box].copy(),
@@ -190,6 +192,9 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
         models.append(model)
         datas.append(data)
         obstacles.append(SceneObstacles.of(model, data))
+    # Moving cylinders (mocap bodies) follow NavEnv's motion through its NumPy twin, in float32.
+    moving = {i: motion.mocap_ids(models[i], cfg.arena.max_cylinders)
+              for i, lay in enumerate(trials) if motion.moves(lay)}
     body = mujoco.mj_name2id(models[0], mujoco.mjtObj.mjOBJ_BODY, arena.VEHICLE_BODY)
     lidar = Lidar(cfg.lidar, body, np.random.default_rng(seed))
     goal = np.stack([lay.goal for lay in trials]).astype(np.float64)
@@ -250,6 +255,11 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
             ranges[idx] = obs_layout.decode(obs.astype(np.float64), "lidar")
             command = safety.limit_command(cfg.collision_prevention, cfg.lidar, command, ranges,
                                            heading, qvel[:, :2], np)
+        for i in idx:
+            if i in moving:
+                trials[i] = motion.advance(trials[i], cfg.control_period_s,
+                                           cfg.arena.wall_thickness_m, np)
+                motion.write_mocap(datas[i], moving[i], trials[i])
         for k in range(cfg.substeps):
             if k % gains.velocity_period == 0:
                 ctrl = control_numpy.velocity_stage(gains, ctrl, qpos[:, :3], qvel[:, :3], command)
@@ -263,6 +273,9 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
                 mujoco.mj_step(models[i], d)
                 qpos[i] = d.qpos
                 qvel[i] = d.qvel
+        for i in idx:
+            if i in moving:
+                obstacles[i] = SceneObstacles.of(models[i], datas[i])
         t2 = time.perf_counter()
         prev_action = action
         position = qpos[idx, :3]

@@ -12,7 +12,7 @@ from flax import struct
 from mjxnav.config import (
     EnvConfig,
 )
-from mjxnav.sim import arena, lidar
+from mjxnav.sim import arena, lidar, motion
 from mjxnav.sim.rotations import wrap_angle
 
 
@@ -36,6 +36,7 @@ class Rollout:
 
 FAILURE_CLASSES = (
     "collision_gap_end", "collision_wall", "collision_enclosure", "collision_cylinder",
+    "collision_moving_head_on", "collision_moving_side", "collision_moving_rear",
     "collision_bounds", "timeout_gap_unseen", "timeout_before_gap", "timeout_after_gap",
     "timeout_no_gap", "reached_then_left",
 )
@@ -46,7 +47,13 @@ FAILURE_CLASSES = (
   gap's two ends (the points (wall_x, gap_lo) and (wall_x, gap_hi) on the wall's center line);
 - collision_wall: the interior wall elsewhere (or any wall slot beyond the generated ones);
 - collision_enclosure: one of the four enclosure walls;
-- collision_cylinder: the nearest obstacle is a cylinder;
+- collision_cylinder: the nearest obstacle is a static cylinder;
+- collision_moving_head_on, collision_moving_side, collision_moving_rear: the nearest
+  obstacle is a moving cylinder (`mjxnav.sim.motion`, at its place on the collision step),
+  by the bearing of its center from the vehicle against the vehicle's direction of travel
+  (its velocity, or its heading below `TRAVEL_MIN_SPEED_MPS`): within `HEAD_ON_DEG` it hit
+  the cylinder head-on, beyond `REAR_DEG` the cylinder caught it from behind, between them
+  from the side;
 - collision_bounds: left the flight region (the open arena) or the altitude limits, or the
   state went non-finite; checked first, since then no obstacle need be near;
 - timeout_gap_unseen: a timeout without a reach in which the gap was never seen (`gap_seen`);
@@ -62,6 +69,13 @@ FAILURE_CLASSES = (
 
 UNSEEN_NOTE = ("A collision is *unseen* when the obstacle's contact point lay outside the "
                "LiDAR's field of view at contact (in the rear blind sector), whatever its class.")
+
+HEAD_ON_DEG = 45.0
+"""A moving cylinder's contact within this bearing of the direction of travel is head-on."""
+REAR_DEG = 135.0
+"""... and beyond this bearing from it, from the rear (between the two: from the side)."""
+TRAVEL_MIN_SPEED_MPS = 0.2
+"""Below this speed the vehicle's direction of travel is its heading."""
 
 SUCCESS_CLASS = -1
 """The class index `failure_classes` gives a trial that succeeded."""
@@ -106,11 +120,12 @@ def _nearest_box_point(p, center, half, yaw):
     return center + jnp.stack([c * q[0] - s * q[1], s * q[0] + c * q[1]])
 
 
-def _classify_one(layout, position, yaw, alive, success, collision, reached,
-                  env_config: EnvConfig, gap_end_m: float):
-    """(class index, unseen) of one trial: position (T, 3), yaw (T,), alive (T,), the rest
-    scalars; unseen says the trial collided with the contact point outside the LiDAR's field of
-    view (the bearing from the heading beyond fov / 2)."""
+def _classify_one(layout, end_layout, position, velocity, yaw, alive, success, collision,
+                  reached, env_config: EnvConfig, gap_end_m: float):
+    """(class index, unseen) of one trial: `layout` at the start, `end_layout` on its last
+    step (they differ where cylinders move), position and velocity (T, 3), yaw (T,), alive
+    (T,), the rest scalars; unseen says the trial collided with the contact point outside the
+    LiDAR's field of view (the bearing from the heading beyond fov / 2)."""
     cfg = env_config
     idx = {name: i for i, name in enumerate(FAILURE_CLASSES)}
     last = jnp.maximum(jnp.sum(alive) - 1, 0)
@@ -119,7 +134,7 @@ def _classify_one(layout, position, yaw, alive, success, collision, reached,
     bounds = (~arena.in_bounds(layout, xy) | (end[2] < cfg.min_altitude_m)
               | (end[2] > cfg.max_altitude_m))
 
-    d_wall, d_cyl = arena.obstacle_distances(layout, xy)
+    d_wall, d_cyl = arena.obstacle_distances(end_layout, xy)
     slot = jnp.argmin(d_wall)
     cylinder = jnp.min(d_cyl) < d_wall[slot]
     interior = jnp.isin(slot, jnp.array(arena.INTERIOR_WALL_SLOTS))
@@ -131,9 +146,17 @@ def _classify_one(layout, position, yaw, alive, success, collision, reached,
     c = jnp.argmin(d_cyl)
     to_wall = jnp.where(jnp.linalg.norm(contact - xy) > 1e-6, contact - xy,
                         layout.wall_center[slot] - xy)
-    toward = jnp.where(cylinder, layout.cyl_center[c] - xy, to_wall)
+    toward = jnp.where(cylinder, end_layout.cyl_center[c] - xy, to_wall)
     bearing = jnp.arctan2(toward[1], toward[0]) - yaw[last]
     bearing = wrap_angle(bearing)
+    moving = cylinder & jnp.any(end_layout.cyl_velocity[c] != 0)
+    v_xy = velocity[last, :2]
+    travel = jnp.where(jnp.linalg.norm(v_xy) > TRAVEL_MIN_SPEED_MPS,
+                       jnp.arctan2(v_xy[1], v_xy[0]), yaw[last])
+    contact_deg = jnp.abs(jnp.rad2deg(wrap_angle(jnp.arctan2(toward[1], toward[0]) - travel)))
+    moving_class = jnp.select([contact_deg <= HEAD_ON_DEG, contact_deg >= REAR_DEG],
+                              [idx["collision_moving_head_on"], idx["collision_moving_rear"]],
+                              idx["collision_moving_side"])
     unseen = collision & ~bounds & (jnp.abs(bearing) > jnp.deg2rad(cfg.lidar.fov_deg) / 2)
     ends = jnp.stack([jnp.stack([layout.gap[0], layout.gap[1]]),
                       jnp.stack([layout.gap[0], layout.gap[2]])])
@@ -149,8 +172,8 @@ def _classify_one(layout, position, yaw, alive, success, collision, reached,
     seen = jnp.any(seen & alive)
 
     collision_class = jnp.select(
-        [bounds, cylinder, interior & near_end, interior, enclosure],
-        [idx["collision_bounds"], idx["collision_cylinder"], idx["collision_gap_end"],
+        [bounds, moving, cylinder, interior & near_end, interior, enclosure],
+        [idx["collision_bounds"], moving_class, idx["collision_cylinder"], idx["collision_gap_end"],
          idx["collision_wall"], idx["collision_enclosure"]], idx["collision_wall"])
     timeout_class = jnp.select(
         [reached, ~layout.has_gap, passed, seen],
@@ -160,28 +183,38 @@ def _classify_one(layout, position, yaw, alive, success, collision, reached,
     return cls.astype(jnp.int32), unseen
 
 
-@functools.partial(jax.jit, static_argnames=("env_config", "gap_end_m"))
-def _classify(layouts, position, yaw, alive, success, collision, reached, env_config, gap_end_m):
-    return jax.vmap(_classify_one, in_axes=(0, 1, 1, 1, 0, 0, 0, None, None))(
-        layouts, position, yaw, alive, success, collision, reached, env_config, gap_end_m)
+@functools.partial(jax.jit, static_argnames=("env_config", "gap_end_m", "moving"))
+def _classify(layouts, position, velocity, yaw, alive, success, collision, reached, env_config,
+              gap_end_m, moving):
+    # Where the cylinders were on each trial's last step: the motion is deterministic, so the
+    # start layout advanced by the steps flown (the identity for static obstacles).
+    stage = motion.stage(env_config, moving)
+    end = jax.vmap(stage.advance_steps)(layouts, jnp.sum(alive, axis=0))
+    return jax.vmap(_classify_one, in_axes=(0, 0, 1, 1, 1, 1, 0, 0, 0, None, None))(
+        layouts, end, position, velocity, yaw, alive, success, collision, reached, env_config,
+        gap_end_m)
 
 
 def classify(rollout: Rollout, env_config: EnvConfig | None = None,
-             gap_end_m: float = GAP_END_M) -> tuple[jax.Array, jax.Array]:
+             gap_end_m: float = GAP_END_M, moving: bool | None = None
+             ) -> tuple[jax.Array, jax.Array]:
     """(classes, unseen), each (N,): each trial's index into `FAILURE_CLASSES` (int32,
     `SUCCESS_CLASS` = -1 if it succeeded), and whether it collided with the contact point
     outside the LiDAR's field of view (bool; `UNSEEN_NOTE`). Jitted and vmapped over trials;
     reads the rollout's layouts, positions (the collision point is the last position of the
     trial's episode), headings (`Rollout.yaw`: the scans' for `gap_seen`, the last one for the
     contact's bearing; the layout's start heading when the Rollout has none), alive mask and
-    outcome (success, collision, reached)."""
+    outcome (success, collision, reached). `moving` (None: whether the layouts have moving
+    cylinders) replays the obstacle motion to the collision step."""
     o = rollout.outcome
     position = jnp.asarray(rollout.position)
     yaw = (jnp.broadcast_to(jnp.asarray(rollout.layouts.start_yaw, jnp.float32), position.shape[:2])
            if rollout.yaw is None else jnp.asarray(rollout.yaw, jnp.float32))
-    return _classify(rollout.layouts, position, yaw, jnp.asarray(rollout.alive),
-                     jnp.asarray(o["success"]) > 0, jnp.asarray(o["collision"]) > 0,
-                     jnp.asarray(o["reached"]) > 0, env_config or EnvConfig(), float(gap_end_m))
+    moving = motion.moves(rollout.layouts) if moving is None else bool(moving)
+    return _classify(rollout.layouts, position, jnp.asarray(rollout.velocity), yaw,
+                     jnp.asarray(rollout.alive), jnp.asarray(o["success"]) > 0,
+                     jnp.asarray(o["collision"]) > 0, jnp.asarray(o["reached"]) > 0,
+                     env_config or EnvConfig(), float(gap_end_m), moving)
 
 
 def failure_classes(rollout: Rollout, env_config: EnvConfig | None = None,

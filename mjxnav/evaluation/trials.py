@@ -23,8 +23,9 @@ from mjxnav import resources
 from mjxnav.evaluation.outcomes import Rollout, classify
 from mjxnav.learn import rollout as rollout_lib
 from mjxnav.learn.networks import Policy
-from mjxnav.sim import arena
+from mjxnav.sim import arena, motion
 from mjxnav.sim.rotations import wrap_angle
+from mjxnav.task.env import NavEnv
 
     # hand-built Rollout) reads as the layout's start heading throughout
 
@@ -144,6 +145,13 @@ def _rollout_fn(env, actor):
     return jax.jit(run)
 
 
+@functools.lru_cache(maxsize=8)
+def moving_env(env: NavEnv) -> NavEnv:
+    """`env`'s config with the obstacle motion on (`NavEnv(config, moving=True)`), built once:
+    trials of a moving scenario flown by a policy or a planner whose own scenario is static."""
+    return NavEnv(env.config, moving=True)
+
+
 def heading_drift_deg(yaw: jax.Array, alive: jax.Array, start_yaw: jax.Array) -> jax.Array:
     """(N,) the largest turn of the heading away from the episode's first, degrees, over each
     trial's steps: yaw (T, N) and alive (T, N) as in `Rollout`, start_yaw (N,) rad (the heading
@@ -167,11 +175,15 @@ def run_trials(policy, env, layouts, seed: int = 0, deterministic: bool = True,
     foreign trainer's weights, so that one compiled rollout serves every set).
     `perturbations` (a `randomize.Perturbation`, leaves (N, ...)) fixes each trial's
     perturbation (the env's randomization must be on; without them it draws its own).
-    Rollout.outcome also gets `failure_class` and `collision_unseen` (see `classify`)."""
+    Rollout.outcome also gets `failure_class` and `collision_unseen` (see `classify`).
+    Layouts with moving cylinders fly in `moving_env(env)` when `env` itself is static."""
     actor, own = as_actor(policy, deterministic)
     params = own if params is None else params
+    moving = motion.moves(layouts)
+    if moving and not env.motion.moving:
+        env = moving_env(env)
     rollout = _rollout_fn(env, actor)(params, layouts, jax.random.PRNGKey(seed), perturbations)
-    classes, unseen = classify(rollout, env.config)
+    classes, unseen = classify(rollout, env.config, moving=moving)
     return rollout.replace(outcome={**rollout.outcome, "failure_class": classes,
                                     "collision_unseen": unseen.astype(jnp.float32)})
 

@@ -143,13 +143,16 @@ def _sides(cfg: ArenaConfig, half_x, half_y, wall_x):
     return start_box, goal_box
 
 
-def _finish(cfg: ArenaConfig, walls, cylinders, start, goal, bounds, gap, has_gap) -> Layout:
+def _finish(cfg: ArenaConfig, walls, cylinders, start, goal, bounds, gap, has_gap,
+            cyl_velocity=None) -> Layout:
     wc, wh, wy, wv = walls
     cc, cr, cv = cylinders
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    velocity = jnp.zeros((cfg.max_cylinders, 2)) if cyl_velocity is None else cyl_velocity
     return Layout(
         wall_center=f32(wc), wall_half=f32(wh), wall_yaw=f32(wy), wall_valid=jnp.asarray(wv, bool),
         cyl_center=f32(cc), cyl_radius=f32(cr), cyl_valid=jnp.asarray(cv, bool),
+        cyl_velocity=f32(velocity),
         start=f32(start), start_yaw=jnp.zeros((), jnp.float32), goal=f32(goal),
         bounds=f32(bounds), gap=f32(gap), has_gap=jnp.asarray(has_gap, bool),
     )
@@ -372,13 +375,15 @@ def turned(layout: Layout, angle_rad, center) -> Layout:
     angle = jnp.asarray(angle_rad, jnp.float32)
     center = jnp.asarray(center, jnp.float32)
     c, s = jnp.cos(angle), jnp.sin(angle)
-    turn = lambda p: center + (p - center) @ jnp.stack([jnp.stack([c, s]), jnp.stack([-s, c])])  # noqa: E731
+    rotation = jnp.stack([jnp.stack([c, s]), jnp.stack([-s, c])])
+    turn = lambda p: center + (p - center) @ rotation  # noqa: E731
     lo, hi = layout.bounds[0], layout.bounds[1]
     corners = turn(jnp.stack([lo, hi, jnp.stack([lo[0], hi[1]]), jnp.stack([hi[0], lo[1]])]))
     return layout.replace(
         wall_center=jnp.where(layout.wall_valid[:, None], turn(layout.wall_center), layout.wall_center),
         wall_yaw=jnp.where(layout.wall_valid, layout.wall_yaw + angle, layout.wall_yaw),
         cyl_center=jnp.where(layout.cyl_valid[:, None], turn(layout.cyl_center), layout.cyl_center),
+        cyl_velocity=layout.cyl_velocity @ rotation,
         start=turn(layout.start), start_yaw=layout.start_yaw + angle, goal=turn(layout.goal),
         bounds=jnp.stack([corners.min(axis=0), corners.max(axis=0)]))
 
@@ -417,6 +422,8 @@ def empty_layout(config: ArenaConfig | None = None) -> Layout:
 
 WALL_GEOM = "wall{}"
 CYLINDER_GEOM = "cylinder{}"
+CYLINDER_BODY = "cylinder{}_body"
+"""Mocap body of a cylinder slot in an MJCF with moving obstacles (`to_mjcf(mocap=True)`)."""
 OBSTACLE_GROUP = 0
 """Geom group of walls and cylinders (the vehicle's geoms use another group)."""
 
@@ -494,8 +501,12 @@ def _fmt(values) -> str:
 
 
 def to_mjcf(layout: Layout, config: ArenaConfig | None = None, flight_height_m: float = 1.0,
-            goal_radius_m: float = 1.0, vehicle_xml: str | Path | None = None) -> str:
+            goal_radius_m: float = 1.0, vehicle_xml: str | Path | None = None,
+            mocap: bool | None = None) -> str:
     """A complete, standalone MJCF of the vehicle at the start in this layout.
+
+    With `mocap` (None: when a cylinder of the layout moves) each cylinder geom sits in a
+    mocap body named `CYLINDER_BODY`, which `mjxnav.sim.motion.write_mocap` moves.
 
     It adds to the vehicle model (assets/quadrotor.xml) a floor, a light, one box geom per wall
     slot and one cylinder geom per cylinder slot (named as `obstacle_geom_names`, in group
@@ -545,13 +556,21 @@ def to_mjcf(layout: Layout, config: ArenaConfig | None = None, flight_height_m: 
     ]
     pos, size, quat = (np.asarray(a) for a in geom_arrays(layout, cfg))
     names = obstacle_geom_names(cfg)
+    if mocap is None:
+        mocap = bool(np.any(layout.cyl_valid[:, None] & (layout.cyl_velocity != 0)))
     for i, name in enumerate(names):
         is_wall = i < cfg.max_walls
-        statics.append(ET.Element(
+        geom = ET.Element(
             "geom", name=name, type="box" if is_wall else "cylinder", pos=_fmt(pos[i]),
             size=_fmt(size[i] if is_wall else size[i][:2]), quat=_fmt(quat[i]),
             material="arena_wall" if is_wall else "arena_cylinder", group=str(OBSTACLE_GROUP),
-            contype="0", conaffinity="0"))
+            contype="0", conaffinity="0")
+        if mocap and not is_wall:  # a mocap body at the geom's place, the geom at its origin
+            body = ET.Element("body", name=CYLINDER_BODY.format(i - cfg.max_walls),
+                              mocap="true", pos=geom.attrib.pop("pos"))
+            body.append(geom)
+            geom = body
+        statics.append(geom)
     statics.append(ET.Element("site", name="goal", type="cylinder", pos=_fmt([*layout.goal, 0.01]),
                               size=_fmt([goal_radius_m, 0.005]), rgba="0.2 0.8 0.3 0.35", group="2"))
     for k, element in enumerate(statics):

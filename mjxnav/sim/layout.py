@@ -35,6 +35,7 @@ class Layout:
     cyl_center: jax.Array  # (C, 2) m
     cyl_radius: jax.Array  # (C,) m
     cyl_valid: jax.Array  # (C,) bool
+    cyl_velocity: jax.Array  # (C, 2) m/s, zero for a static cylinder (`mjxnav.sim.motion`)
     start: jax.Array  # (2,) m, start position (the vehicle flies at the configured height)
     start_yaw: jax.Array  # () rad, initial heading (the controller holds it)
     goal: jax.Array  # (2,) m, center of the goal region

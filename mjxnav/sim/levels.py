@@ -1,6 +1,6 @@
-"""Harder static worlds (issue 39): the `clutter` and `narrow` difficulty levels.
+"""Harder worlds (issue 39): the `clutter`, `narrow` and `dynamic` difficulty levels.
 
-Both are pure, jittable generators `fn(config, key) -> Layout` with the fixed slot counts of
+All three are pure, jittable generators `fn(config, key) -> Layout` with the fixed slot counts of
 `ArenaConfig` (registered in `mjxnav.scenarios`, outside the default evaluation set). Each one
 guarantees a path for the vehicle's footprint (radius `ArenaConfig.vehicle_radius_m`):
 
@@ -15,6 +15,10 @@ guarantees a path for the vehicle's footprint (radius `ArenaConfig.vehicle_radiu
   corridor. A gap is never narrower than `2 vehicle_radius_m + narrow_gap_margin_m`: with the
   default 0.25 m radius a 0.7 m gap leaves 0.1 m of play on each side of the footprint, tight
   but flyable; a larger radius widens the narrowest gaps instead of making them impassable.
+- `dynamic_layout`: `random`'s room with 4-12 cylinders that move (`Layout.cyl_velocity`,
+  moved every control step by `mjxnav.sim.motion`), placed at t = 0 as `clutter`'s discs
+  (so a path exists then) and far enough from the start that none reaches it within
+  `dynamic_start_clear_s`.
 
 `Layout.gap` and `has_gap` describe the first interior wall only (slots 4 and 5);
 `path_distance` (the shaping distance) and the failure classes therefore know only that wall.
@@ -25,6 +29,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from mjxnav import scenarios
 from mjxnav.config import ArenaConfig, ConfigError
 from mjxnav.sim.arena import (
     _box,
@@ -33,6 +38,7 @@ from mjxnav.sim.arena import (
     _sample_pair,
     _sides,
     _walls,
+    sampler,
 )
 from mjxnav.sim.layout import Layout
 
@@ -115,10 +121,11 @@ def _random_room(cfg: ArenaConfig, key) -> dict:
                 gap=jnp.stack([wall_x, gap_lo, gap_hi]))
 
 
-def _place_discs(cfg: ArenaConfig, key, room: dict, radius, wanted):
+def _place_discs(cfg: ArenaConfig, key, room: dict, radius, wanted, start_extra=0.0):
     """Centers (N, 2) and placed (N,) for discs of `radius` (N,), in order, each at the first
     of `clutter_placement_tries` candidates clear of start, goal, enclosure, interior wall and
-    the discs placed before (see the module docstring); unwanted or unplaceable ones are not."""
+    the discs placed before (see the module docstring); unwanted or unplaceable ones are not.
+    `start_extra` (N,) m keeps each disc that much farther from the start."""
     rv, gap = cfg.vehicle_radius_m, passage_m(cfg)
     half, wall_x = room["half"], room["wall_x"]
     tries = cfg.clutter_placement_tries
@@ -131,7 +138,8 @@ def _place_discs(cfg: ArenaConfig, key, room: dict, radius, wanted):
         lo, hi = -half + r + gap, half - r - gap
         cand = lo + jax.random.uniform(k, (tries, 2)) * jnp.maximum(hi - lo, 0.0)
         clear = r + rv + cfg.clearance_m
-        ok = jnp.linalg.norm(cand - room["start"], axis=-1) >= clear
+        ok = (jnp.linalg.norm(cand - room["start"], axis=-1)
+              >= clear + jnp.broadcast_to(start_extra, (n,))[slot])
         ok &= jnp.linalg.norm(cand - room["goal"], axis=-1) >= clear
         ok &= jnp.abs(cand[:, 0] - wall_x) >= r + cfg.wall_thickness_m / 2 + gap
         apart = jnp.linalg.norm(cand[:, None, :] - centers[None, :, :], axis=-1)
@@ -193,3 +201,51 @@ def narrow_layout(cfg: ArenaConfig, key) -> Layout:
     bounds = jnp.stack([jnp.stack([-half_x, -half_y]), jnp.stack([half_x, half_y])])
     return _finish(cfg, (wc, wh, wy, wv), _parked_cylinders(cfg), start, goal, bounds,
                    jnp.stack([x1, g_lo[0], g_hi[0]]), True)
+
+
+def dynamic_slots(cfg: ArenaConfig) -> int:
+    """Cylinders a dynamic layout can hold: the top of `dynamic_num_cylinders`, capped by
+    `max_cylinders` (static)."""
+    return min(cfg.dynamic_num_cylinders[1], cfg.max_cylinders)
+
+
+def dynamic_layout(cfg: ArenaConfig, key) -> Layout:
+    """`random`'s room with `dynamic_num_cylinders` moving cylinders (moved by
+    `mjxnav.sim.motion`), each of radius in `dynamic_cylinder_radius_range_m`, a speed in
+    `dynamic_speed_range_mps` and a uniform direction.
+
+    At t = 0 they are placed as `clutter`'s discs (clear of start, goal, enclosure, interior
+    wall and each other by a passage wider than the vehicle: a path exists), and each one also
+    `speed x dynamic_start_clear_s` farther from the start: since a bounce keeps the speed,
+    no cylinder reaches the start footprint (plus `clearance_m`) within that time. Counts are
+    capped by the slots (`dynamic_slots`); a cylinder with no clear candidate stays parked.
+    """
+    if key is None:
+        key = jax.random.PRNGKey(0)
+    k_room, k_n, k_r, k_speed, k_dir, k_pos = jax.random.split(key, 6)
+    room = _random_room(cfg, k_room)
+    n = dynamic_slots(cfg)
+    count = jax.random.randint(k_n, (), min(cfg.dynamic_num_cylinders[0], n), n + 1)
+    radius = jax.random.uniform(k_r, (n,), minval=cfg.dynamic_cylinder_radius_range_m[0],
+                                maxval=cfg.dynamic_cylinder_radius_range_m[1])
+    speed = jax.random.uniform(k_speed, (n,), minval=cfg.dynamic_speed_range_mps[0],
+                               maxval=cfg.dynamic_speed_range_mps[1])
+    angle = jax.random.uniform(k_dir, (n,), minval=-jnp.pi, maxval=jnp.pi)
+    centers, placed = _place_discs(cfg, k_pos, room, radius, jnp.arange(n) < count,
+                                   speed * cfg.dynamic_start_clear_s)
+    cc, cr, cv = _parked_cylinders(cfg)
+    cc = cc.at[:n].set(jnp.where(placed[:, None], centers, cc[:n]))
+    cr = cr.at[:n].set(jnp.where(placed, radius, cr[:n]))
+    cv = cv.at[:n].set(placed)
+    velocity = speed[:, None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
+    cyl_velocity = jnp.zeros((cfg.max_cylinders, 2)).at[:n].set(
+        jnp.where(placed[:, None], velocity, 0.0))
+    return _finish(cfg, room["walls"], (cc, cr, cv), room["start"], room["goal"],
+                   room["bounds"], room["gap"], True, cyl_velocity)
+
+
+def levels_layout(cfg: ArenaConfig, key) -> Layout:
+    """A draw of the `levels` training mix (`mjxnav.scenarios.LEVELS_MIX`)."""
+    if key is None:
+        key = jax.random.PRNGKey(0)
+    return sampler(scenarios.LEVELS_MIX, cfg)(key)

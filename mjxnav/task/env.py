@@ -67,7 +67,7 @@ from brax.envs.base import Env, State
 from flax import struct
 
 from mjxnav.config import EnvConfig
-from mjxnav.sim import arena, lidar, safety
+from mjxnav.sim import arena, lidar, motion, safety
 from mjxnav.sim.quadrotor import Quadrotor
 from mjxnav.sim.rotations import quat_yaw
 from mjxnav.task import observation, randomize, rewards
@@ -245,7 +245,9 @@ def nav_info(state: State) -> NavInfo:
 class NavEnv(Env):
     """Mapless LiDAR navigation of a quadrotor to a goal (see the module docstring)."""
 
-    def __init__(self, config: EnvConfig | None = None):
+    def __init__(self, config: EnvConfig | None = None, moving: bool | None = None):
+        """`moving` picks the obstacle motion stage (`mjxnav.sim.motion.stage`): None follows
+        the config's scenario (moving if it names one with moving cylinders)."""
         self.config = config or EnvConfig()
         assert self.config.privileged_size == len(PRIVILEGED_FEATURES)
         cfg = self.config
@@ -262,6 +264,9 @@ class NavEnv(Env):
         self.randomization = randomize.stage(cfg.randomization)
         """Domain randomization, chosen at build time: `randomize.Nominal` (every stage the
         identity: the nominal program) or `randomize.Randomized`."""
+        self.motion = motion.stage(cfg, moving)
+        """The obstacle motion, chosen at build time: `motion.Static` (the identity) or
+        `motion.Moving` (cylinders advanced at the start of every step)."""
         self._memory = (self.obs_layout.field("scan_memory") if cfg.scan_memory_frames
                         else observation.NoMemory())
         """The observation's `ScanMemory` field, or `NoMemory` (the paper's observation)."""
@@ -325,7 +330,8 @@ class NavEnv(Env):
                              "would replay each environment's first one: train with "
                              "wrap_env_fn=mjxnav.brax_training_wrap (see mjxnav/deploy/brax_training.py)")
         nav = nav_info(state)
-        layout = nav.layout
+        # The obstacles move during the control period: physics, outcome and scans see them there.
+        layout = self.motion.advance(nav.layout)
         k_layout, k_begin, k_scan, k_final, k_next = jax.random.split(nav.rng, 5)
         rz = self.randomization
 
@@ -349,6 +355,7 @@ class NavEnv(Env):
         first_reach = jnp.where(entered_first & (nav.first_reach_step < 0), step,
                                 nav.first_reach_step)
         stepped = nav.replace(
+            layout=layout,
             ctrl=ctrl,
             step=step,
             prev_action=action,

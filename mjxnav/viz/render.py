@@ -17,12 +17,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from matplotlib.collections import LineCollection
+from matplotlib.patches import Circle
 from PIL import Image
 
 from mjxnav import evaluation
 from mjxnav.io_safe import atomic_output
 from mjxnav.learn import rollout
-from mjxnav.sim import arena, rotations
+from mjxnav.sim import arena, motion, rotations
 from mjxnav.task.env import NavEnv
 from mjxnav.viz import plots
 
@@ -55,6 +56,9 @@ class Flight:
     reached_step: int
     """Index into the instants at which the goal was first reached; -1 if never."""
     control_period_s: float
+    cylinders: np.ndarray | None = None
+    """(K, C, 2) m, the cylinders' centers at each instant (`cylinders_over_time`), or None
+    when none moves."""
 
 
 # ------------------------------------------------------------------------------ recording
@@ -73,6 +77,8 @@ def record_flight(policy, scenario: str = "env1", trial: int = 0, seed: int = 0,
     cfg = env.config
     layouts = evaluation.scenario_layouts(scenario, trial + 1, seed, cfg.arena)
     layout = jax.tree_util.tree_map(lambda a: a[trial], layouts)
+    if motion.moves(layout) and not env.motion.moving:
+        env = evaluation.moving_env(env)
 
     def ranges_of(obs):
         return env.obs_layout.decode(obs, "lidar")
@@ -113,8 +119,10 @@ def record_flight(policy, scenario: str = "env1", trial: int = 0, seed: int = 0,
     outcome = "success" if success[end] > 0 else "collision" if collision[end] > 0 else "timeout"
     reached_now = reached[:steps]
     reached_step = int(np.argmax(reached_now)) + 1 if reached_now.any() else -1
+    layout = jax.tree_util.tree_map(np.asarray, layout)
     return Flight(
-        layout=jax.tree_util.tree_map(np.asarray, layout),
+        layout=layout,
+        cylinders=cylinders_over_time(layout, steps + 1, cfg) if motion.moves(layout) else None,
         position=np.concatenate([pos0[None], position[:steps]]),
         quat=np.concatenate([quat0[None], quat]),
         ranges=np.concatenate([ranges0[None], ranges[:steps]]),
@@ -145,6 +153,17 @@ def _yaw(quat) -> float:
 # ----------------------------------------------------------------------- matplotlib frames
 
 
+def cylinders_over_time(layout, instants: int, env_config) -> np.ndarray:
+    """(instants, C, 2) m: the cylinders of one (numpy) layout at the start and after each
+    control step, moved by NavEnv's motion (`mjxnav.sim.motion.advance`, its NumPy twin)."""
+    out = [np.asarray(layout.cyl_center)]
+    for _ in range(instants - 1):
+        layout = motion.advance(layout, env_config.control_period_s,
+                                env_config.arena.wall_thickness_m, np)
+        out.append(np.asarray(layout.cyl_center))
+    return np.stack(out)
+
+
 def matplotlib_frames(flight: Flight, env_config, instants, width: int = 560,
                       height: int = 560, beam_every: int = 4):
     """Yield (H, W, 3) uint8 top-down frames (no GL needed): arena, path so far, the scan of
@@ -157,7 +176,14 @@ def matplotlib_frames(flight: Flight, env_config, instants, width: int = 560,
     fig.set_layout_engine(None)
     fig.subplots_adjust(left=0.1, right=0.97, bottom=0.09, top=0.93)
     ax = fig.add_subplot()
-    plots.draw_layout(ax, flight.layout, cfg.goal_radius_m, margin_m=0.4)
+    lay = flight.layout
+    moving = [] if flight.cylinders is None else [
+        i for i in range(len(lay.cyl_valid)) if lay.cyl_valid[i] and np.any(lay.cyl_velocity[i])]
+    plots.draw_layout(ax, lay.replace(cyl_valid=lay.cyl_valid & ~np.isin(
+        np.arange(len(lay.cyl_valid)), moving)), cfg.goal_radius_m, margin_m=0.4)
+    circles = {i: ax.add_patch(Circle(lay.cyl_center[i], lay.cyl_radius[i],
+                                            fc=plots.CYLINDER_COLOR, ec="none", zorder=2))
+               for i in moving}
     path_line, = ax.plot([], [], color="0.25", lw=1.2, zorder=3)
     beams = LineCollection([], linewidths=0.5, alpha=0.6, zorder=3)
     ax.add_collection(beams)
@@ -174,6 +200,8 @@ def matplotlib_frames(flight: Flight, env_config, instants, width: int = 560,
         beams.set_colors(list(np.where(hit[idx], plots.BEAM_HIT_COLOR, plots.BEAM_MISS_COLOR)))
         hits.set_data(ends[hit, 0], ends[hit, 1])
         path_line.set_data(flight.position[: t + 1, 0], flight.position[: t + 1, 1])
+        for i, circle in circles.items():
+            circle.set_center(flight.cylinders[t, i])
         body.set_data([p[0]], [p[1]])
         body.set_marker((3, 0, np.degrees(yaw) - 90))
         speed = np.linalg.norm(np.diff(flight.position[max(t - 1, 0): t + 1, :2], axis=0)) / cfg.control_period_s \
@@ -261,10 +289,13 @@ def mujoco_frames(flight: Flight, env_config, instants, width: int = 480, height
     data = mujoco.MjData(model)
     joint = int(model.body_jntadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, arena.VEHICLE_BODY)])
     adr = int(model.jnt_qposadr[joint])
+    mocap = None if flight.cylinders is None else motion.mocap_ids(model, cfg.arena.max_cylinders)
     with mujoco.Renderer(model, height, width) as renderer:
         for t in instants:
             data.qpos[adr:adr + 3] = flight.position[t]
             data.qpos[adr + 3:adr + 7] = flight.quat[t]
+            if mocap is not None:  # the moving cylinders (mocap bodies) where they were at t
+                motion.write_mocap(data, mocap, flight.layout.replace(cyl_center=flight.cylinders[t]))
             mujoco.mj_kinematics(model, data)
             mujoco.mj_camlight(model, data)
             views = []
