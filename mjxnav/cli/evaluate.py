@@ -26,7 +26,7 @@ can no longer see (its observation has no memory).
 Anything with the `Actor` interface flies the same harness: a trained `Policy` (wrapped in
 `PolicyActor`) or one of the reference planners of `mjxnav.evaluation.planners`.
 
-`python -m mjxnav.evaluate --policy RUN_DIR` (or `--planner privileged|lidar`) writes
+`python -m mjxnav.evaluate --policy RUN_DIR` (or `--planner privileged|lidar|privileged-dynamic|lidar-dynamic`) writes
 DIR/results.json, DIR/results.md, the figures of `mjxnav.viz.plots` and, per scenario with
 failures, `<scenario>_failures.png` (a few example flights of each failure class). The default
 DIR is RUN_DIR/eval, or, when that already holds an evaluation (the training run's own, say),
@@ -74,7 +74,7 @@ from mjxnav.config import (
     to_dict,
 )
 from mjxnav.errors import check_count, check_seed
-from mjxnav.evaluation import check_trials_fit, planners
+from mjxnav.evaluation import check_trials_fit, planners_dynamic
 from mjxnav.evaluation.outcomes import FAILURE_CLASSES
 from mjxnav.evaluation.report import evaluate, markdown_table, write_results
 from mjxnav.learn.checkpoint import (
@@ -102,8 +102,10 @@ def _parse(argv):
     p = argparse.ArgumentParser(prog="python -m mjxnav.evaluate", description=__doc__.split("\n\n")[0])
     who = p.add_mutually_exclusive_group(required=True)
     who.add_argument("--policy", help="run directory, policy.json/policy.npz or checkpoint")
-    who.add_argument("--planner", choices=("privileged", "lidar"),
-                     help="fly a reference planner of mjxnav.evaluation.planners instead of a policy")
+    who.add_argument("--planner", choices=tuple(planners_dynamic.PLANNERS),
+                     help="fly a reference planner instead of a policy: privileged, lidar "
+                          "(mjxnav.evaluation.planners) or, for moving obstacles, "
+                          "privileged-dynamic, lidar-dynamic (mjxnav.evaluation.planners_dynamic)")
     p.add_argument("--scenarios", default=",".join(registry.default_names()),
                    help="comma-separated scenario names (default: all)")
     p.add_argument("--trials", type=int, default=100, help="trials per scenario (default 100)")
@@ -130,8 +132,14 @@ def _parse(argv):
                    "Prevention) stopping DIST_M from obstacles (measured from the LiDAR; "
                    "DELAY_S its CP_DELAY, default 0.4), or 'off' (default: the policy's own "
                    "setting, off for a planner)")
+    p.add_argument("--max-cylinders", type=int, default=None, metavar="N",
+                   help="cylinder slots of the evaluation arena (ArenaConfig.max_cylinders; "
+                   "default: the standard 8, which caps clutter and dynamic at 8 cylinders; "
+                   "12 gives dynamic its whole 4-12)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     args = p.parse_args(argv)
+    args.arena = (ArenaConfig() if args.max_cylinders is None
+                  else ArenaConfig(max_cylinders=args.max_cylinders))
     scenarios = parse_scenarios(args.scenarios)
     check_count(args.trials, "--trials")
     check_seed(args.seed)
@@ -237,7 +245,7 @@ def main(argv=None) -> int:
     try:
         args, scenarios = _parse(argv)
         if args.planner:
-            policy = planners.make(args.planner, EnvConfig(
+            policy = planners_dynamic.make(args.planner, EnvConfig(
                 backend=args.backend or "mjx", randomization=args.randomization,
                 obs_frame=args.obs_frame or "world",
                 collision_prevention=args.collision_prevention or CollisionPreventionConfig()))
@@ -262,7 +270,7 @@ def main(argv=None) -> int:
             series = (source if source.is_dir() else source.parent) / "eval"
         # The environment `evaluate` would build: the policy's own, on the standard arena.
         own = getattr(policy, "env_config", None) or EnvConfig()
-        env = NavEnv(dataclasses.replace(own, arena=ArenaConfig()))
+        env = NavEnv(dataclasses.replace(own, arena=args.arena))
         check_trials_fit(env, args.trials, f"--trials {args.trials}")
         out = _claim_out(Path(args.out) if args.out else None, series)
     except (ValueError, CheckpointError, OSError) as e:
@@ -284,6 +292,7 @@ def _evaluate_into(out: Path, args, policy, scenarios, env) -> int:
     extra = {"jitter_m": args.jitter_m, "backend": policy.env_config.backend,
              "obs_frame": policy.env_config.obs_frame,
              "collision_prevention": to_dict(policy.env_config.collision_prevention),
+             "max_cylinders": env.config.arena.max_cylinders,
              "perturbation": to_dict(args.randomization)}
     if args.planner:
         extra["planner"] = policy.describe()

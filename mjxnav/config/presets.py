@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from mjxnav.config.base import ConfigError
+from mjxnav.scenarios import LEVELS_MIX
 from mjxnav.config.sections import (
     ArenaConfig,
     EnvConfig,
@@ -141,6 +142,23 @@ def randomized(cfg: TrainConfig, ranges: RandomizationConfig = TRAINING_RANDOMIZ
     return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, randomization=ranges))
 
 
+LEVELS_MEMORY = {"scan_memory_frames": 2, "scan_memory_period_steps": 2}
+"""The `gpu-levels` preset's scan memory: two earlier pooled scans, 2 and 4 steps (0.04 s,
+0.08 s) old. A cylinder at 1.5 m/s moves 6 and 12 cm between them, about a sector's width at
+1 m (5.8 degrees); the differences with the present scan are the only motion the actor sees."""
+
+
+def _gpu_levels() -> TrainConfig:
+    """The `gpu` preset on issue 39's `levels` mix (`mjxnav.scenarios.LEVELS_MIX`: random,
+    clutter, narrow and dynamic equally often), with 12 cylinder slots (dynamic's 4-12, clutter's
+    8-12) and the scan memory `LEVELS_MEMORY` so that the actor can see motion from the LiDAR
+    alone. Evaluation stays on `random`."""
+    cfg = _gpu()
+    env = dataclasses.replace(cfg.env, scenario=LEVELS_MIX, arena=ArenaConfig(max_cylinders=12),
+                              **LEVELS_MEMORY)
+    return dataclasses.replace(cfg, env=env)
+
+
 def _gpu_dr() -> TrainConfig:
     """The `gpu` preset trained under `TRAINING_RANDOMIZATION`: its nominal counterpart for a
     nominal vs randomized comparison."""
@@ -153,12 +171,13 @@ def _cpu_dr() -> TrainConfig:
 
 
 PRESETS = {"paper": _paper, "gpu": _gpu, "cpu": _cpu, "tiny": _tiny, "gpu-dr": _gpu_dr,
-           "cpu-dr": _cpu_dr}
+           "cpu-dr": _cpu_dr, "gpu-levels": _gpu_levels}
 """Preset name -> function building a fresh TrainConfig."""
 
 
 def preset(name: str) -> TrainConfig:
-    """A fresh TrainConfig for a preset name (paper, gpu, cpu, tiny, gpu-dr, cpu-dr)."""
+    """A fresh TrainConfig for a preset name (paper, gpu, cpu, tiny, gpu-dr, cpu-dr,
+    gpu-levels)."""
     if name not in PRESETS:
         raise ConfigError(f"preset must be one of {', '.join(PRESETS)} (got {name!r})")
     return PRESETS[name]()

@@ -224,14 +224,19 @@ class PrivilegedPlanner:
         return FieldPlan(distance_field(grid, layout.goal, self.max_sweeps), grid.origin, grid.cell_m)
 
     def command(self, plan: FieldPlan, layout: arena.Layout, xy: jax.Array,
-                velocity: jax.Array) -> jax.Array:
-        """(2,) action in [-1, 1] at position xy (2,) m and velocity (2,) m/s, for one env."""
+                velocity: jax.Array, penalty: jax.Array | None = None,
+                goal_penalty: jax.Array | None = None) -> jax.Array:
+        """(2,) action in [-1, 1] at position xy (2,) m and velocity (2,) m/s, for one env.
+        `penalty` (directions,) adds a cost to each pursuit heading and a positive
+        `goal_penalty` forbids the straight run at the goal (moving obstacles,
+        `mjxnav.evaluation.planners_dynamic`)."""
         angles = jnp.arange(self.directions) * (2 * jnp.pi / self.directions)
         dirs = jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=-1)  # (K, 2)
         far = sample_field(plan.field, plan.origin, plan.cell_m, xy + self.lookahead_m * dirs)
         near = sample_field(plan.field, plan.origin, plan.cell_m, xy + 0.5 * self.lookahead_m * dirs)
         # A heading whose halfway point is blocked cuts a corner: never take it.
         score = far + jnp.where(near >= 0.5 * _BIG, _BIG, 0.0)
+        score = score if penalty is None else score + penalty
         here = sample_field(plan.field, plan.origin, plan.cell_m, xy)
         to_goal = layout.goal - xy
         dist = jnp.linalg.norm(to_goal)
@@ -239,6 +244,7 @@ class PrivilegedPlanner:
         # of its center along the field, aim straight at the center.
         direct = ((dist < self.env_config.goal_radius_m) | (here < 1.5 * self.lookahead_m)) & (
             here < 0.5 * _BIG)
+        direct = direct if goal_penalty is None else direct & (goal_penalty <= 0)
         heading = jnp.where(direct, to_goal / jnp.maximum(dist, 1e-6), dirs[jnp.argmin(score)])
         clearance = (arena.distance_to_obstacles(layout, xy)
                      - self.env_config.arena.vehicle_radius_m)
