@@ -1,7 +1,7 @@
 """Throughput of mjxnav on whatever device JAX finds (`python -m benchmarks.bench`, from the
 repository root).
 
-Seven sections, each a function returning a JSON-ready dict, all in one process and one run so
+Eight sections, each a function returning a JSON-ready dict, all in one process and one run so
 that their ratios compare like with like (benchmarks/README.md explains every number):
 
 - `env_section` (here): `NavEnv.step` (physics 20 substeps, controller, LiDAR, reward,
@@ -22,6 +22,8 @@ that their ratios compare like with like (benchmarks/README.md explains every nu
   settings, timed from its progress callbacks, beside mjxnav's figure for the same preset.
 - `scaling.scaling_section`: the LiDAR scan and the full env step as obstacle slots and beams
   grow.
+- `dynamic.dynamic_section`: env steps/s of the `dynamic` level (12 moving cylinders) beside
+  the static `random` level, at each num_envs of the sweep (issue 39's cost target).
 
 The measuring harness is `benchmarks.harness`, the result document `benchmarks.report`, and
 what brax 0.14.2 needs on a newer jax `benchmarks.brax_compat`. The JSON (and a markdown table
@@ -44,6 +46,7 @@ import jax
 
 from benchmarks.harness import (SECTIONS, Clock, Settings, default_settings, env_config,
                                 fmt_rate, guarded, log, make_env, measure_env_step, skipped)
+from benchmarks.dynamic import dynamic_section
 from benchmarks.report import Report, points_with_status
 from benchmarks.scaling import scaling_section
 from benchmarks.stages import stages_section
@@ -97,7 +100,8 @@ def env_section(settings: Settings, clock: Clock, report: Report, key: jax.Array
 
 SECTION_FUNCTIONS = {"env": env_section, "stages": stages_section, "ppo": ppo_section,
                      "members": members_section, "encoders": encoders_section,
-                     "brax": brax_section, "scaling": scaling_section}
+                     "brax": brax_section, "scaling": scaling_section,
+                     "dynamic": dynamic_section}
 
 
 def _int_list(text: str) -> tuple[int, ...]:

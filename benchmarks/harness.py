@@ -22,11 +22,11 @@ import jax.numpy as jnp
 from mjxnav.config import ArenaConfig, EnvConfig, LidarConfig
 from mjxnav.task.env import NavEnv
 
-SECTIONS = ("env", "stages", "ppo", "members", "encoders", "brax", "scaling")
+SECTIONS = ("env", "stages", "ppo", "members", "encoders", "brax", "scaling", "dynamic")
 """Section names, in the order a run measures them."""
 
 SECTION_WEIGHTS = {"env": 3.0, "stages": 1.5, "ppo": 2.0, "members": 1.0, "encoders": 1.0, "brax": 2.0,
-                   "scaling": 1.0}
+                   "scaling": 1.0, "dynamic": 1.0}
 """Relative share of the time budget of each section (about 2.3, 1.2, 1.6, 0.8, 0.8, 1.6, 0.8 min of 9)."""
 
 

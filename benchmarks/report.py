@@ -242,6 +242,10 @@ def render_markdown(data: dict) -> str:
         parts += [f"## Scaling with scene complexity at num_envs = {s['num_envs']}", "",
                   _md_table(["what", "backend", "primitives", "beams", "slots",
                              "per s (scans or env steps)", "ms/step", "status"], rows), ""]
+    if "dynamic" in sec:
+        from benchmarks.dynamic import markdown as dynamic_markdown  # it imports this module
+
+        parts += dynamic_markdown(sec["dynamic"], _md_table)
     if data.get("errors"):
         parts += ["## Section errors", ""]
         parts += [f"- {k}: {str(e).splitlines()[0]}" for k, e in data["errors"].items()]

@@ -15,6 +15,10 @@ from mjxnav.sim import arena, levels, lidar
 
 CFG = ArenaConfig()
 LEVELS = ("clutter", "narrow")
+PATH_LEVELS = (*LEVELS, "dynamic")
+"""Levels whose t = 0 layout keeps the path guarantee (dynamic: its cylinders where they start,
+with the whole 4-12 of them, `DYNAMIC_CFG`)."""
+DYNAMIC_CFG = ArenaConfig(max_cylinders=12)
 SEEDS = 10_000
 CELL_M = 0.05
 """Grid step of the path check: the narrowest free band (a 0.7 m gap or a clutter passage,
@@ -24,7 +28,8 @@ CELLS = int(round(max(CFG.random_size_range_m[1], CFG.narrow_size_range_m[1]) / 
 
 def _batch(name, n, seed=0):
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    return jax.jit(jax.vmap(lambda k: arena.scenario(name, k, CFG)))(keys)
+    cfg = DYNAMIC_CFG if name == "dynamic" else CFG
+    return jax.jit(jax.vmap(lambda k: arena.scenario(name, k, cfg)))(keys)
 
 
 def _sweep(reached, free):
@@ -84,7 +89,7 @@ def test_path_check_sees_a_blocked_gap():
     assert not bool(path_exists(shut))
 
 
-@pytest.mark.parametrize("name", LEVELS)
+@pytest.mark.parametrize("name", PATH_LEVELS)
 def test_guarantees_over_many_seeds(name):
     """Start and goal clear, in bounds, over 10,000 seeds; a path over the first 200 (the
     slow tier's test below checks the path over all 10,000: about 4 min a level on 2 cores)."""
@@ -101,7 +106,7 @@ cores); MJXNAV_LEVEL_PATH_SEEDS=10000 runs the issue's 10,000 (about 4.5 minutes
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", LEVELS)
+@pytest.mark.parametrize("name", PATH_LEVELS)
 def test_path_over_many_seeds(name):
     ok = _all_paths(_batch(name, PATH_SEEDS))
     assert ok.all(), f"no path in {np.flatnonzero(~ok)[:10]}"

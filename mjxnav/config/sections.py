@@ -100,6 +100,9 @@ class ArenaConfig:
     """Range of the `dynamic` level's cylinder speeds (kept through every bounce)."""
     dynamic_start_clear_s: float = 1.0
     """No `dynamic` cylinder can reach the start footprint (plus clearance_m) before this."""
+    dynamic_placement_tries: int = 16
+    """Candidate positions per `dynamic` cylinder before its slot is left empty (a fresh
+    layout is drawn for every environment every step, at auto-reset: this is its cost)."""
 
     def __post_init__(self):
         validate_arena(self, "env.arena.")

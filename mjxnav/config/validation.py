@@ -141,6 +141,8 @@ def validate_arena(cfg: ArenaConfig, prefix: str = "arena.") -> None:
     _check(0 <= lo <= hi, f"{prefix}dynamic_num_cylinders", "0 <= low <= high", cfg.dynamic_num_cylinders)
     _range_pair(cfg.dynamic_cylinder_radius_range_m, f"{prefix}dynamic_cylinder_radius_range_m")
     _range_pair(cfg.dynamic_speed_range_mps, f"{prefix}dynamic_speed_range_mps")
+    _check(cfg.dynamic_placement_tries >= 1, f"{prefix}dynamic_placement_tries", ">= 1",
+           cfg.dynamic_placement_tries)
     _check(cfg.dynamic_start_clear_s >= 0, f"{prefix}dynamic_start_clear_s", ">= 0",
            cfg.dynamic_start_clear_s)
 

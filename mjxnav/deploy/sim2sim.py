@@ -192,9 +192,12 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
         models.append(model)
         datas.append(data)
         obstacles.append(SceneObstacles.of(model, data))
-    # Moving cylinders (mocap bodies) follow NavEnv's motion through its NumPy twin, in float32.
+    # Moving cylinders (mocap bodies) follow NavEnv's motion: their paths, from the very JAX
+    # function the env's step runs, computed before the loop.
     moving = {i: motion.mocap_ids(models[i], cfg.arena.max_cylinders)
               for i, lay in enumerate(trials) if motion.moves(lay)}
+    paths = (motion.stage(cfg, True).trajectory(layouts, cfg.episode_steps) if moving
+             else None)
     body = mujoco.mj_name2id(models[0], mujoco.mjtObj.mjOBJ_BODY, arena.VEHICLE_BODY)
     lidar = Lidar(cfg.lidar, body, np.random.default_rng(seed))
     goal = np.stack([lay.goal for lay in trials]).astype(np.float64)
@@ -257,9 +260,8 @@ def fly(act, layouts, env_config: EnvConfig, seed: int = 0, record_obs: bool = F
                                            heading, qvel[:, :2], np)
         for i in idx:
             if i in moving:
-                trials[i] = motion.advance(trials[i], cfg.control_period_s,
-                                           cfg.arena.wall_thickness_m, np)
-                motion.write_mocap(datas[i], moving[i], trials[i])
+                motion.write_mocap(datas[i], moving[i],
+                                   trials[i].replace(cyl_center=paths[step - 1, i]))
         for k in range(cfg.substeps):
             if k % gains.velocity_period == 0:
                 ctrl = control_numpy.velocity_stage(gains, ctrl, qpos[:, :3], qvel[:, :3], command)

@@ -121,14 +121,16 @@ def _random_room(cfg: ArenaConfig, key) -> dict:
                 gap=jnp.stack([wall_x, gap_lo, gap_hi]))
 
 
-def _place_discs(cfg: ArenaConfig, key, room: dict, radius, wanted, start_extra=0.0):
+def _place_discs(cfg: ArenaConfig, key, room: dict, radius, wanted, start_extra=0.0,
+                 tries: int | None = None):
     """Centers (N, 2) and placed (N,) for discs of `radius` (N,), in order, each at the first
     of `clutter_placement_tries` candidates clear of start, goal, enclosure, interior wall and
     the discs placed before (see the module docstring); unwanted or unplaceable ones are not.
-    `start_extra` (N,) m keeps each disc that much farther from the start."""
+    `start_extra` (N,) m keeps each disc that much farther from the start; `tries` replaces
+    `clutter_placement_tries`."""
     rv, gap = cfg.vehicle_radius_m, passage_m(cfg)
     half, wall_x = room["half"], room["wall_x"]
-    tries = cfg.clutter_placement_tries
+    tries = cfg.clutter_placement_tries if tries is None else tries
     n = radius.shape[0]
 
     def place(carry, inp):
@@ -218,7 +220,8 @@ def dynamic_layout(cfg: ArenaConfig, key) -> Layout:
     wall and each other by a passage wider than the vehicle: a path exists), and each one also
     `speed x dynamic_start_clear_s` farther from the start: since a bounce keeps the speed,
     no cylinder reaches the start footprint (plus `clearance_m`) within that time. Counts are
-    capped by the slots (`dynamic_slots`); a cylinder with no clear candidate stays parked.
+    capped by the slots (`dynamic_slots`); a cylinder with no clear one among its
+    `dynamic_placement_tries` candidates stays parked.
     """
     if key is None:
         key = jax.random.PRNGKey(0)
@@ -232,7 +235,8 @@ def dynamic_layout(cfg: ArenaConfig, key) -> Layout:
                                maxval=cfg.dynamic_speed_range_mps[1])
     angle = jax.random.uniform(k_dir, (n,), minval=-jnp.pi, maxval=jnp.pi)
     centers, placed = _place_discs(cfg, k_pos, room, radius, jnp.arange(n) < count,
-                                   speed * cfg.dynamic_start_clear_s)
+                                   speed * cfg.dynamic_start_clear_s,
+                                   cfg.dynamic_placement_tries)
     cc, cr, cv = _parked_cylinders(cfg)
     cc = cc.at[:n].set(jnp.where(placed[:, None], centers, cc[:n]))
     cr = cr.at[:n].set(jnp.where(placed, radius, cr[:n]))
