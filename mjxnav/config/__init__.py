@@ -14,7 +14,8 @@ docstring says so (`docs/sources.md` lists the sources).
 
 from mjxnav.config.base import MAX_INT, ConfigError
 from mjxnav.config.io import RENAMED_KEYS, from_dict, load_config_json, override, to_dict
-from mjxnav.config.presets import PRESETS, TRAINING_RANDOMIZATION, preset, randomized
+from mjxnav.config.presets import (LEVELS_MEMORY, PRESETS, TRAINING_RANDOMIZATION, preset,
+                                   randomized)
 from mjxnav.config.sections import (
     ArenaConfig,
     Backend,
@@ -78,6 +79,7 @@ __all__ = [
     "conv_output_length",
     "pool_sectors",
     "TRAINING_RANDOMIZATION",
+    "LEVELS_MEMORY",
     "randomized",
     "PRESETS",
     "preset",

@@ -48,6 +48,11 @@ time_to_goal_s (of the first reach; 0 if never), path_length_m, mean_speed_mps,
 lidar_utilization (share of beams under 5 m, averaged over the episode) and
 min_clearance_m (least distance between the footprint and any obstacle).
 
+Moving obstacles (issue 39's `dynamic` level): the obstacle motion is a stage chosen at build
+time (`mjxnav.sim.motion.stage`, from the scenario or `NavEnv(config, moving=...)`): `Static`
+(the identity) or `Moving`, which advances the cylinders of `info["nav"].layout` at the start
+of every step, so the physics model, the outcome and the scans of that step see them moved.
+
 Domain randomization (`EnvConfig.randomization`, off by default; `mjxnav.task.randomize` says
 what each perturbation does) is a stage chosen at build time (`randomize.stage`): with it off,
 `randomize.Nominal`, whose every method is the identity and whose state (`NavInfo.randomization`)

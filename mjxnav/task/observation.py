@@ -22,6 +22,13 @@ an obstacle passed at the side leaves the scan while it is still close; the memo
 the observation for frames x period steps. Whoever builds observations (the env, the C MuJoCo
 flights, a vehicle's onboard code) keeps the history `ScanMemory` describes.
 
+Moving obstacles (the `dynamic` level): the memory is also how the policy perceives motion
+from the LiDAR alone (no obstacle velocity is observed): a sector whose nearest range differs
+between the remembered scans and the present one holds something moving relative to the
+vehicle. The `gpu-levels` preset uses 2 frames 2 steps apart (`presets.LEVELS_MEMORY`:
+`--env.scan-memory-frames 2 --env.scan-memory-period-steps 2`); ONNX export carries the
+field like any other (`tests/test_export.py` flies a scan-memory policy through ONNX).
+
 The frame (`EnvConfig.obs_frame`) is the one of the policy's horizontal vectors, in and out:
 "world" (the paper's as printed) has the goal offset, the velocity and the action (a velocity
 command) in the world frame; "heading" has all three in the vehicle's heading frame (x along
