@@ -15,8 +15,17 @@ import dataclasses
 
 import jax
 
-from benchmarks.harness import (Clock, Settings, env_config, fmt_rate, guarded, log,
-                                make_env, measure_env_step, skipped)
+from benchmarks.harness import (
+    Clock,
+    Settings,
+    env_config,
+    fmt_rate,
+    guarded,
+    log,
+    make_env,
+    measure_env_step,
+    skipped,
+)
 from benchmarks.report import Report
 from mjxnav.config import ArenaConfig, to_dict
 

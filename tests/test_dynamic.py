@@ -13,7 +13,13 @@ import pytest
 from mjxnav import scenarios
 from mjxnav.config import ArenaConfig, EnvConfig, preset
 from mjxnav.deploy.sim2sim import Lidar, SceneObstacles
-from mjxnav.evaluation import FAILURE_CLASSES, Rollout, classify, planners_dynamic, run_trials
+from mjxnav.evaluation import (
+    FAILURE_CLASSES,
+    Rollout,
+    classify,
+    planners_dynamic,
+    run_trials,
+)
 from mjxnav.sim import arena, lidar, motion
 from mjxnav.task.env import NavEnv
 
@@ -93,7 +99,7 @@ def test_static_scenarios_run_the_static_program_and_moving_ones_the_motion():
     assert isinstance(static.motion, motion.Static) and isinstance(mixed.motion, motion.Moving)
     assert isinstance(NavEnv(EnvConfig(scenario="levels", arena=CFG)).motion, motion.Moving)
     key, action = jax.random.PRNGKey(0), jnp.zeros(2)
-    program = lambda e: str(jax.make_jaxpr(lambda k, a: e.step(e.reset(k), a))(key, action))  # noqa: E731
+    program = lambda e: str(jax.make_jaxpr(lambda k, a: e.step(e.reset(k), a))(key, action))
     assert "_obstacle_motion" not in program(static) and "_obstacle_motion" in program(mixed)
 
 
@@ -259,3 +265,33 @@ def test_the_levels_preset_trains_on_the_mix_with_a_scan_memory():
     assert env.motion.moving
     state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
     assert state.obs.shape == (env.observation_size,)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Hover:
+    """An Actor that always commands zero velocity."""
+
+    def init(self, params, layouts, obs):
+        return ()
+
+    def act(self, params, carry, obs, info, key):
+        return jnp.zeros((obs.shape[0], 2)), carry
+
+
+@pytest.mark.slow
+def test_c_mujoco_flights_meet_the_moving_cylinders_when_navenv_does():
+    """Hovering at the start of 8 dynamic layouts: the moving cylinders hit the vehicle on the
+    same steps in NavEnv (rigid) and in sim2sim.fly (C MuJoCo, mocap bodies)."""
+    from mjxnav.deploy import sim2sim
+    from mjxnav.evaluation import scenario_layouts
+
+    cfg = EnvConfig(scenario="dynamic", backend="rigid", arena=CFG)
+    layouts = scenario_layouts("dynamic", 8, 1, CFG)
+    rollout = run_trials(_Hover(), NavEnv(cfg), layouts)
+    flights = sim2sim.fly(lambda obs: np.zeros((obs.shape[0], 2), np.float32), layouts, cfg)
+    np.testing.assert_array_equal(np.asarray(rollout.outcome["collision"]) > 0, flights.collision)
+    np.testing.assert_array_equal(np.asarray(rollout.outcome["length"]), flights.length)
+    assert flights.collision.any()
+    hit = [FAILURE_CLASSES[c] for c in np.asarray(rollout.outcome["failure_class"]) if c >= 0
+           and FAILURE_CLASSES[c].startswith("collision")]
+    assert hit and all(c.startswith("collision_moving_") for c in hit)

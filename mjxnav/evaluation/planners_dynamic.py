@@ -44,7 +44,12 @@ from flax import struct
 
 from mjxnav.config import EnvConfig
 from mjxnav.evaluation import planners
-from mjxnav.evaluation.planners import BugState, FieldPlan, LidarPlanner, PrivilegedPlanner
+from mjxnav.evaluation.planners import (
+    BugState,
+    FieldPlan,
+    LidarPlanner,
+    PrivilegedPlanner,
+)
 from mjxnav.sim import arena, lidar
 from mjxnav.sim.rotations import wrap_angle
 from mjxnav.task import observation
@@ -154,7 +159,7 @@ class DynamicLidarPlanner:
         bug = self.base.init(params, layouts, obs)
         _, anchored, hit, _ = jax.vmap(self._points)(obs)
         s = self.beam_stride
-        tile = lambda x: jnp.repeat(x[:, None, ::s], self.frames, axis=1)  # noqa: E731
+        tile = lambda x: jnp.repeat(x[:, None, ::s], self.frames, axis=1)
         return TrackState(bug=bug, points=tile(anchored), hit=tile(hit))
 
     def act(self, params, carry, obs, info, key):
