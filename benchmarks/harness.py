@@ -23,14 +23,15 @@ from mjxnav.config import ArenaConfig, EnvConfig, LidarConfig
 from mjxnav.task.env import NavEnv
 
 SECTIONS = ("env", "stages", "mjx_variants", "ppo", "members", "encoders", "brax", "scaling",
-            "time_to_success")
+            "time_to_success", "dynamic")
 """Section names, in the order a run measures them."""
 
-DEFAULT_SECTIONS = ("env", "stages", "ppo", "members", "encoders", "brax", "scaling")
+DEFAULT_SECTIONS = ("env", "stages", "ppo", "members", "encoders", "brax", "scaling", "dynamic")
 """What a run without --sections measures (mjx_variants and time_to_success only on request)."""
 
 SECTION_WEIGHTS = {"env": 3.0, "stages": 1.5, "mjx_variants": 3.0, "ppo": 2.0, "members": 1.0,
-                   "encoders": 1.0, "brax": 2.0, "scaling": 1.0, "time_to_success": 10.0}
+                   "encoders": 1.0, "brax": 2.0, "scaling": 1.0, "time_to_success": 10.0,
+                   "dynamic": 1.0}
 """Relative share of the time budget of each section (about 2.3, 1.2, 1.6, 0.8, 0.8, 1.6, 0.8 min of 9)."""
 
 

@@ -245,6 +245,10 @@ def render_markdown(data: dict) -> str:
     for name in ("mjx_variants", "time_to_success"):  # sections that render their own table
         if sec.get(name, {}).get("markdown"):
             parts += [sec[name]["markdown"], ""]
+    if "dynamic" in sec:
+        from benchmarks.dynamic import markdown as dynamic_markdown  # it imports this module
+
+        parts += dynamic_markdown(sec["dynamic"], _md_table)
     if data.get("errors"):
         parts += ["## Section errors", ""]
         parts += [f"- {k}: {str(e).splitlines()[0]}" for k, e in data["errors"].items()]

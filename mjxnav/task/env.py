@@ -49,6 +49,11 @@ time_to_goal_s (of the first reach; 0 if never), path_length_m, mean_speed_mps,
 lidar_utilization (share of beams under 5 m, averaged over the episode) and
 min_clearance_m (least distance between the footprint and any obstacle).
 
+Moving obstacles (issue 39's `dynamic` level): the obstacle motion is a stage chosen at build
+time (`mjxnav.sim.motion.stage`, from the scenario or `NavEnv(config, moving=...)`): `Static`
+(the identity) or `Moving`, which advances the cylinders of `info["nav"].layout` at the start
+of every step, so the physics model, the outcome and the scans of that step see them moved.
+
 Domain randomization (`EnvConfig.randomization`, off by default; `mjxnav.task.randomize` says
 what each perturbation does) is a stage chosen at build time (`randomize.stage`): with it off,
 `randomize.Nominal`, whose every method is the identity and whose state (`NavInfo.randomization`)
@@ -68,7 +73,7 @@ from brax.envs.base import Env, State
 from flax import struct
 
 from mjxnav.config import EnvConfig
-from mjxnav.sim import arena, lidar, safety
+from mjxnav.sim import arena, lidar, motion, safety
 from mjxnav.sim.quadrotor import Quadrotor
 from mjxnav.sim.rotations import quat_yaw
 from mjxnav.task import curriculum, observation, randomize, rewards
@@ -247,7 +252,9 @@ def nav_info(state: State) -> NavInfo:
 class NavEnv(Env):
     """Mapless LiDAR navigation of a quadrotor to a goal (see the module docstring)."""
 
-    def __init__(self, config: EnvConfig | None = None):
+    def __init__(self, config: EnvConfig | None = None, moving: bool | None = None):
+        """`moving` picks the obstacle motion stage (`mjxnav.sim.motion.stage`): None follows
+        the config's scenario (moving if it names one with moving cylinders)."""
         self.config = config or EnvConfig()
         assert self.config.privileged_size == len(PRIVILEGED_FEATURES)
         cfg = self.config
@@ -267,6 +274,9 @@ class NavEnv(Env):
         self.curriculum = curriculum.stage(cfg.curriculum)
         """The layouts' curriculum, chosen at build time: `curriculum.Fresh` (every layout
         fresh) or `curriculum.Replay` (prioritized level replay)."""
+        self.motion = motion.stage(cfg, moving)
+        """The obstacle motion, chosen at build time: `motion.Static` (the identity) or
+        `motion.Moving` (cylinders advanced at the start of every step)."""
         self._memory = (self.obs_layout.field("scan_memory") if cfg.scan_memory_frames
                         else observation.NoMemory())
         """The observation's `ScanMemory` field, or `NoMemory` (the paper's observation)."""
@@ -337,7 +347,8 @@ class NavEnv(Env):
                              "would replay each environment's first one: train with "
                              "wrap_env_fn=mjxnav.brax_training_wrap (see mjxnav/deploy/brax_training.py)")
         nav = nav_info(state)
-        layout = nav.layout
+        # The obstacles move during the control period: physics, outcome and scans see them there.
+        layout = self.motion.advance(nav.layout)
         k_layout, k_begin, k_scan, k_final, k_next = jax.random.split(nav.rng, 5)
         rz = self.randomization
 
@@ -361,6 +372,7 @@ class NavEnv(Env):
         first_reach = jnp.where(entered_first & (nav.first_reach_step < 0), step,
                                 nav.first_reach_step)
         stepped = nav.replace(
+            layout=layout,
             ctrl=ctrl,
             step=step,
             prev_action=action,
