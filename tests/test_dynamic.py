@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from mjxnav import scenarios
+from mjxnav.sim.layout import distance_to_obstacles
 from mjxnav.config import ArenaConfig, EnvConfig, preset
 from mjxnav.deploy.sim2sim import Lidar, SceneObstacles
 from mjxnav.evaluation import (
@@ -196,7 +197,12 @@ def test_lidar_sees_a_moving_cylinder_where_mj_ray_does(fresh_seed):
         motion.write_mocap(data, ids, cur)
         mujoco.mj_kinematics(model, data)
         lo, hi = np.asarray(cur.bounds)
+        # A LiDAR centre inside an obstacle is not a state the vehicle can be in, and there the
+        # two ray casts disagree by design (an exit point against none): keep 0.3 m clear.
         xy = rng.uniform(lo + 0.3, hi - 0.3)
+        while float(distance_to_obstacles(jax.tree_util.tree_map(jnp.asarray, cur),
+                                          jnp.asarray(xy))) < 0.3:
+            xy = rng.uniform(lo + 0.3, hi - 0.3)
         yaw = rng.uniform(-np.pi, np.pi)
         ours = np.asarray(lidar.scan(jax.tree_util.tree_map(jnp.asarray, cur), jnp.asarray(xy), yaw))
         err = np.abs(ours - sensor.scan(model, data, np.array([*xy, 1.0]), yaw))
