@@ -44,8 +44,6 @@ TRAIN_CURVES = ("episode/success", "episode/collision", "episode/timeout", "epis
                 "episode/lidar_utilization")
 """Training figures recorded per chunk and member (`loop.chunk_means`: the `episode/*`
 figures per episode that ended in the chunk, the rest per iteration)."""
-OPTIONAL_CURVES = ("constraint/multiplier",)
-"""Figures recorded as TRAIN_CURVES are when the run has them (a collision budget's multiplier)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,7 +93,8 @@ def member_config(config: TrainConfig, member: Member) -> TrainConfig:
 
 def member_hyper(config: TrainConfig, members) -> tuple[Hyperparams, dict[str, jax.Array]]:
     """Stacked Hyperparams (M,) and reward weights (M,) of the members; the weights' dict also
-    holds "replay_prob" (M,), each member's `env.curriculum.replay_prob`."""
+    holds "replay_prob" (M,), each member's `env.curriculum.replay_prob`, and "collision_budget"
+    (M,), its `ppo.collision_budget`."""
     per_member = [member_config(config, m) for m in members]
     hyper = jax.tree.map(lambda *xs: jnp.stack(xs),
                          *[Hyperparams.create(c.ppo) for c in per_member])
@@ -103,6 +102,8 @@ def member_hyper(config: TrainConfig, members) -> tuple[Hyperparams, dict[str, j
                for k in WEIGHTS}
     weights["replay_prob"] = jnp.asarray([c.env.curriculum.replay_prob for c in per_member],
                                          jnp.float32)
+    weights["collision_budget"] = jnp.asarray([c.ppo.collision_budget for c in per_member],
+                                              jnp.float32)
     return hyper, weights
 
 
@@ -199,7 +200,7 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
         state = state.replace(env_state=state.env_state.replace(info=info))
         if state.constraint is not None:
             state = state.replace(constraint=state.constraint.replace(
-                budget=jnp.asarray(budgets, jnp.float32)))
+                budget=weights["collision_budget"]))
         return state
 
     def init_sweep(keys, hyper, weights) -> SweepState:
@@ -224,8 +225,9 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
 
     names = [m.name for m in members]
     nan_members: set[str] = set()
-    # With the curriculum on, its figures (`curriculum.METRICS`) are curves too.
-    train_curves = TRAIN_CURVES + (curriculum.METRICS if env.curriculum.enabled else ())
+    # With the curriculum or a collision budget on, their figures are curves too.
+    train_curves = (TRAIN_CURVES + (curriculum.METRICS if env.curriculum.enabled else ())
+                    + (("constraint/multiplier",) if config.ppo.collision_budget >= 0 else ()))
     curves = {"env_steps": [], "wall_s": [], "train": {k: [] for k in train_curves},
               "eval": {"env_steps": [], "success": [], "collision": [], "timeout": [], "wall_s": []}}
     chunk_steps = trainer.steps_per_iteration * config.iterations_per_chunk
@@ -274,10 +276,9 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
         steps = (chunk.index + 1) * chunk_steps
         curves["env_steps"].append(steps)
         curves["wall_s"].append(prior["train_s"] + chunk.train_s)
-        kept = train_curves + tuple(k for k in OPTIONAL_CURVES if k in chunk.metrics)
-        means = loop.chunk_means({k: chunk.metrics[k] for k in kept}, axis=1)
-        for k in kept:
-            curves["train"].setdefault(k, []).append(np.asarray(means[k]).tolist())
+        means = loop.chunk_means({k: chunk.metrics[k] for k in train_curves}, axis=1)
+        for k in train_curves:
+            curves["train"][k].append(np.asarray(means[k]).tolist())
         summaries = chunk.evaluation
         if summaries is not None:
             ev = curves["eval"]
