@@ -222,7 +222,8 @@ def test_summary_accumulates_over_segments(extended):
         assert summary[key] is not None, key
     assert summary["compile_s"] > 0 and summary["steps_per_s"] > 0
     records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    walls = [r["wall_s"] for r in records]
+    # The chunks' records; a segment's final evaluation is a record of its own ("final_eval").
+    walls = [r["wall_s"] for r in records if not r.get("final_eval")]
     assert walls == sorted(walls) and len(set(walls)) == len(walls), walls
     assert summary["train_wall_s"] >= walls[1] - 1e-6
 
