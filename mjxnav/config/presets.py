@@ -161,6 +161,13 @@ def _gpu_levels() -> TrainConfig:
     return dataclasses.replace(cfg, env=env)
 
 
+def _gpu_long() -> TrainConfig:
+    """The `gpu` preset at 5e8 steps, 2.5 times the paper's 2e8 budget (issue 38's "more
+    samples" lever; the learning rate still decays linearly to 0, now over 5e8 steps)."""
+    cfg = _gpu()
+    return dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, total_timesteps=500_000_000))
+
+
 def _gpu_dr() -> TrainConfig:
     """The `gpu` preset trained under `TRAINING_RANDOMIZATION`: its nominal counterpart for a
     nominal vs randomized comparison."""
@@ -173,13 +180,13 @@ def _cpu_dr() -> TrainConfig:
 
 
 PRESETS = {"paper": _paper, "gpu": _gpu, "cpu": _cpu, "tiny": _tiny, "gpu-dr": _gpu_dr,
-           "cpu-dr": _cpu_dr, "gpu-levels": _gpu_levels}
+           "cpu-dr": _cpu_dr, "gpu-levels": _gpu_levels, "gpu-long": _gpu_long}
 """Preset name -> function building a fresh TrainConfig."""
 
 
 def preset(name: str) -> TrainConfig:
     """A fresh TrainConfig for a preset name (paper, gpu, cpu, tiny, gpu-dr, cpu-dr,
-    gpu-levels)."""
+    gpu-levels, gpu-long)."""
     if name not in PRESETS:
         raise ConfigError(f"preset must be one of {', '.join(PRESETS)} (got {name!r})")
     return PRESETS[name]()
