@@ -16,7 +16,7 @@ LAYERS = (
     ("viz",),
     ("runs", "deploy"),
     ("cli",),
-    ("train", "sweep", "evaluate", "render", "export", "sim2sim", "arena", "__main__"),
+    ("train", "sweep", "distill", "evaluate", "render", "export", "sim2sim", "arena", "__main__"),
 )
 """The floors, bottom first: a module imports only from its own floor or those below it."""
 

@@ -6,12 +6,16 @@
     python -m mjxnav.train --preset gpu-dr        # gpu, with per-episode domain randomization
     python -m mjxnav.train --env.randomization.mass -0.2 0.2 --env.randomization.obs-latency 0 3
     python -m mjxnav.train --resume runs/paper9    # continue a stopped run exactly
+    python -m mjxnav.train --preset gpu --init-policy runs/dagger --ppo.actor-frozen-iterations 5
 
 Every field of `mjxnav.config.TrainConfig` can be set as `--section.field value` (see
 `--help`); `--preset` (paper, gpu, cpu, tiny, gpu-dr, cpu-dr) picks the starting values,
 `--scenario` is short for `--env.scenario` (`--arena`, its name before, still works but is
-deprecated). Compiled programs are kept in JAX's persistent compilation cache (on an accelerator
-by default), so a second run of the same config skips most of its compilation: `--compile-cache
+deprecated). `--init-policy DIR` (`TrainConfig.init_policy`) starts PPO from a saved policy's
+actor and log-std (a `python -m mjxnav.distill` student, say) with a fresh critic; a policy
+whose observation or actor differs from the config's is refused with one line, and
+`--ppo.actor-frozen-iterations N` trains the critic alone for the first N iterations.
+Compiled programs are kept in JAX's persistent compilation cache (on an accelerator by default), so a second run of the same config skips most of its compilation: `--compile-cache
 DIR` picks the folder (default `~/.cache/mjxnav/xla`), `--no-compile-cache` turns it off
 (`mjxnav.cli.compile_cache`). A run directory holds config.json (the full config), meta.json
 (versions, device, command line), metrics.jsonl and TensorBoard events (tb/), checkpoints/ (written
@@ -76,14 +80,14 @@ def default_preset() -> str:
 
 def parse_config_options(base: TrainConfig, args: list[str],
                          prog: str = "python -m mjxnav.train") -> TrainConfig:
-    """tyro's parse of the `--section.field` options over `base`, its boxed error message turned
+    """tyro's parse of the `--section.field` options over `base` (a TrainConfig, or any config
+    section: `mjxnav.distill` parses its DistillConfig with it), its boxed error message turned
     into one line (a UsageError); `mjxnav.sweep` parses its options with it too."""
-
 
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
-            return tyro.cli(TrainConfig, default=base, args=args, prog=prog)
+            return tyro.cli(type(base), default=base, args=args, prog=prog)
     except SystemExit as e:
         if not e.code:  # --help
             raise
@@ -170,7 +174,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg, preset_name, resume_dir = parse_args(argv)
         if cfg.distributed:
             jax.distributed.initialize()
-        built = build(cfg)  # every check that needs the model, before anything is written
+        # every check that needs the model (and the init policy), before anything is written
+        built = build(cfg, init_policy=resume_dir is None)
         writer = jax.process_index() == 0
         if resume_dir is not None:
             run_dir = resume_dir

@@ -13,6 +13,7 @@ docstring says so (`docs/sources.md` lists the sources).
 """
 
 from mjxnav.config.base import MAX_INT, ConfigError
+from mjxnav.config.distill import DistillConfig
 from mjxnav.config.io import RENAMED_KEYS, from_dict, load_config_json, override, to_dict
 from mjxnav.config.presets import (LEVELS_MEMORY, PRESETS, TRAINING_RANDOMIZATION, preset,
                                    randomized)
@@ -42,6 +43,7 @@ from mjxnav.config.validation import (
     validate_collision_prevention,
     validate_control,
     validate_curriculum,
+    validate_distill,
     validate_env,
     validate_lidar,
     validate_ppo,
@@ -65,6 +67,8 @@ __all__ = [
     "EnvConfig",
     "PPOConfig",
     "TrainConfig",
+    "DistillConfig",
+    "validate_distill",
     "RANDOMIZATION_LIMITS",
     "check_lidar_encoder",
     "parse_arena_mix",

@@ -550,6 +550,8 @@ class PPOConfig:
     """Upper bound of the multiplier (reward per collision)."""
     total_timesteps: int = 2_000_000
     """Environment steps to train for (Table 1: 2e8)."""
+    actor_frozen_iterations: int = 0
+    """First iterations that train the critic only (the actor and log-std kept), e.g. from --init-policy."""
 
     def __post_init__(self):
         validate_ppo(self)
@@ -590,6 +592,8 @@ class TrainConfig:
     divergence_limit: float = 1e6
     """Stop the run (status 3, keeping the last good checkpoint) when an iteration's |loss|,
     |value loss| or gradient norm exceeds this: divergence with finite numbers, as a NaN."""
+    init_policy: str = ""
+    """A policy (run dir or policy.json, e.g. `mjxnav.distill`'s) whose actor and log-std start the run."""
 
     def __post_init__(self):
         validate(self)

@@ -19,6 +19,7 @@ from mjxnav.config.base import (
 from mjxnav.config.shapes import conv_output_length
 
 if TYPE_CHECKING:
+    from mjxnav.config.distill import DistillConfig
     from mjxnav.config.sections import (
         ArenaConfig,
         CollisionPreventionConfig,
@@ -297,6 +298,8 @@ def validate_ppo(cfg: PPOConfig, prefix: str = "ppo.") -> None:
     _finite_fields(cfg, prefix)
     for name in ("num_envs", "unroll_length", "num_minibatches", "num_epochs", "total_timesteps"):
         _check(getattr(cfg, name) >= 1, f"{prefix}{name}", ">= 1", getattr(cfg, name))
+    _check(cfg.actor_frozen_iterations >= 0, f"{prefix}actor_frozen_iterations", ">= 0",
+           cfg.actor_frozen_iterations)
     batch = cfg.num_envs * cfg.unroll_length
     _check(batch <= MAX_INT, f"{prefix}num_envs", f"such that num_envs * unroll_length <= {MAX_INT} "
            f"(unroll_length={cfg.unroll_length})", cfg.num_envs)
@@ -348,3 +351,24 @@ def validate(cfg: TrainConfig) -> TrainConfig:
            f"one of {', '.join(scenarios.names())}", cfg.eval_scenario)
     _check(0 <= cfg.seed < 2**31, "seed", "in [0, 2**31)", cfg.seed)
     return cfg
+
+
+def validate_distill(cfg: DistillConfig, prefix: str = "distill.") -> None:
+    """Raise ConfigError naming the first out-of-range field of a DistillConfig."""
+    _finite_fields(cfg, prefix)
+    for name, low in (("iterations", 1), ("episodes_per_iteration", 1), ("dataset_iterations", 1),
+                      ("epochs", 1), ("minibatch_size", 1), ("eval_trials", 1), ("eval_every", 0)):
+        v = getattr(cfg, name)
+        _check(isinstance(v, int) and not isinstance(v, bool) and low <= v <= MAX_INT,
+               f"{prefix}{name}", f"a whole number in [{low}, {MAX_INT}]", v)
+    _check(0 <= cfg.beta_decay <= 1, f"{prefix}beta_decay", "in [0, 1]", cfg.beta_decay)
+    _check(0 <= cfg.student_noise_std <= 1, f"{prefix}student_noise_std", "in [0, 1]",
+           cfg.student_noise_std)
+    _positive(cfg, prefix, "learning_rate")
+    _check(cfg.max_grad_norm >= 0, f"{prefix}max_grad_norm", ">= 0 (0: off)", cfg.max_grad_norm)
+    for name in ("seed", "eval_seed"):
+        v = getattr(cfg, name)
+        _check(isinstance(v, int) and 0 <= v < 2**31, f"{prefix}{name}", "in [0, 2**31)", v)
+    _check(cfg.eval_seed != cfg.seed, f"{prefix}eval_seed",
+           f"distinct from {prefix}seed (the held-out layouts are not the training layouts)",
+           cfg.eval_seed)

@@ -39,6 +39,7 @@ from mjxnav.evaluation.trials import (
                                         heading_drift_deg,
                                         layout_keys,
                                         moving_env,
+                                        rollout_program,
                                         run_trials,
                                         scenario_layouts,
 )
@@ -47,5 +48,5 @@ __all__ = ["check_trials_fit", "layouts_bytes", "trial_bytes", "FAILURE_CLASSES"
            "failure_classes", "gap_seen", "evaluate", "failure_table", "markdown_table",
            "summarize", "write_results", "difference_interval", "seed_bootstrap_difference",
            "seed_difference_interval", "seed_interval", "wilson_interval", "Actor",
-           "PolicyActor", "as_actor", "heading_drift_deg", "layout_keys", "moving_env", "run_trials",
+           "PolicyActor", "as_actor", "heading_drift_deg", "layout_keys", "moving_env", "rollout_program", "run_trials",
            "scenario_layouts"]

@@ -28,6 +28,8 @@ class Rollout:
     outcome: dict  # name -> (N,) per trial: the env's episode/* figures of its (first) episode,
     # plus max_speed_mps and ended (1.0 if the episode ended within episode_steps)
     yaw: Any = None  # (T, N) rad, the vehicle's heading at the end of each step; None (a
+    # hand-built Rollout) reads as the layout's start heading throughout
+    extras: Any = None  # the actor's per-step extras stacked, leaves (T, N, ...); None if it has none
 
 
 

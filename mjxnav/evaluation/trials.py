@@ -27,8 +27,6 @@ from mjxnav.sim import arena, motion
 from mjxnav.sim.rotations import wrap_angle
 from mjxnav.task.env import NavEnv
 
-    # hand-built Rollout) reads as the layout's start heading throughout
-
 
 def layout_keys(scenario: str, trials: int, seed: int) -> jax.Array:
     """Keys of the evaluation layouts: a stream of `seed` and the scenario's name."""
@@ -74,8 +72,11 @@ class Actor(Protocol):
     mode or distance field) for N environments at their reset: layouts (N, ...) and obs
     (N, observation_size). `act(params, carry, obs, info, key)` maps the batched observation
     (N, observation_size), the env's batched `state.info` and one PRNG key to actions (N, 2) in
-    [-1, 1] (the env scales them by `max_speed_cmd_mps`) and the next carry. Implementations
-    must be hashable (frozen dataclasses): the compiled rollout is cached per (env, actor).
+    [-1, 1] (the env scales them by `max_speed_cmd_mps`) and the next carry; it may return a
+    third element, per-step extras (leaves (N, ...): what it read and decided), which the
+    rollout stacks into `Rollout.extras` (leaves (T, N, ...); `mjxnav.runs.distill` records
+    its labels so). Implementations must be hashable (frozen dataclasses): the compiled
+    rollout is cached per (env, actor).
     """
 
     def init(self, params: Any, layouts: arena.Layout, obs: jax.Array) -> Any: ...
@@ -112,13 +113,13 @@ def _rollout_fn(env, actor):
         names = [k for k in state.metrics if k.startswith("episode/")]
 
         def policy(state, step_key, carry):
-            action, carry = actor.act(params, carry, state.obs, state.info, step_key)
-            return action, carry, None
+            out = actor.act(params, carry, state.obs, state.info, step_key)
+            return out[0], out[1], (out[2] if len(out) > 2 else None)
 
         def record(step: rollout_lib.Step):
             info = step.next_state.info
             return (info["nav"].final_position, info["nav"].final_velocity, info["nav"].final_yaw, step.alive,
-                    env.obs_layout.decode(step.state.obs[0], "lidar"))
+                    env.obs_layout.decode(step.state.obs[0], "lidar"), step.extras)
 
         def outcome(acc, step: rollout_lib.Step):
             """The first episode's episode/* figures and its top speed."""
@@ -133,16 +134,24 @@ def _rollout_fn(env, actor):
         unroll = rollout_lib.rollout(jax.vmap(env.step), policy, state, k_act, steps,
                                      carry=actor.init(params, layouts, state.obs), record=record,
                                      fold=(({k: zeros for k in names}, zeros), outcome))
-        pos, vel, yaw, alive, ranges = unroll.records
+        pos, vel, yaw, alive, ranges, extras = unroll.records
         result, max_speed = unroll.fold
         outcome = {k.removeprefix("episode/"): v for k, v in result.items()}
         outcome["max_speed_mps"] = max_speed
         outcome["max_heading_drift_deg"] = heading_drift_deg(yaw, alive, state.info["nav"].final_yaw)
         outcome["ended"] = unroll.ended.astype(jnp.float32)
         return Rollout(layouts=layouts, position=pos, velocity=vel, alive=alive, ranges=ranges,
-                       outcome=outcome, yaw=yaw)
+                       outcome=outcome, yaw=yaw, extras=extras)
 
     return jax.jit(run)
+
+
+def rollout_program(env, actor):
+    """The jitted program `run_trials` flies: `(params, layouts, key, perturbations) ->
+    Rollout` (perturbations None: the env draws its own), one episode per layout, without
+    the host-side failure classes; callable inside another jit (`mjxnav.runs.distill`
+    collects its data with it). Cached per (env, actor)."""
+    return _rollout_fn(env, actor)
 
 
 @functools.lru_cache(maxsize=8)

@@ -7,6 +7,9 @@ random permutation of the flattened `T * B` batch (two nested `lax.scan`s). A *c
 `iterations_per_chunk` iterations in one more `lax.scan`, compiled once by `jax.jit` with the
 state donated; host work (logs, checkpoints, progress) happens between chunks. `train(key)` is the whole run as one pure
 function: `jax.jit(trainer.train)` runs it, `jax.jit(jax.vmap(trainer.train))` a seed sweep.
+With `actor_frozen_iterations` > 0 the first iterations zero the actor's and the log-std's
+gradients before Adam (so they stay bit for bit as they started: a critic's warm-up under a
+policy loaded with `TrainConfig.init_policy`).
 
 Run length: steps_per_iteration = num_envs * unroll_length, and
 
@@ -360,7 +363,7 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
         transitions, env_metrics = unroll.records
         return unroll.state, transitions, env_metrics
 
-    def update_minibatch(carry, minibatch: Batch, hyper: Hyperparams):
+    def update_minibatch(carry, minibatch: Batch, hyper: Hyperparams, train_actor: jax.Array):
         params, opt_state = carry
         # The loss reads the run's own clip, value and entropy weights (traced in a sweep).
         loss_config = LossSettings.of(ppo, clip_epsilon=hyper.clip_epsilon,
@@ -368,6 +371,10 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
         grads, metrics = jax.grad(ppo_loss, has_aux=True)(
             params, networks, minibatch, loss_config, axis_name)
         grads = pmean(grads)
+        if ppo.actor_frozen_iterations:  # the critic's warm-up: Adam never sees an actor gradient
+            keep = train_actor.astype(jnp.float32)
+            grads = grads.replace(actor=jax.tree.map(lambda g: g * keep, grads.actor),
+                                  log_std=grads.log_std * keep)
         metrics = pmean(metrics)
         metrics["grad_norm"] = optax.global_norm(grads)
         updates, opt_state = optimizer.update(grads, opt_state, params)
@@ -377,7 +384,8 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
         updates = jax.tree.map(lambda u: u * scale, updates)
         return (optax.apply_updates(params, updates), opt_state), metrics
 
-    def update_epoch(carry, key: jax.Array, batch: Batch, hyper: Hyperparams):
+    def update_epoch(carry, key: jax.Array, batch: Batch, hyper: Hyperparams,
+                     train_actor: jax.Array):
         """One pass over the [N] batch in num_minibatches minibatches of a random permutation."""
         n = batch.advantages.shape[0]
         if n % ppo.num_minibatches:
@@ -389,7 +397,8 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
                                              *x.shape[1:]),
             batch,
         )
-        return jax.lax.scan(lambda c, mb: update_minibatch(c, mb, hyper), carry, minibatches)
+        return jax.lax.scan(lambda c, mb: update_minibatch(c, mb, hyper, train_actor), carry,
+                            minibatches)
 
     def iteration(state: TrainState) -> tuple[TrainState, Metrics]:
         rng, rollout_key, update_key = jax.random.split(state.rng, 3)
@@ -414,8 +423,9 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
         )
 
         epoch_keys = jax.random.split(update_key, ppo.num_epochs)
+        train_actor = state.iteration >= ppo.actor_frozen_iterations
         (params, opt_state), update_metrics = jax.lax.scan(
-            lambda carry, key: update_epoch(carry, key, batch, hyper),
+            lambda carry, key: update_epoch(carry, key, batch, hyper, train_actor),
             (state.params, state.opt_state), epoch_keys,
         )
 

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from tensorboardX import SummaryWriter
 
@@ -29,8 +30,9 @@ from mjxnav.config import (
 from mjxnav.errors import UsageError
 from mjxnav.learn import checkpoint as ckpt
 from mjxnav.learn import loop, ppo
-from mjxnav.learn.networks import critic_input_size
+from mjxnav.learn.networks import Params, critic_input_size
 from mjxnav.runs.rundir import load_resume_state
+from mjxnav.task import observation
 from mjxnav.task.env import NavEnv
 
 # -------------------------------------------------------------------------------- logging
@@ -133,15 +135,19 @@ def _records_up_to(path: Path, iteration: int) -> tuple[list[str], int]:
 
 @dataclasses.dataclass
 class Built:
-    """What a run needs before anything is written: the environment and the trainer."""
+    """What a run needs before anything is written: the environment, the trainer and, with
+    `init_policy`, the loaded policy's parameters."""
 
     env: object
     trainer: object
+    init_params: object = None
 
 
-def build(cfg: TrainConfig) -> Built:
-    """The environment and the trainer of cfg; a one-line UsageError for what only shows here
-    (a physics_dt_s that is not the model's timestep, too many devices)."""
+def build(cfg: TrainConfig, init_policy: bool = True) -> Built:
+    """The environment and the trainer of cfg, and with `init_policy` (False for a resume,
+    which restores its checkpoint) the parameters of `cfg.init_policy`; a one-line UsageError
+    for what only shows here (a physics_dt_s that is not the model's timestep, too many
+    devices, an init policy that does not fit)."""
 
     try:
         env = NavEnv(cfg.env)
@@ -157,7 +163,46 @@ def build(cfg: TrainConfig) -> Built:
         devices = devices[:cfg.num_devices]
     trainer = ppo.make_parallel_train(cfg, env, devices)
     check_memory(cfg, env, trainer)
-    return Built(env, trainer)
+    init = load_init_policy(cfg, trainer.networks) if cfg.init_policy and init_policy else None
+    return Built(env, trainer, init)
+
+
+def load_init_policy(cfg: TrainConfig, networks) -> Params:
+    """The `cfg.init_policy` policy's parameters, after checking that its actor is this config's:
+    the same observation (layout, scales, frame), hidden widths, LiDAR encoder and parameter
+    shapes; a one-line UsageError naming what differs (CheckpointError for an unreadable file)."""
+    path = cfg.init_policy
+    policy = ckpt.load_policy(path)
+    mine, theirs = observation.layout(cfg.env), observation.layout(policy.env_config)
+    if mine.describe() != theirs.describe():
+        field = next((k for k in sorted(set(mine.describe()) | set(theirs.describe()))
+                      if mine.describe().get(k) != theirs.describe().get(k)), "?")
+        raise UsageError(f"--init-policy {path}: its observation differs from this config's "
+                         f"(field {field!r}; {theirs.size} values, here {mine.size})")
+    for name in ("hidden_sizes", "lidar_encoder", "pool_beams", "conv_channels", "conv_kernels",
+                 "conv_strides"):
+        if getattr(policy.ppo_config, name) != getattr(cfg.ppo, name):
+            raise UsageError(f"--init-policy {path}: its actor has ppo.{name} "
+                             f"{getattr(policy.ppo_config, name)!r}, this config "
+                             f"{getattr(cfg.ppo, name)!r}")
+    want = jax.eval_shape(networks.init, jax.random.PRNGKey(0))
+
+    def shapes(tree):
+        return jax.tree.map(lambda x: (tuple(x.shape), str(x.dtype)), tree)
+
+    if shapes(policy.params.actor) != shapes(want.actor) or shapes(policy.params.log_std) != shapes(want.log_std):
+        raise UsageError(f"--init-policy {path}: its actor's parameter shapes are not this "
+                         "config's actor's")
+    return policy.params
+
+
+def with_init_policy(trainer, state, params):
+    """`state` (fresh from `trainer.init`) with the actor and log-std of `params`; the critic
+    and Adam's (zero) moments stay as initialized."""
+    host = trainer.to_host(state)
+    loaded = host.params.replace(actor=jax.tree.map(jnp.asarray, params.actor),
+                                 log_std=jnp.asarray(params.log_std))
+    return trainer.to_device(host.replace(params=loaded))
 
 
 def check_memory(cfg: TrainConfig, env, trainer) -> None:
@@ -259,6 +304,10 @@ def run(cfg: TrainConfig, run_dir: Path, preset_name: str, resume: bool,
                 "num_devices": trainer.num_devices, "num_processes": jax.process_count(),
                 "argv": sys.argv, "started": datetime.datetime.now().isoformat(timespec="seconds")})
         state = trainer.init(key)
+        if built.init_params is not None:
+            state = with_init_policy(trainer, state, built.init_params)
+            print(f"actor and log-std from --init-policy {cfg.init_policy}; a fresh critic",
+                  file=sys.stderr)
 
     total_steps = trainer.num_iterations * trainer.steps_per_iteration
     if total_steps != cfg.ppo.total_timesteps:
