@@ -447,6 +447,9 @@ class EnvConfig:
     exact_final_obs: bool = False
     """Rescan the LiDAR for info["final_obs"] on the step an episode ends, instead of reusing
     the previous step's scan (a second scan per step, for exact truncation bootstraps)."""
+    layout_draw: Literal["step", "rollout"] = "step"
+    """When auto-resets' layouts are drawn (`mjxnav.task.autoreset`; not in the paper): "step",
+    every step for every env; "rollout", a spare per env once per rollout (`NavEnv.refresh`)."""
     min_altitude_m: float = 0.2
     """Below this the vehicle has hit the floor: a collision."""
     max_altitude_m: float = 3.0

@@ -69,7 +69,8 @@ def wrap(env, episode_length: int | None = None, action_repeat: int = 1, randomi
 
     `episode_length` must be None or the env's own `config.episode_steps` (brax's evaluator
     unrolls that many steps); action repeat and brax's domain randomization are refused, since
-    NavEnv draws its own layout per episode. Raises ValueError with a one-line message."""
+    NavEnv draws its own layout per episode; so is `EnvConfig.layout_draw="rollout"`, whose
+    `NavEnv.refresh` brax never calls. Raises ValueError with a one-line message."""
     steps = env.config.episode_steps
     if episode_length is not None and episode_length != steps:
         raise ValueError(f"episode_length={episode_length}: NavEnv ends its episodes after "
@@ -77,6 +78,9 @@ def wrap(env, episode_length: int | None = None, action_repeat: int = 1, randomi
     if action_repeat != 1:
         raise ValueError(f"action_repeat={action_repeat}: NavEnv's control period is its own "
                          "(EnvConfig.control_period_s); pass action_repeat=1")
+    if env.draw.refreshes:
+        raise ValueError("env.layout_draw='rollout' needs NavEnv.refresh once per rollout, which "
+                         "brax's trainer never calls; build the NavEnv with layout_draw='step'")
     if randomization_fn is not None:
         raise ValueError("randomization_fn: NavEnv draws a fresh layout every episode itself; "
                          "pass randomization_fn=None")

@@ -25,6 +25,8 @@ terminated/truncated is the ended episode's last one; call `reset` next). `NavVe
 NavEnv's own auto-reset, which is Gymnasium's same-step mode (`AutoresetMode.SAME_STEP`): on the
 step an environment's episode ends it returns the new episode's first observation, and
 `info["final_obs"]` (masked by `info["_final_obs"]`) the last one of the episode that ended.
+Both draw every auto-reset's layout when it happens (`EnvConfig.layout_draw` "step", whatever
+the config holds: a config trained with "rollout" flies here unchanged).
 
 `render_mode="rgb_array"` draws the current episode with `mjxnav.render`: MuJoCo's renderer
 (the `top` camera) where a GL context can be made, else its matplotlib top-down view
@@ -54,8 +56,10 @@ from mjxnav.viz import render
 @functools.lru_cache(maxsize=8)
 def _compiled(config: EnvConfig):
     """(NavEnv, jitted reset, reset_to, step, batched reset, batched step) for a config,
-    shared by every Gymnasium environment of that config (compiled once each)."""
-    env = NavEnv(config)
+    shared by every Gymnasium environment of that config (compiled once each). The NavEnv
+    draws its auto-resets' layouts every step (`EnvConfig.layout_draw="step"`) whatever the
+    config says: nothing here calls `NavEnv.refresh`, which "rollout" needs."""
+    env = NavEnv(dataclasses.replace(config, layout_draw="step"))
     return (env, jax.jit(env.reset), jax.jit(env.reset_to), jax.jit(env.step),
             jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step)))
 

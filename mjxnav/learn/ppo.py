@@ -15,6 +15,8 @@ Run length: steps_per_iteration = num_envs * unroll_length, and
 
 so `train(key)` runs the same computation as `init` followed by `num_chunks` calls of
 `train_chunk`, and collects at least `total_timesteps` steps (less than one chunk more).
+An env with `draw.refreshes` (NavEnv under `EnvConfig.layout_draw="rollout"`) gets
+`env.refresh` at the start of every rollout, so its auto-resets draw their layouts then.
 
 The environment contract (mjxnav.NavEnv and tests/toy_env.py): the env auto-resets itself; on
 a step that ends an episode `done == 1`, `obs` is the next episode's first observation and
@@ -86,6 +88,10 @@ Metrics = dict[str, jax.Array]
 
 MAX_ENV_STEPS = 2**31 - 1
 """`TrainState.env_steps` is int32 (jax runs without x64); make_train refuses longer runs."""
+
+
+REFRESH_STREAM = 0x5EA5
+"""Folded into a rollout's key for the keys of `env.refresh` (its steps' keys are its splits)."""
 
 
 HYPERPARAMS = ("learning_rate", "entropy_coef", "clip_epsilon", "gae_lambda", "gamma", "value_coef")
@@ -283,6 +289,10 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
             f"chunks of {steps_per_chunk} steps (got {ppo.total_timesteps})"
         )
 
+    # An env that draws its auto-resets' layouts once per rollout (NavEnv under
+    # EnvConfig.layout_draw="rollout", `mjxnav.task.autoreset`) has them drawn as each begins.
+    refreshes = bool(getattr(getattr(env, "draw", None), "refreshes", False))
+
     def axis_size() -> int:
         return 1 if axis_name is None else jax.lax.axis_size(axis_name)
 
@@ -326,6 +336,11 @@ def make_train(config: TrainConfig, env: Env, axis_name: str | None = None) -> T
         With a collision budget, each step's reward is charged the multiplier on a collision."""
 
         env_ids = member_envs(env_state.obs.shape[0])
+        if refreshes:
+            # Keyed by the global index, as the action noise: identical on 1 or N devices.
+            refresh_keys = jax.vmap(jax.random.fold_in, (None, 0))(
+                jax.random.fold_in(key, REFRESH_STREAM), env_ids)
+            env_state = _strong_types(jax.vmap(env.refresh)(env_state, refresh_keys))
 
         def policy(state: State, step_key: jax.Array, carry):
             mean, std = networks.policy(params, state.obs)

@@ -128,14 +128,48 @@ def record(config: CurriculumConfig, levels: Levels, score: jax.Array) -> Levels
     )
 
 
+def _choice(config: CurriculumConfig, levels: Levels, key: jax.Array):
+    """(replay () bool, slot () int32): the coin of `replay_prob` (False with no filled slot)
+    and the slot `replay_distribution` draws, both from `key` (2,)."""
+    k_coin, k_slot = jax.random.split(key)
+    probs = replay_distribution(config, levels)
+    replay = (jax.random.uniform(k_coin) < levels.replay_prob) & levels.filled.any()
+    return replay, jax.random.categorical(k_slot, jnp.log(probs))
+
+
+def choose(config: CurriculumConfig, levels: Levels, key: jax.Array, fresh_key: jax.Array
+           ) -> tuple[jax.Array, jax.Array]:
+    """(key (2,), slot () int32) of the level `draw` would pick, the buffer left as it is: a
+    buffered key and its slot with probability `replay_prob`, else `fresh_key` and -1."""
+    replay, slot = _choice(config, levels, key)
+    return (jnp.where(replay, levels.keys[slot], jnp.asarray(fresh_key, jnp.uint32)),
+            jnp.where(replay, slot, -1).astype(jnp.int32))
+
+
+def adopt(config: CurriculumConfig, levels: Levels, key: jax.Array, slot: jax.Array, reused,
+          score) -> Levels:
+    """The buffer after the running episode ended with `score` () and the next one began in
+    the level `key` (2,) that `choose` picked earlier (`slot`, -1 for a fresh one). A slot that
+    holds another key by now (`record` put a fresh level there) makes the level a fresh one; a
+    `reused` level (one an episode began in since it was chosen) flies unkeyed: it neither
+    enters nor updates the buffer."""
+    recorded = record(config, levels, score)
+    held = (slot >= 0) & recorded.filled[slot] & jnp.all(recorded.keys[slot] == key)
+    slot = jnp.where(held & ~reused, slot, -1).astype(jnp.int32)
+    episodes = recorded.episodes + 1
+    return recorded.replace(
+        key=jnp.asarray(key, jnp.uint32), slot=slot, keyed=~jnp.asarray(reused, bool),
+        episodes=episodes,
+        last_drawn=jnp.where((slot >= 0) & (jnp.arange(config.buffer_size) == slot), episodes,
+                             recorded.last_drawn),
+    )
+
+
 def draw(config: CurriculumConfig, levels: Levels, key: jax.Array, fresh_key: jax.Array
          ) -> Levels:
     """The next episode's level: with probability `replay_prob` (and a filled slot) a buffered
     key drawn from `replay_distribution`, else `fresh_key` (2,); `key` (2,) draws the choice."""
-    k_coin, k_slot = jax.random.split(key)
-    probs = replay_distribution(config, levels)
-    replay = (jax.random.uniform(k_coin) < levels.replay_prob) & levels.filled.any()
-    slot = jax.random.categorical(k_slot, jnp.log(probs))
+    replay, slot = _choice(config, levels, key)
     episodes = levels.episodes + 1
     return levels.replace(
         key=jnp.where(replay, levels.keys[slot], jnp.asarray(fresh_key, jnp.uint32)),
@@ -158,6 +192,13 @@ class Fresh:
     def next_key(self, state, fresh_key: jax.Array, done, success):
         """(state, the key of the layout a reset would start): `fresh_key` itself."""
         return state, fresh_key
+
+    def choose(self, state, fresh_key: jax.Array):
+        """(the key of the next level, its slot): `fresh_key` itself, -1."""
+        return fresh_key, -jnp.ones((), jnp.int32)
+
+    def adopt(self, state, key, slot, reused, done, success):
+        return state
 
     def metrics(self, state) -> dict:
         return {}
@@ -185,6 +226,19 @@ class Replay:
                    jax.random.fold_in(fresh_key, 1), fresh_key)
         levels = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), new, levels)
         return levels, levels.key
+
+    def choose(self, levels: Levels, fresh_key: jax.Array):
+        """(the key of the next level, its slot or -1) as `next_key` would pick them, for
+        `EnvConfig.layout_draw == "rollout"`'s spare (`mjxnav.task.autoreset`); the buffer is
+        unchanged until an episode begins in it (`adopt`)."""
+        return choose(self.config, levels, jax.random.fold_in(fresh_key, 1), fresh_key)
+
+    def adopt(self, levels: Levels, key, slot, reused, done, success):
+        """Where `done`, the ended episode recorded (score 1 - success) and the next one begun
+        in the chosen level `key`, `slot` (`adopt` above); elsewhere unchanged."""
+        score = 1.0 - jnp.asarray(success, jnp.float32)
+        new = adopt(self.config, levels, key, slot, reused, score)
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), new, levels)
 
     def metrics(self, levels: Levels) -> dict:
         filled = levels.filled.astype(jnp.float32)

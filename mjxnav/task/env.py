@@ -23,7 +23,8 @@ Episodes end on collision (termination: the footprint of radius
 `ArenaConfig.vehicle_radius_m` touches a wall or cylinder, the vehicle leaves the arena's
 flight region, drops below `min_altitude_m` or climbs above `max_altitude_m`) or after
 `episode_steps` steps (truncation). The environment resets itself on the step an episode ends,
-drawing a *fresh* layout, start and goal (or, with `EnvConfig.curriculum` on, at times a buffered
+into a *fresh* layout, start and goal (drawn then, or with `EnvConfig.layout_draw="rollout"` at
+the last `refresh`: `mjxnav.task.autoreset`; with `EnvConfig.curriculum` on, at times a buffered
 one it failed: `mjxnav.task.curriculum`); brax's AutoResetWrapper would replay the first one
 forever, so `step` refuses to run under it (for brax's trainer use `mjxnav.brax_training_wrap`).
 `state.obs` is then the new episode's first observation.
@@ -35,11 +36,9 @@ forever, so `step` refuses to run under it (for brax's trainer use `mjxnav.brax_
   to rescan). On other steps `final_obs` equals `obs`;
 - `info["privileged"]` (`PRIVILEGED_FEATURES`, never in `obs`) of the state `obs` describes,
   `info["final_privileged"]` of the one `final_obs` describes, for an asymmetric critic;
-- `info["nav"]`, a `NavInfo`: the episode's typed state (layout, controller state, goal events,
-  running sums, the vehicle's final position / velocity / yaw at the end of the step before any
-  reset, the reward weights, the randomization's state and the scan memory). The reward weights
-  and thresholds (keyed by `rewards.WEIGHTS`, set from the config at `reset` and kept across
-  auto-resets) let a sweep give each member its own.
+- `info["nav"]`, a `NavInfo`: the episode's typed state (its fields say what each holds). The
+  reward weights and thresholds (`rewards.WEIGHTS`, set at `reset`, kept across auto-resets)
+  let a sweep give each member its own.
 Keys that a wrapper adds to `info` or `metrics` pass through `step` unchanged.
 
 Metrics: `reward/<term>` for the five terms of Eq. 2 and R_clear every step; `episode/done` marks the step
@@ -49,17 +48,12 @@ time_to_goal_s (of the first reach; 0 if never), path_length_m, mean_speed_mps,
 lidar_utilization (share of beams under 5 m, averaged over the episode) and
 min_clearance_m (least distance between the footprint and any obstacle).
 
-Moving obstacles (issue 39's `dynamic` level): the obstacle motion is a stage chosen at build
-time (`mjxnav.sim.motion.stage`, from the scenario or `NavEnv(config, moving=...)`): `Static`
-(the identity) or `Moving`, which advances the cylinders of `info["nav"].layout` at the start
-of every step, so the physics model, the outcome and the scans of that step see them moved.
-
-Domain randomization (`EnvConfig.randomization`, off by default; `mjxnav.task.randomize` says
-what each perturbation does) is a stage chosen at build time (`randomize.stage`): with it off,
-`randomize.Nominal`, whose every method is the identity and whose state (`NavInfo.randomization`)
-is empty, so the step is the nominal program; with it on, each episode draws a
-`randomize.Perturbation` and runs its random processes (gust, estimate biases, latency
-pipelines), kept in `NavInfo.randomization` (a `randomize.Episode`).
+Stages chosen at build time: the obstacle motion (issue 39's `dynamic`; `mjxnav.sim.motion.stage`,
+from the scenario or `NavEnv(config, moving=...)`): `Static` or `Moving`, which advances the
+cylinders of `info["nav"].layout` at the start of every step, so the physics, the outcome and the
+scans of that step see them moved; domain randomization (`EnvConfig.randomization`,
+`randomize.stage`): `randomize.Nominal` (off: every method the identity, no state, the nominal
+program) or a `randomize.Perturbation` per episode and its processes in `NavInfo.randomization`.
 """
 
 from __future__ import annotations
@@ -76,7 +70,7 @@ from mjxnav.config import EnvConfig
 from mjxnav.sim import arena, lidar, motion, safety
 from mjxnav.sim.quadrotor import Quadrotor
 from mjxnav.sim.rotations import quat_yaw
-from mjxnav.task import curriculum, observation, randomize, rewards
+from mjxnav.task import autoreset, curriculum, observation, randomize, rewards
 
 PRIVILEGED_FEATURES = ("path_distance", "wall_dx", "window_lo_dy", "window_hi_dy", "must_cross",
                        "clearance", "time_left")
@@ -242,6 +236,7 @@ class NavInfo:
     randomization: Any  # randomize.Episode with randomization on, () when off
     scan_history: jax.Array  # (frames, sectors) m of the scan memory; (0, 0) when off
     curriculum: Any  # curriculum.Levels (the layout buffer) with it on, () when off
+    spare: Any  # autoreset.Spare (the next episode) with layout_draw "rollout", () with "step"
 
 
 def nav_info(state: State) -> NavInfo:
@@ -274,6 +269,8 @@ class NavEnv(Env):
         self.curriculum = curriculum.stage(cfg.curriculum)
         """The layouts' curriculum, chosen at build time: `curriculum.Fresh` (every layout
         fresh) or `curriculum.Replay` (prioritized level replay)."""
+        self.draw = autoreset.stage(cfg)
+        """When auto-resets' layouts are drawn: `autoreset.EveryStep` or `autoreset.PerRollout`."""
         self.motion = motion.stage(cfg, moving)
         """The obstacle motion, chosen at build time: `motion.Static` (the identity) or
         `motion.Moving` (cylinders advanced at the start of every step)."""
@@ -323,7 +320,9 @@ class NavEnv(Env):
         phys, kin, nav = self._begin(layout, k_next, rewards.weights_of(self.config.reward),
                                      perturbation)
         # A given layout is no key's: its episode never enters the curriculum's buffer.
-        nav = nav.replace(curriculum=self.curriculum.start(k_next, False))
+        levels = self.curriculum.start(k_next, False)
+        nav = nav.replace(curriculum=levels, spare=self.draw.start(self._sample_layout,
+                                                                   self.curriculum, levels, rng))
         ranges = self._scan(layout, kin, k_scan, nav)
         nav, memory = self._remember(nav, ranges, jnp.bool_(True))
         obs = self._observe(layout, kin, nav.prev_action, ranges, nav, memory)
@@ -336,6 +335,7 @@ class NavEnv(Env):
         metrics["episode/done"] = f32(0.0)
         metrics.update({f"episode/{m}": f32(0.0) for m in EPISODE_METRICS})
         metrics.update(self.curriculum.metrics(nav.curriculum))
+        metrics.update(self.draw.metrics(False))
         return State(pipeline_state=phys, obs=obs, reward=f32(0.0), done=f32(0.0),
                      metrics=metrics, info=info)
 
@@ -364,10 +364,8 @@ class NavEnv(Env):
 
         xy, velocity = kin.position[:2], kin.velocity[:2]
         out = step_outcome(cfg, layout, kin.position, kin.velocity, nav)
-        shaping_dist, inside, entered_first = out.shaping_dist, out.inside, out.entered_first
-        reached, step, clearance = out.reached, out.step, out.clearance
-        collided, truncated, done = out.collided, out.truncated, out.done
-        terms, reward = out.terms, out.reward
+        (shaping_dist, inside, entered_first, _, reached, step, clearance, collided, truncated,
+         done, terms, reward) = out
 
         first_reach = jnp.where(entered_first & (nav.first_reach_step < 0), step,
                                 nav.first_reach_step)
@@ -389,18 +387,19 @@ class NavEnv(Env):
             randomization=rz.advance(k_next, nav.randomization, cfg.control_period_s),
         )
 
-        # Auto-reset with a fresh layout, start and goal, computed for every environment and
-        # selected where done, so the traced step stays branch-free under vmap. One LiDAR scan
-        # then serves the continuing episodes and the new ones alike. The reward weights are
-        # the run's, kept across resets. The curriculum (`curriculum.stage`) records the ended
-        # episode and picks the key of the next layout: fresh (k_layout) or a replayed one.
-        levels, k_layout = self.curriculum.next_key(nav.curriculum, k_layout, done,
-                                                    truncated & inside)
-        fresh_phys, fresh_kin, fresh = self._begin(self._sample_layout(k_layout), k_begin,
-                                                   nav.reward_weights, curriculum=levels)
+        # Auto-reset with a new layout, start and goal, computed for every environment and
+        # selected where done, so the traced step stays branch-free under vmap; one LiDAR scan
+        # serves the continuing episodes and the new ones alike; the reward weights are kept.
+        # The layout is drawn now or is the spare (`autoreset.stage`); the curriculum records
+        # the ended episode and picks the next layout's key: fresh or a replayed one.
+        levels, spare, new_layout, reused = self.draw.next_layout(
+            self._sample_layout, self.curriculum, nav.curriculum, nav.spare, k_layout, done,
+            truncated & inside)
+        fresh_phys, fresh_kin, fresh = self._begin(new_layout, k_begin, nav.reward_weights,
+                                                   curriculum=levels, spare=spare)
         pick = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
             lambda a, b: jnp.where(done, a, b), new, old)
-        next_nav = pick(fresh, stepped)
+        next_nav = pick(fresh, stepped.replace(spare=spare))
         next_kin = pick(fresh_kin, kin)
         ranges = self._scan(next_nav.layout, next_kin, k_scan, next_nav)
         next_nav, memory = self._remember(next_nav, ranges, next_nav.step == 0)
@@ -408,9 +407,8 @@ class NavEnv(Env):
                             memory)
         next_nav, obs = self._delay_observation(next_nav, obs, next_nav.step == 0)
 
-        # The ended episode's last observation, for bootstrapping truncations. By default its
-        # LiDAR part is the previous step's scan (the vehicle moved at most 8.5 cm since),
-        # which saves a second scan per step; EnvConfig.exact_final_obs rescans instead.
+        # The ended episode's last observation, for bootstrapping truncations: its LiDAR part is
+        # the previous step's scan (the vehicle moved <= 8.5 cm since), or with exact_final_obs a rescan.
         if cfg.exact_final_obs:
             final_ranges = self._scan(layout, kin, k_final, stepped)
         else:
@@ -456,6 +454,7 @@ class NavEnv(Env):
             "episode/min_clearance_m": stepped.min_clearance,
         })
         metrics.update(self.curriculum.metrics(levels))
+        metrics.update(self.draw.metrics(reused))
         return state.replace(
             pipeline_state=pick(fresh_phys, phys),
             obs=obs,
@@ -464,6 +463,13 @@ class NavEnv(Env):
             metrics=metrics,
             info=info,
         )
+
+    def refresh(self, state: State, key: jax.Array) -> State:
+        """`state` with its spare episode drawn anew from `key` (2,) (`EnvConfig.layout_draw`
+        "rollout": `mjxnav.task.autoreset`; one env, vmap it); unchanged under "step"."""
+        nav = nav_info(state)
+        spare = self.draw.draw(self._sample_layout, self.curriculum, nav.curriculum, key)
+        return state.replace(info={**state.info, "nav": nav.replace(spare=spare)})
 
     def physics_model(self, layout: arena.Layout):
         """The mjx.Model an environment in `layout` steps its vehicle on: the shared model with
@@ -475,10 +481,9 @@ class NavEnv(Env):
                                  self.config.arena)
 
     def _begin(self, layout: arena.Layout, rng: jax.Array, reward_weights: dict,
-               perturbation: randomize.Perturbation | None = None, curriculum=()):
-        """Physics state, kinematics and `NavInfo` of a new episode in `layout`, before any
-        scan; with randomization on, the episode's perturbation is `perturbation` or a fresh
-        draw. `curriculum` is the curriculum's state to carry (`()` when off)."""
+               perturbation: randomize.Perturbation | None = None, curriculum=(), spare=()):
+        """Physics state, kinematics and `NavInfo` (carrying `curriculum` and `spare`) of a new
+        episode in `layout`, before any scan; the perturbation is `perturbation` or drawn."""
         cfg = self.config
         start = jnp.concatenate([layout.start, jnp.array([cfg.control.flight_height_m])])
         randomization, yaw_offset, velocity = self.randomization.begin(
@@ -513,6 +518,7 @@ class NavEnv(Env):
             # Filled from the episode's first scan (`_remember`); (0, 0) without a memory.
             scan_history=self._memory.empty(jnp),
             curriculum=curriculum,
+            spare=spare,
         )
         return phys, kin, nav
 
