@@ -12,7 +12,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxnav.config import ConfigError, CurriculumConfig, EnvConfig, from_dict, preset, to_dict
+from mjxnav.config import (
+    ConfigError,
+    CurriculumConfig,
+    EnvConfig,
+    from_dict,
+    preset,
+    to_dict,
+)
 from mjxnav.deploy import brax_training, gym
 from mjxnav.evaluation import trials
 from mjxnav.learn.ppo import make_train
@@ -107,7 +114,7 @@ def test_rollout_starts_episodes_in_the_refreshed_spare(fresh_seed):
 def test_continuing_episodes_and_evaluation_fly_as_in_step(fresh_seed):
     """Until an episode ends, "rollout" is "step" exactly; evaluation (`run_trials`, the first
     episode of each `reset_to`) gives the same trials in both modes."""
-    long = dict(episode_steps=40, scenario="6x6")
+    long = {"episode_steps": 40, "scenario": "6x6"}
     runs = {}
     for draw in ("step", "rollout"):
         env, reset, step, refresh = _programs(_config(draw, **long))
