@@ -253,3 +253,22 @@ def test_cli_rejects_bad_input():
     args = bench.parse_args(["--num-envs", "8,16", "--sections", "env", "--quick"])
     settings = bench.settings_from_args(args)
     assert settings.sweep_num_envs == (8, 16) and settings.quick
+
+
+@pytest.mark.slow
+def test_dynamic_section_records_both_draws(tmp_path):
+    """The dynamic section: random, the gpu mix and dynamic under layout_draw step and rollout,
+    refresh every unroll_length steps, and the dynamic / random ratio per draw."""
+    code, path, data = _run(tmp_path, "--sections", "dynamic", "--num-envs", "4")
+    assert code == 0
+    section = data["sections"]["dynamic"]
+    assert section["unroll_length"] == 32
+    points = section["points"]
+    assert [p["layout_draw"] for p in points] == ["step", "rollout"]
+    for p in points:
+        assert p["status"] == "ok"
+        for level in ("random", "mix", "dynamic"):
+            assert _positive(p[level]["env_steps_per_s"]) and p[level]["scan_steps"] == 32
+        assert _positive(p["ratio_dynamic_over_random"])
+    text = path.with_suffix(".md").read_text()
+    assert text == report.render_markdown(data) and "| rigid | 4 | rollout |" in text

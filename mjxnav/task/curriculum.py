@@ -33,6 +33,12 @@ The buffer is per environment (vmapped with it; no cross-environment or host tra
 global buffer as in PLR. Evaluation's `NavEnv.reset_to` layouts are not keys: their episodes
 never enter a buffer, and a curriculum never changes an episode in progress.
 
+With `EnvConfig.layout_draw="rollout"` (`mjxnav.task.autoreset`) the ended episode is recorded
+on the step it ends, as always, but the next level is chosen earlier, at `NavEnv.refresh`
+(`choose`, from the buffer as it is then), and adopted when an episode begins in it (`adopt`).
+An environment that ends a second episode before the next refresh flies that level again,
+unkeyed (it neither enters nor updates the buffer).
+
 `stage(config)` chooses at build time: `Fresh` (off: every layout fresh, no state, the program
 of the environment before the curriculum) or `Replay`.
 """
