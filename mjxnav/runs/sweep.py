@@ -28,7 +28,7 @@ from mjxnav.learn import loop, ppo
 from mjxnav.learn.networks import Params
 from mjxnav.learn.ppo import HYPERPARAMS, Hyperparams, TrainState
 from mjxnav.runs.rundir import load_resume_state
-from mjxnav.task import curriculum
+from mjxnav.task import autoreset, curriculum
 from mjxnav.task.env import NavEnv
 from mjxnav.task.rewards import WEIGHTS
 
@@ -225,9 +225,11 @@ def run_sweep(config: TrainConfig, members, log=print, evaluate_every: int | Non
 
     names = [m.name for m in members]
     nan_members: set[str] = set()
-    # With the curriculum or a collision budget on, their figures are curves too.
+    # With the curriculum, a collision budget or layout_draw "rollout" on, their figures are
+    # curves too.
     train_curves = (TRAIN_CURVES + (curriculum.METRICS if env.curriculum.enabled else ())
-                    + (("constraint/multiplier",) if config.ppo.collision_budget >= 0 else ()))
+                    + (("constraint/multiplier",) if config.ppo.collision_budget >= 0 else ())
+                    + ((autoreset.REUSED_METRIC,) if env.draw.refreshes else ()))
     curves = {"env_steps": [], "wall_s": [], "train": {k: [] for k in train_curves},
               "eval": {"env_steps": [], "success": [], "collision": [], "timeout": [], "wall_s": []}}
     chunk_steps = trainer.steps_per_iteration * config.iterations_per_chunk
