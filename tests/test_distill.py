@@ -305,3 +305,19 @@ def test_cli_end_to_end(tmp_path):
     python("mjxnav.train", "--preset", "tiny", "--init-policy", str(run_dir),
            "--ppo.actor-frozen-iterations", "2", "--run-dir", str(tmp_path / "ppo"))
     assert ckpt.load_policy(tmp_path / "ppo").params.actor is not None
+
+
+def test_student_critic_has_the_shape_ppo_loads(tmp_path):
+    """With `ppo.privileged_critic` (the gpu preset) the critic reads more than the observation:
+    the saved student must carry a critic of that width, or `load_policy` and `--init-policy`
+    refuse it."""
+    from mjxnav.learn.networks import critic_input_size
+
+    cfg = dataclasses.replace(CONFIG, ppo=dataclasses.replace(CONFIG.ppo, privileged_critic=True))
+    student = distill.make_distiller(cfg, DISTILL)
+    want = critic_input_size(cfg.env, cfg.ppo)
+    assert want > student.env.observation_size
+    assert student.networks.critic_input_size == want
+    params = student.networks.init(jax.random.PRNGKey(0))
+    ckpt.save_policy(tmp_path, params, cfg)
+    assert ckpt.load_policy(tmp_path).networks.critic_input_size == want

@@ -52,7 +52,7 @@ from mjxnav import evaluation, io_safe, resources
 from mjxnav.config import ConfigError, DistillConfig, TrainConfig, to_dict
 from mjxnav.evaluation.planners import PrivilegedPlanner
 from mjxnav.learn import checkpoint as ckpt
-from mjxnav.learn.networks import Networks, Params, Policy, make_networks
+from mjxnav.learn.networks import Networks, Params, Policy, critic_input_size, make_networks
 from mjxnav.sim import arena, motion
 from mjxnav.task.env import NavEnv
 
@@ -182,8 +182,10 @@ def make_distiller(config: TrainConfig, distill: DistillConfig, env: NavEnv | No
     except ValueError as e:
         raise ConfigError(str(e)) from None
     env = env or NavEnv(config.env)
+    # The critic is never trained here, but it has the shape PPO's (privileged or not) has, so
+    # that the policy loads and `--init-policy` can continue from it.
     networks = make_networks(env.observation_size, env.action_size, config.ppo,
-                             obs_layout=env.obs_layout)
+                             critic_input_size(config.env, config.ppo), obs_layout=env.obs_layout)
     actor = DaggerActor(expert, networks, float(distill.student_noise_std))
     program = evaluation.rollout_program(env, actor)
     sample_layout = arena.sampler(config.env.scenario, config.env.arena)
