@@ -16,7 +16,7 @@ differs is where its layout comes from. `stage(config)` chooses at build time:
   refreshes starts both in the same spare layout (its own start and goal included; the episode's
   randomization, start heading and velocity still come from the step's key); the curriculum
   flies such a second episode unkeyed (`mjxnav.task.curriculum.adopt`), and the step's
-  `episode/spare_reused` metric marks it. With the curriculum on, the ended episode is recorded
+  `layout/spare_reused` metric marks it. With the curriculum on, the ended episode is recorded
   on the step it ends, as in "step"; the next level (fresh or replayed) is chosen at refresh.
 
 `reset` and `reset_to` draw a spare too, from their own key, so a state is always ready to
