@@ -434,11 +434,10 @@ class EnvConfig:
     agree whatever the heading: a vehicle off its heading by an angle flies as one on it in
     the arena turned by minus that angle about it (equivariance). Not in the paper."""
     scan_memory_frames: int = 0
-    """Earlier LiDAR scans the observation also holds (its `scan_memory` field,
-    `mjxnav.task.observation.ScanMemory`), each pooled to the nearest range of every sector of
-    scan_memory_beams beams. 0 (the default, the paper's observation) holds the present scan
-    only. Not in the paper: the LiDAR does not see its rear 90 degrees, and a memory keeps an
-    obstacle passed at the side in the observation after it has left the scan."""
+    """Earlier LiDAR scans the observation also holds (`mjxnav.task.observation.ScanMemory`),
+    each pooled to the nearest range of every sector of scan_memory_beams beams; 0 (the paper's
+    observation) holds the present scan only. Not in the paper: it keeps an obstacle passed at
+    the side in the observation after it has left for the rear 90 degrees the LiDAR misses."""
     scan_memory_period_steps: int = 5
     """Control steps between the remembered scans (the newest is this old): 5 steps is 0.1 s."""
     scan_memory_beams: int = 9
@@ -448,8 +447,7 @@ class EnvConfig:
     """Rescan the LiDAR for info["final_obs"] on the step an episode ends, instead of reusing
     the previous step's scan (a second scan per step, for exact truncation bootstraps)."""
     layout_draw: Literal["step", "rollout"] = "step"
-    """When auto-resets' layouts are drawn (`mjxnav.task.autoreset`; not in the paper): "step",
-    every step for every env; "rollout", a spare per env once per rollout (`NavEnv.refresh`)."""
+    """Auto-resets draw layouts every "step" or once per "rollout" (`mjxnav.task.autoreset`)."""
     min_altitude_m: float = 0.2
     """Below this the vehicle has hit the floor: a collision."""
     max_altitude_m: float = 3.0
