@@ -528,8 +528,8 @@ def test_train_killed_at_a_random_point_resumes_to_the_same_policy(reference_run
         done = _cli("mjxnav.train", "--resume", run_dir, "--no-progress")
         assert done.returncode == 0, done.stderr
         assert "Traceback" not in done.stderr
-    else:  # killed before its first checkpoint: starting again is the remedy
-        shutil.rmtree(run_dir)
+    else:  # killed before its first checkpoint (or before it made the folder): start again
+        shutil.rmtree(run_dir, ignore_errors=True)
         assert subprocess.run([sys.executable, *_train_args(run_dir)], cwd=REPO,
                               capture_output=True).returncode == 0
     want, got = _params(reference_run / "policy.npz"), _params(run_dir / "policy.npz")
