@@ -107,6 +107,10 @@ def _parse(argv):
                      help="fly a reference planner instead of a policy: privileged, lidar "
                           "(mjxnav.evaluation.planners) or, for moving obstacles, "
                           "privileged-dynamic, lidar-dynamic (mjxnav.evaluation.planners_dynamic)")
+    p.add_argument("--planner-set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="set a field of the --planner's dataclass (repeatable), e.g. "
+                   "--planner-set margin_m=0.05 (the fields: mjxnav.evaluation.planners and "
+                   "planners_dynamic; python -m experiments.tune_planner picks them)")
     p.add_argument("--scenarios", default=",".join(registry.default_names()),
                    help="comma-separated scenario names (default: all)")
     p.add_argument("--trials", type=int, default=100, help="trials per scenario (default 100)")
@@ -147,6 +151,11 @@ def _parse(argv):
     if not (args.jitter_m >= 0 and math.isfinite(args.jitter_m)):
         raise ValueError(f"--jitter-m must be a finite number >= 0 (got {args.jitter_m})")
     args.randomization = parse_perturbations(args.perturb)
+    if args.planner_set and not args.planner:
+        raise ValueError("--planner-set sets a planner's fields: it needs --planner")
+    args.planner_overrides = (planners_dynamic.parse_overrides(args.planner, args.planner_set,
+                                                               "--planner-set ")
+                              if args.planner else {})
     args.collision_prevention = parse_collision_prevention(args.collision_prevention)
     return args, scenarios
 
@@ -251,7 +260,8 @@ def main(argv=None) -> int:
             policy = planners_dynamic.make(args.planner, EnvConfig(
                 backend=args.backend or "mjx", randomization=args.randomization,
                 obs_frame=args.obs_frame or "world",
-                collision_prevention=args.collision_prevention or CollisionPreventionConfig()))
+                collision_prevention=args.collision_prevention or CollisionPreventionConfig()),
+                **args.planner_overrides)
             series = Path(f"eval-{args.planner}")
         else:
             policy = load_policy(args.policy)

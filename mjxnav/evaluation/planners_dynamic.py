@@ -251,6 +251,35 @@ PLANNERS = {**planners.PLANNERS, "lidar-dynamic": DynamicLidarPlanner,
 """Every reference planner by its `--planner` name."""
 
 
+def parse_overrides(name: str, specs, prefix: str = "") -> dict:
+    """{field: value} of "FIELD=VALUE" specs for the planner `name`: FIELD one of its dataclass
+    fields (not env_config), VALUE of the field's type: a whole number >= 1 for an int field,
+    a finite number for a float field (>= 0 but for the heading). Raises a ValueError (one line)
+    naming the option (`prefix`), the field and what is allowed."""
+    if name not in PLANNERS:
+        raise ValueError(f"planner must be one of {', '.join(PLANNERS)} (got {name!r})")
+    kinds = {f.name: f.type for f in dataclasses.fields(PLANNERS[name]) if f.name != "env_config"}
+    out = {}
+    for spec in specs:
+        field, sep, text = spec.partition("=")
+        field = field.strip()
+        if not sep or field not in kinds:
+            raise ValueError(f"{prefix}must be FIELD=VALUE with FIELD a field of the {name} "
+                             f"planner: {', '.join(kinds)} (got {spec!r})")
+        whole = kinds[field] in (int, "int")
+        try:
+            value = int(text) if whole else float(text)
+        except ValueError:
+            value = None
+        low = 1 if whole else (-math.inf if field == "heading_rad" else 0.0)
+        if value is None or not math.isfinite(value) or value < low:
+            kind = "a whole number >= 1" if whole else (
+                "a finite number" if low < 0 else "a finite number >= 0")
+            raise ValueError(f"{prefix}{field} must be {kind} (got {text!r})")
+        out[field] = value
+    return out
+
+
 def make(name: str, env_config: EnvConfig | None = None, **overrides):
     """A planner of `PLANNERS` by name for an env config, fields overridden."""
     if name not in PLANNERS:
