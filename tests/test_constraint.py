@@ -55,6 +55,7 @@ def _config(**ppo):
     return TrainConfig(ppo=dataclasses.replace(base, **ppo), iterations_per_chunk=4)
 
 
+@pytest.mark.slow  # end-to-end size: the slow tier (the fast one stays under 5 minutes)
 def test_trainer_charges_collisions_and_steps_the_multiplier():
     """Two trainers from the same key differ only by the multiplier: their rollouts are the
     same (the charge does not change the actions), the mean reward differs by exactly the

@@ -64,6 +64,7 @@ def check_alive_stops_at_episode_end(flown):
     np.testing.assert_array_equal(alive.sum(axis=0), np.asarray(flown.outcome["length"]))
 
 
+@pytest.mark.slow  # end-to-end size: the slow tier (the fast one stays under 5 minutes)
 def test_beta_one_flies_the_expert_and_records_its_labels(distiller, fresh_seed):
     state = distiller.init(jax.random.PRNGKey(fresh_seed))
     flown, expert_episode = distiller.rollout(state)  # iteration 0: beta = 1
@@ -79,6 +80,7 @@ def test_beta_one_flies_the_expert_and_records_its_labels(distiller, fresh_seed)
     check_alive_stops_at_episode_end(flown)
 
 
+@pytest.mark.slow  # end-to-end size: the slow tier (the fast one stays under 5 minutes)
 def test_beta_zero_flies_the_student_mean_and_labels_stay_the_experts(distiller, fresh_seed):
     state = distiller.init(jax.random.PRNGKey(fresh_seed))
     # A student that flies diagonally at full speed, so that episodes end early on walls.

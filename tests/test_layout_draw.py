@@ -111,6 +111,7 @@ def test_rollout_starts_episodes_in_the_refreshed_spare(fresh_seed):
     assert step._cache_size() == 1 and refresh._cache_size() == 1 and reset._cache_size() == 1
 
 
+@pytest.mark.slow  # end-to-end size: the slow tier (the fast one stays under 5 minutes)
 def test_continuing_episodes_and_evaluation_fly_as_in_step(fresh_seed):
     """Until an episode ends, "rollout" is "step" exactly; evaluation (`run_trials`, the first
     episode of each `reset_to`) gives the same trials in both modes."""

@@ -235,6 +235,7 @@ def test_cli_flies_a_conv_policy_from_a_checkpoint(tmp_path):
     assert json.loads((out / "policy.json").read_text())["network"]["lidar_encoder"] == "conv"
 
 
+@pytest.mark.slow  # end-to-end size: the slow tier (the fast one stays under 5 minutes)
 def test_collision_prevention_numpy_path_flies_the_env_flights(fresh_seed):
     """With the LiDAR velocity limiter on (`mjxnav.sim.safety`), C MuJoCo's NumPy path limits the
     command as NavEnv does: flown by a fixed random linear controller biased into the walls,
