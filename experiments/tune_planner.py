@@ -22,7 +22,6 @@ status 2.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import itertools
 import json
 import sys
@@ -34,7 +33,12 @@ from mjxnav.config import ArenaConfig, EnvConfig
 from mjxnav.errors import check_count, check_seed
 from mjxnav.evaluation import check_trials_fit, planners_dynamic
 from mjxnav.evaluation.report import evaluate
-from mjxnav.learn.checkpoint import atomic_write, atomic_write_json, device_info, versions
+from mjxnav.learn.checkpoint import (
+    atomic_write,
+    atomic_write_json,
+    device_info,
+    versions,
+)
 from mjxnav.task.env import NavEnv
 
 RATES = ("success", "collision", "timeout")
@@ -72,9 +76,9 @@ def rank(points: list[dict]) -> list[dict]:
 def markdown(record: dict) -> str:
     fields = record["grid_fields"]
     lines = [f"# Tuning the {record['planner']} planner on `{record['scenario']}`", "",
-             f"{record['trials']} layouts of seed {record['seed']} per point, "
+             (f"{record['trials']} layouts of seed {record['seed']} per point, "
              f"{record['backend']} backend, {record['max_cylinders']} cylinder slots; "
-             f"fixed: {record['fixed'] or 'none'}. `{record['command']}`", "",
+             f"fixed: {record['fixed'] or 'none'}. `{record['command']}`"), "",
              "| rank | " + " | ".join(fields) + " | success [95 % CI] | collision | timeout |",
              "| --- | " + " | ".join("---" for _ in fields) + " | --- | --- | --- |"]
     for i, p in enumerate(record["ranking"], 1):
