@@ -33,6 +33,7 @@ from mjxnav.config import ArenaConfig, EnvConfig
 from mjxnav.errors import check_count, check_seed
 from mjxnav.evaluation import check_trials_fit, planners_dynamic
 from mjxnav.evaluation.report import evaluate
+from mjxnav.io_safe import load_json
 from mjxnav.learn.checkpoint import (
     atomic_write,
     atomic_write_json,
@@ -91,6 +92,16 @@ def markdown(record: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _write(out: Path, record: dict) -> None:
+    """Rank `record`'s points, name the best one and write tuning.json and tuning.md (atomically)."""
+    ranking = rank(record["points"])
+    best = ranking[0]["fields"]
+    record.update(ranking=ranking, best=best,
+                  best_flags=" ".join(f"--planner-set {k}={v:g}" for k, v in best.items()))
+    atomic_write_json(out / "tuning.json", record)
+    atomic_write(out / "tuning.md", markdown(record).encode())
+
+
 def _parse(argv):
     p = argparse.ArgumentParser(prog="python -m experiments.tune_planner",
                                 description=__doc__.split("\n\n")[0])
@@ -130,7 +141,7 @@ def main(argv=None) -> int:
         out.mkdir(parents=True, exist_ok=True)
         done = {}
         if (out / "tuning.json").exists():
-            old = json.loads((out / "tuning.json").read_text())
+            old = load_json(out / "tuning.json")
             same = all(old.get(k) == v for k, v in (
                 ("planner", args.planner), ("scenario", args.scenario), ("trials", args.trials),
                 ("seed", args.seed), ("backend", args.backend),
@@ -162,19 +173,10 @@ def main(argv=None) -> int:
                  **{f"{r}_ci95": summary[f"{r}_ci95"] for r in RATES},
                  "time_to_goal_s": summary["time_to_goal_s"]}
         record["points"].append(entry)
-        ranking = rank(record["points"])
-        best = ranking[0]["fields"]
-        record.update(ranking=ranking, best=best,
-                      best_flags=" ".join(f"--planner-set {k}={v:g}" for k, v in best.items()))
-        atomic_write_json(out / "tuning.json", record)
-        atomic_write(out / "tuning.md", markdown(record).encode())
+        _write(out, record)
         print(f"[{i}/{len(args.points)}] {point}: success {100 * entry['success_rate']:.1f} %, "
               f"collision {100 * entry['collision_rate']:.1f} % ({entry['wall_s']} s)", flush=True)
-    ranking = rank(record["points"])
-    record.update(ranking=ranking, best=ranking[0]["fields"],
-                  best_flags=" ".join(f"--planner-set {k}={v:g}" for k, v in ranking[0]["fields"].items()))
-    atomic_write_json(out / "tuning.json", record)
-    atomic_write(out / "tuning.md", markdown(record).encode())
+    _write(out, record)
     print(markdown(record))
     return 0
 
