@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from mjxnav import scenarios
-from mjxnav.sim.layout import distance_to_obstacles
 from mjxnav.config import ArenaConfig, EnvConfig, preset
 from mjxnav.deploy.sim2sim import Lidar, SceneObstacles
 from mjxnav.evaluation import (
@@ -22,6 +21,7 @@ from mjxnav.evaluation import (
     run_trials,
 )
 from mjxnav.sim import arena, lidar, motion
+from mjxnav.sim.layout import distance_to_obstacles
 from mjxnav.task.env import NavEnv
 
 CFG = ArenaConfig(max_cylinders=12)
@@ -267,6 +267,7 @@ def test_the_levels_preset_trains_on_the_mix_with_a_scan_memory():
     cfg = preset("gpu-levels")
     assert cfg.env.scenario == scenarios.LEVELS_MIX and cfg.eval_scenario == "random"
     assert cfg.env.scan_memory_frames == 2 and cfg.env.arena.max_cylinders >= 12
+    assert cfg.env.curriculum.replay_prob == 0.0 and cfg.env.layout_draw == "rollout"
     env = NavEnv(cfg.env)
     assert env.motion.moving
     state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 
 from mjxnav.config.base import ConfigError
-from mjxnav.scenarios import LEVELS_MIX
 from mjxnav.config.sections import (
     ArenaConfig,
     CurriculumConfig,
@@ -15,6 +14,7 @@ from mjxnav.config.sections import (
     RewardConfig,
     TrainConfig,
 )
+from mjxnav.scenarios import LEVELS_MIX
 
 # ----------------------------------------------------------------------------------- presets
 
@@ -154,9 +154,20 @@ def _gpu_levels() -> TrainConfig:
     """The `gpu` preset on issue 39's `levels` mix (`mjxnav.scenarios.LEVELS_MIX`: random,
     clutter, narrow and dynamic equally often), with 12 cylinder slots (dynamic's 4-12, clutter's
     8-12) and the scan memory `LEVELS_MEMORY` so that the actor can see motion from the LiDAR
-    alone. Evaluation stays on `random`."""
+    alone. Evaluation stays on `random`.
+
+    Two departures from the `gpu` preset, each from a three-seed sweep on one H200
+    (experiments/results/levels/comparison_plr/):
+    - no layout curriculum (replay_prob 0): on this mix the curriculum's replays return to the
+      `dynamic` layouts that no planner flies either, and the policy with it was 4-16 points
+      worse on every level (random 85 % against 91 % on the sweep's held-out layouts);
+    - each environment draws its next layout once per rollout ("rollout"), not on every step:
+      1.7 times the training throughput (5.1 against 3.0 M env steps/s over three members)
+      with the same success on every level within the seeds' spread."""
     cfg = _gpu()
     env = dataclasses.replace(cfg.env, scenario=LEVELS_MIX, arena=ArenaConfig(max_cylinders=12),
+                              curriculum=dataclasses.replace(cfg.env.curriculum, replay_prob=0.0),
+                              layout_draw="rollout",
                               **LEVELS_MEMORY)
     return dataclasses.replace(cfg, env=env)
 
