@@ -1,13 +1,14 @@
 """The committed policies load and fly: `policies/gpu/` (the `gpu` preset with its layout
 curriculum, 2e8 steps of the rigid backend on an H100, 96 % on 1000 held-out random layouts), `policies/gpu-cp/` (the same preset
-trained and flown with the LiDAR velocity limiter at 0.28 m, H200, 97 %) and `policies/cpu/`
-(the `cpu` default, 6x6).
+trained and flown with the LiDAR velocity limiter at 0.28 m, H200, 97 %), `policies/cpu/`
+(the `cpu` default, 6x6) and `policies/levels/` (the `gpu-levels` preset, H200: 91 % of
+random layouts, 70 % of `narrow`).
 
 Each flies a small batch of fresh held-out layouts on the rigid backend and must succeed far
 more often than chance allows for a broken file: with the measured success rates (about 96 % in
 random layouts, 97-100 % in 6x6) the thresholds below fail by bad luck with a probability of
 about 1e-4 (binomial tails: 32 trials at 92 % give fewer than 22 successes with probability
-2e-5; 24 trials at 95 % fewer than 18 with 1.3e-4), while a policy with mixed-up weights or
+2e-5; 24 trials at 95 % fewer than 18 with 1.3e-4; 32 at 88 % fewer than 20 with 4e-5), while a policy with mixed-up weights or
 observation layout flies 0-10 %.
 """
 
@@ -33,6 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
     ("gpu", "random", 32, 22),
     ("gpu-cp", "random", 32, 22),
     ("cpu", "6x6", 24, 18),
+    ("levels", "random", 32, 20),
 ])
 def test_committed_policy_flies_fresh_layouts(name, scenario, trials, at_least, fresh_seed):
     folder = ROOT / "policies" / name
@@ -54,6 +56,15 @@ def test_gpu_policy_is_the_preset():
     policy = load_policy(ROOT / "policies" / "gpu")
     cfg = preset("gpu")
     assert policy.env_config.backend in ("mjx", "rigid")
+    assert policy.env_config == dataclasses.replace(cfg.env, backend=policy.env_config.backend)
+    assert policy.ppo_config == cfg.ppo
+
+
+def test_levels_policy_is_the_preset():
+    """policies/levels was trained by the `gpu-levels` preset as it stands (no layout
+    curriculum, the "rollout" draw), on the rigid backend."""
+    policy = load_policy(ROOT / "policies" / "levels")
+    cfg = preset("gpu-levels")
     assert policy.env_config == dataclasses.replace(cfg.env, backend=policy.env_config.backend)
     assert policy.ppo_config == cfg.ppo
 
