@@ -157,13 +157,15 @@ def _gpu_levels() -> TrainConfig:
     alone. Evaluation stays on `random`.
 
     Two departures from the `gpu` preset, each from a three-seed sweep on one H200
-    (experiments/results/levels/comparison_plr/):
-    - no layout curriculum (replay_prob 0): on this mix the curriculum's replays return to the
-      `dynamic` layouts that no planner flies either, and the policy with it was 4-16 points
-      worse on every level (random 85 % against 91 % on the sweep's held-out layouts);
+    (experiments/results/levels/: fresh3939/plr_vs_noplr_<level>/, random2612/plr_vs_noplr/):
+    - no layout curriculum (replay_prob 0): with it the policy flew fewer of 1000 fresh layouts
+      per level (pooled over seeds: clutter -9, narrow -12, dynamic -3, random -3 points; over
+      seeds the random interval includes 0). Replays of failed layouts may return mostly to
+      `dynamic`, which the planners fly at 27-36 %;
     - each environment draws its next layout once per rollout ("rollout"), not on every step:
-      1.7 times the training throughput (5.1 against 3.0 M env steps/s over three members)
-      with the same success on every level within the seeds' spread."""
+      5.1 against 3.0 M env steps/s in steady state over three members (181 against 264 s of
+      training for 2e8 steps each), with the same success on every level within the seeds'
+      spread."""
     cfg = _gpu()
     env = dataclasses.replace(cfg.env, scenario=LEVELS_MIX, arena=ArenaConfig(max_cylinders=12),
                               curriculum=dataclasses.replace(cfg.env.curriculum, replay_prob=0.0),
