@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjxnav.learn.checkpoint import load_policy
 from mjxnav.config import preset
-from mjxnav.task.env import NavEnv
-from mjxnav.evaluation.trials import run_trials, scenario_layouts
 from mjxnav.evaluation.report import summarize
+from mjxnav.evaluation.trials import run_trials, scenario_layouts
+from mjxnav.learn.checkpoint import load_policy
+from mjxnav.task.env import NavEnv
 
 ROOT = Path(__file__).resolve().parents[1]
 
