@@ -155,3 +155,30 @@ def test_warp_control_period_matches_c(mj_model):
     commands = rng.uniform(-3.0, 3.0, (BATCH, PERIODS, 2)).astype(np.float32)
     _compare(_jax_control_periods(quad, position, yaw, commands),
              _c_control_periods(quad, position, yaw, commands), "warp control_period vs C")
+
+
+@pytest.mark.slow
+def test_warp_env_step_matches_jax():
+    """The full NavEnv.step with MuJoCo Warp (on the CPU here; jit + vmap + scan, auto-resets
+    included) flies what the JAX implementation of the same trimmed model flies, which the tests
+    above hold to C MuJoCo; skipped without warp-lang (the `cuda` extra)."""
+    pytest.importorskip("warp")
+    rng, seed = fresh_rng()
+    base = EnvConfig(scenario="6x6", backend="mjx", mjx_trim=True, episode_steps=60)
+    actions = jax.numpy.asarray(rng.uniform(-1.0, 1.0, (150, BATCH, 2)), jax.numpy.float32)
+    keys = jax.random.split(jax.random.PRNGKey(seed), BATCH)
+    flown = {}
+    for impl in ("jax", "warp"):
+        env = NavEnv(dataclasses.replace(base, mjx_impl=impl))
+
+        def rollout(keys, actions, env=env):
+            def body(state, action):
+                state = jax.vmap(env.step)(state, action)
+                return state, (env.vehicle.kinematics(state.pipeline_state).position, state.done)
+            return jax.lax.scan(body, jax.vmap(env.reset)(keys), actions)[1]
+
+        flown[impl] = jax.tree_util.tree_map(np.asarray, jax.jit(rollout)(keys, actions))
+    (p_jax, d_jax), (p_warp, d_warp) = flown["jax"], flown["warp"]
+    assert d_jax.sum() >= BATCH, "every environment should have reset at least once"
+    np.testing.assert_array_equal(d_warp, d_jax)
+    np.testing.assert_allclose(p_warp, p_jax, atol=1e-5, err_msg=f"seed {seed}")

@@ -147,6 +147,21 @@ def _repeat(block, count: int, carry, unroll: int = 1):
                         unroll=max(1, min(count, unroll)))[0]
 
 
+def _warp_shared_leaves(data: mjx.Data) -> frozenset[str]:
+    """The key paths (`jax.tree_util.keystr`) of the leaves of a MuJoCo Warp Data that every
+    world shares: MJX's Warp marshalling (`mujoco.mjx.warp.types._NDIM`) gives them their
+    unbatched rank, where a per-world leaf has one more."""
+    from mujoco.mjx.warp import types as warp_types  # the `cuda` extra's warp-lang
+
+    ndim = warp_types._NDIM["Data"]  # noqa: SLF001 - MJX's own table, no public accessor
+    shared = set()
+    for path, leaf in jax.tree_util.tree_leaves_with_path(data):
+        name = jax.tree_util.keystr(path).replace("._impl.", ".").lstrip(".")
+        if name in ndim and ndim[name] == np.ndim(leaf):
+            shared.add(jax.tree_util.keystr(path))
+    return frozenset(shared)
+
+
 class Quadrotor:
     """The vehicle with its controller and physics backend, built once from a compiled model.
 
@@ -198,9 +213,12 @@ class Quadrotor:
         self._act = physics.actuator_actadr[actuators]
         impl = env_config.mjx_impl if self.backend == "mjx" else "jax"
         self.mjx_model = _uncommitted(mjx.put_model(physics, impl=impl))
+        self._warp_shared = None
         match self.backend:
             case "mjx":
                 self._data0 = _uncommitted(mjx.make_data(physics, impl=impl))
+                if impl == "warp":
+                    self._warp_shared = _warp_shared_leaves(self._data0)
                 self._make_state, self._read, self._step = (
                     self._mjx_state, self._mjx_kinematics, self._mjx_step)
             case "rigid":
@@ -274,6 +292,21 @@ class Quadrotor:
         state = self._make_state(position, quat, jnp.asarray(self.hover_thrust_n), velocity)
         ctrl = control.ControllerState.create(self.gains, yaw_rad)
         return state, (ctrl.replace(prev_velocity=velocity) if moving else ctrl)
+
+    def select(self, where: jax.Array, new, old):
+        """The physics state `new` where `where` (a () bool), else `old`, leaf by leaf.
+
+        MuJoCo Warp keeps some of its Data shared by every world (the contact buffer and its
+        counters: the leaves whose `mujoco.mjx.warp.types._NDIM` rank is their unbatched
+        rank); those come from `old` unselected, as a select under vmap would batch them and
+        MJX's Warp FFI then fails (an UnexpectedTracerError under jit + vmap). The vehicle has
+        no contacts, so they hold nothing."""
+        select = lambda a, b: jnp.where(where, a, b)  # noqa: E731
+        if self._warp_shared is None:
+            return jax.tree_util.tree_map(select, new, old)
+        return jax.tree_util.tree_map_with_path(
+            lambda path, a, b: b if jax.tree_util.keystr(path) in self._warp_shared else select(a, b),
+            new, old)
 
     def kinematics(self, state) -> Kinematics:
         """The vehicle's Kinematics from either backend's state."""

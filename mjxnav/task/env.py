@@ -456,7 +456,7 @@ class NavEnv(Env):
         metrics.update(self.curriculum.metrics(levels))
         metrics.update(self.draw.metrics(reused))
         return state.replace(
-            pipeline_state=pick(fresh_phys, phys),
+            pipeline_state=self.vehicle.select(done, fresh_phys, phys),
             obs=obs,
             reward=reward,
             done=done.astype(jnp.float32),
