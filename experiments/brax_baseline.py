@@ -91,6 +91,7 @@ def main(argv=None) -> int:
     from benchmarks.brax_compat import device_put_replicated_shim
     from mjxnav.deploy import brax_training
     from mjxnav import evaluation
+    from mjxnav.learn import loop
     from mjxnav.learn.checkpoint import atomic_write, atomic_write_json, device_info, jsonable, versions
     from mjxnav.config import ConfigError, preset, validate
     from mjxnav.task.env import NavEnv
@@ -127,7 +128,9 @@ def main(argv=None) -> int:
     env = NavEnv(cfg.env)
     layouts = evaluation.scenario_layouts(cfg.eval_scenario, cfg.eval_trials, cfg.eval_seed,
                                         env.config.arena)
-    curve = {"env_steps": [], "wall_s": [], "success": [], "collision": [], "timeout": []}
+    curve = {"env_steps": [], "wall_s": [], "since_start_s": [], "success": [], "collision": [],
+             "timeout": []}
+    started = loop.process_start_time()
     finals: dict = {}
     t0 = time.time()
     eval_s = [0.0]
@@ -140,6 +143,9 @@ def main(argv=None) -> int:
         eval_s[0] += time.time() - t
         curve["env_steps"].append(int(step))
         curve["wall_s"].append(time.time() - t0 - eval_s[0])
+        # As mjxnav.train's eval/since_start_s: from the process's start, imports, compilation
+        # and the evaluations so far included (time to success compares these).
+        curve["since_start_s"].append(time.time() - started)
         for rate in ("success", "collision", "timeout"):
             curve[rate].append(summary[f"{rate}_rate"])
         finals.clear()
@@ -196,11 +202,13 @@ def main(argv=None) -> int:
         "# brax PPO (Playground locomotion settings) on NavEnv", "",
         f"`{' '.join(doc['command'])}`; {doc['device'].get('device_kind', doc['device'])}; "
         f"{total_s:.0f} s in all, {eval_s[0]:.0f} s of it evaluation.", "",
-        "| env steps | wall s (training) | held-out success | collision | timeout |",
-        "| --- | --- | --- | --- | --- |",
-        *(f"| {s / 1e6:.1f} M | {w:.0f} | {100 * a:.1f} % | {100 * c:.1f} % | {100 * t:.1f} % |"
-          for s, w, a, c, t in zip(curve["env_steps"], curve["wall_s"], curve["success"],
-                                   curve["collision"], curve["timeout"])),
+        "| env steps | wall s (training) | s since the process started | held-out success | "
+        "collision | timeout |",
+        "| --- | --- | --- | --- | --- | --- |",
+        *(f"| {s / 1e6:.1f} M | {w:.0f} | {p:.0f} | {100 * a:.1f} % | {100 * c:.1f} % | "
+          f"{100 * t:.1f} % |"
+          for s, w, p, a, c, t in zip(curve["env_steps"], curve["wall_s"], curve["since_start_s"],
+                                      curve["success"], curve["collision"], curve["timeout"])),
         "", f"Final: {100 * finals['success_rate']:.1f} % [{100 * lo:.0f}, {100 * hi:.0f}] "
         f"over {cfg.eval_trials} held-out {cfg.eval_scenario} layouts.", ""]
     atomic_write(out / "results.md", "\n".join(lines).encode())
