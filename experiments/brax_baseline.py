@@ -84,16 +84,21 @@ def parse_args(argv):
 
 def main(argv=None) -> int:
     import jax
-
     from brax.training.agents.ppo import networks as brax_networks
     from brax.training.agents.ppo import train as brax_ppo
 
     from benchmarks.brax_compat import device_put_replicated_shim
-    from mjxnav.deploy import brax_training
     from mjxnav import evaluation
-    from mjxnav.learn import loop
-    from mjxnav.learn.checkpoint import atomic_write, atomic_write_json, device_info, jsonable, versions
     from mjxnav.config import ConfigError, preset, validate
+    from mjxnav.deploy import brax_training
+    from mjxnav.learn import loop
+    from mjxnav.learn.checkpoint import (
+        atomic_write,
+        atomic_write_json,
+        device_info,
+        jsonable,
+        versions,
+    )
     from mjxnav.task.env import NavEnv
 
     args = parse_args(sys.argv[1:] if argv is None else argv)
@@ -200,13 +205,13 @@ def main(argv=None) -> int:
     lo, hi = finals["success_ci95"]
     lines = [
         "# brax PPO (Playground locomotion settings) on NavEnv", "",
-        f"`{' '.join(doc['command'])}`; {doc['device'].get('device_kind', doc['device'])}; "
-        f"{total_s:.0f} s in all, {eval_s[0]:.0f} s of it evaluation.", "",
-        "| env steps | wall s (training) | s since the process started | held-out success | "
-        "collision | timeout |",
+        (f"`{' '.join(doc['command'])}`; {doc['device'].get('device_kind', doc['device'])}; "
+         f"{total_s:.0f} s in all, {eval_s[0]:.0f} s of it evaluation."), "",
+        ("| env steps | wall s (training) | s since the process started | held-out success | "
+         "collision | timeout |"),
         "| --- | --- | --- | --- | --- | --- |",
-        *(f"| {s / 1e6:.1f} M | {w:.0f} | {p:.0f} | {100 * a:.1f} % | {100 * c:.1f} % | "
-          f"{100 * t:.1f} % |"
+        *((f"| {s / 1e6:.1f} M | {w:.0f} | {p:.0f} | {100 * a:.1f} % | {100 * c:.1f} % | "
+           f"{100 * t:.1f} % |")
           for s, w, p, a, c, t in zip(curve["env_steps"], curve["wall_s"], curve["since_start_s"],
                                       curve["success"], curve["collision"], curve["timeout"])),
         "", f"Final: {100 * finals['success_rate']:.1f} % [{100 * lo:.0f}, {100 * hi:.0f}] "

@@ -14,13 +14,13 @@ import jax
 import mujoco
 import numpy as np
 import pytest
-
 from helpers.seeds import fresh_rng
+from test_quadrotor import _c_trajectory, _compare, _jax_trajectory
+
 from mjxnav.config import ConfigError, EnvConfig
 from mjxnav.deploy import control_numpy
 from mjxnav.sim import quadrotor
 from mjxnav.task.env import NavEnv
-from test_quadrotor import _c_trajectory, _compare, _jax_trajectory
 
 PERIODS = 10
 """Control periods (0.2 s) of each random command sequence."""

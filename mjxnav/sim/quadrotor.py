@@ -153,7 +153,7 @@ def _warp_shared_leaves(data: mjx.Data) -> frozenset[str]:
     unbatched rank, where a per-world leaf has one more."""
     from mujoco.mjx.warp import types as warp_types  # the `cuda` extra's warp-lang
 
-    ndim = warp_types._NDIM["Data"]  # noqa: SLF001 - MJX's own table, no public accessor
+    ndim = warp_types._NDIM["Data"]
     shared = set()
     for path, leaf in jax.tree_util.tree_leaves_with_path(data):
         name = jax.tree_util.keystr(path).replace("._impl.", ".").lstrip(".")
@@ -301,7 +301,7 @@ class Quadrotor:
         rank); those come from `old` unselected, as a select under vmap would batch them and
         MJX's Warp FFI then fails (an UnexpectedTracerError under jit + vmap). The vehicle has
         no contacts, so they hold nothing."""
-        select = lambda a, b: jnp.where(where, a, b)  # noqa: E731
+        select = lambda a, b: jnp.where(where, a, b)
         if self._warp_shared is None:
             return jax.tree_util.tree_map(select, new, old)
         return jax.tree_util.tree_map_with_path(
