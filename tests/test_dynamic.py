@@ -263,6 +263,55 @@ def test_dynamic_baselines_fly_the_harness_and_exist_on_the_command_line():
         planners_dynamic.make("nope")
 
 
+@pytest.mark.slow
+def test_the_oracle_predicts_the_cylinders_where_navenv_moves_them(fresh_seed):
+    """The oracle's futures of a fresh dynamic layout are the cylinders' centers that NavEnv's
+    own steps produce, sample by sample (the same motion, period and wall thickness)."""
+    cfg = EnvConfig(backend="rigid", scenario="dynamic", arena=CFG)
+    env = NavEnv(cfg)
+    oracle = planners_dynamic.make("oracle-dynamic", cfg, horizon_steps=12, sample_every=3)
+    state = jax.jit(env.reset)(jax.random.PRNGKey(fresh_seed))
+    layout = state.info["nav"].layout
+    predicted = np.asarray(jax.jit(oracle.futures)(layout))
+    step = jax.jit(env.step)
+    moved = []
+    for _ in range(12):
+        state = step(state, jnp.zeros(2))
+        moved.append(np.asarray(state.info["nav"].layout.cyl_center))
+    assert not bool(state.done), "the hovering vehicle should last 12 steps here"
+    np.testing.assert_allclose(predicted, np.stack(moved)[2::3], atol=1e-5)
+
+
+class _Hover:
+    """An Actor that holds the vehicle still (zero velocity command)."""
+
+    def init(self, params, layouts, obs):
+        return ()
+
+    def act(self, params, carry, obs, info, key):
+        return jnp.zeros((obs.shape[0], 2)), carry
+
+
+@pytest.mark.slow
+def test_the_oracle_dodges_a_cylinder_that_hits_a_hovering_vehicle():
+    """A cylinder 1.6 m ahead of the start, coming at 1.2 m/s: hovering is hit within a
+    second; the oracle gets out of its way and does not collide."""
+    cfg = EnvConfig(backend="rigid", scenario="dynamic", episode_steps=150, arena=CFG)
+    env = NavEnv(cfg)
+    base = arena.scenario("6x6", None, CFG)
+    start = np.asarray(base.start)
+    layout = base.replace(
+        cyl_center=base.cyl_center.at[0].set(jnp.asarray(start + [1.6, 0.0], jnp.float32)),
+        cyl_radius=base.cyl_radius.at[0].set(0.3), cyl_valid=base.cyl_valid.at[0].set(True),
+        cyl_velocity=base.cyl_velocity.at[0].set(jnp.array([-1.2, 0.0])))
+    layouts = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], layout)
+    hover = run_trials(_Hover(), env, layouts)
+    assert np.asarray(hover.outcome["collision"])[0] > 0
+    assert np.asarray(hover.outcome["length"])[0] < 60
+    oracle = run_trials(planners_dynamic.make("oracle-dynamic", cfg), env, layouts)
+    assert np.asarray(oracle.outcome["collision"])[0] == 0
+
+
 def test_the_levels_preset_trains_on_the_mix_with_a_scan_memory():
     cfg = preset("gpu-levels")
     assert cfg.env.scenario == scenarios.LEVELS_MIX and cfg.eval_scenario == "random"

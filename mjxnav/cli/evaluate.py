@@ -106,7 +106,8 @@ def _parse(argv):
     who.add_argument("--planner", choices=tuple(planners_dynamic.PLANNERS),
                      help="fly a reference planner instead of a policy: privileged, lidar "
                           "(mjxnav.evaluation.planners) or, for moving obstacles, "
-                          "privileged-dynamic, lidar-dynamic (mjxnav.evaluation.planners_dynamic)")
+                          "privileged-dynamic, lidar-dynamic, oracle-dynamic (the obstacles' future known; "
+                          "mjxnav.evaluation.planners_dynamic)")
     p.add_argument("--planner-set", action="append", default=[], metavar="FIELD=VALUE",
                    help="set a field of the --planner's dataclass (repeatable), e.g. "
                    "--planner-set margin_m=0.05 (the fields: mjxnav.evaluation.planners and "

@@ -50,7 +50,7 @@ from mjxnav.evaluation.planners import (
     LidarPlanner,
     PrivilegedPlanner,
 )
-from mjxnav.sim import arena, lidar
+from mjxnav.sim import arena, lidar, motion
 from mjxnav.sim.rotations import wrap_angle
 from mjxnav.task import observation
 
@@ -246,8 +246,116 @@ class DynamicPrivilegedPlanner:
         return jax.vmap(self.command)(carry, nav.layout, nav.prev_xy, nav.prev_velocity), carry
 
 
+@dataclasses.dataclass(frozen=True)
+class DynamicOraclePlanner:
+    """Sampling model-predictive control on the obstacles' exact futures: an upper bound for
+    `dynamic` that no planner reading the present alone can match.
+
+    Every step it predicts the cylinders `horizon_steps` control periods ahead with the very
+    motion the environment runs (`mjxnav.sim.motion.advance`: bounces off the walls and each
+    other included), and flies each of `headings` x 2 constant velocity commands (at
+    `cruise_mps` and `slow_fraction` of it) plus hovering through a first-order model of the
+    cascade's velocity response (time constant `tau_s`, from the vehicle's velocity now). A
+    command whose path comes within `margin_m` of any obstacle (moving or not) or leaves the
+    arena costs `collision_cost` x (1 - half the time to that point / the horizon), plus the
+    static cost-to-go (`DynamicPrivilegedPlanner.plan`) where its path ends; the cheapest is
+    flown, and the choice is made again at the next step.
+
+    The defaults were picked on 200 `dynamic` layouts of seed 77 (12 cylinder slots), never on
+    the reported ones: a 0.8 s horizon with tau 0.3 s flew 89 %, 1.2 s 96 %, 1.8 s 96 %, a
+    0.2 m margin 83 %, 1.2 s with tau 0.2 s 98 % (experiments/results/levels/README.md)."""
+
+    env_config: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    headings: int = 24
+    """Directions of the sampled commands (every 15 degrees)."""
+    cruise_mps: float = 2.0
+    """Speed of the fast commands."""
+    slow_fraction: float = 0.4
+    """Speed of the slow commands, as a fraction of cruise_mps."""
+    horizon_steps: int = 60
+    """Control periods predicted (1.2 s at 50 Hz)."""
+    sample_every: int = 2
+    """Control periods between the predicted places tested for clearance."""
+    tau_s: float = 0.2
+    """Time constant of the velocity response assumed for a command."""
+    margin_m: float = 0.1
+    """Clearance a predicted path must keep from every obstacle."""
+    collision_cost: float = 100.0
+    """Cost (m of cost-to-go) of a command whose path conflicts at once; half at the horizon."""
+
+    @property
+    def source(self) -> str:
+        return "planner:oracle-dynamic"
+
+    def describe(self) -> dict:
+        return {"name": "oracle-dynamic", **{f.name: getattr(self, f.name)
+                                              for f in dataclasses.fields(self) if f.name != "env_config"}}
+
+    def plan(self, layout: arena.Layout) -> FieldPlan:
+        """The static cost-to-go (moving cylinders removed), as the privileged-dynamic planner's."""
+        return DynamicPrivilegedPlanner(env_config=self.env_config).plan(layout)
+
+    def candidates(self) -> jax.Array:
+        """(K, 2) m/s: the commands tried, `headings` at each of the two speeds, then hovering."""
+        angles = jnp.arange(self.headings) * (2 * jnp.pi / self.headings)
+        dirs = jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=-1)
+        return jnp.concatenate([self.cruise_mps * dirs, self.slow_fraction * self.cruise_mps * dirs,
+                                jnp.zeros((1, 2))])
+
+    def futures(self, layout: arena.Layout) -> jax.Array:
+        """(S, C, 2) m: the cylinders' centers at every `sample_every`-th of the next
+        `horizon_steps` control periods."""
+        cfg = self.env_config
+
+        def body(lay, _):
+            lay = motion.advance(lay, cfg.control_period_s, cfg.arena.wall_thickness_m)
+            return lay, lay.cyl_center
+
+        centers = jax.lax.scan(body, layout, None, self.horizon_steps)[1]
+        return centers[self.sample_every - 1::self.sample_every]
+
+    def costs(self, plan: FieldPlan, layout: arena.Layout, xy, velocity) -> jax.Array:
+        """(K,) cost of each of `candidates()` for one env, from xy, velocity (2,) now."""
+        cfg = self.env_config
+        commands = self.candidates()  # (K, 2)
+        centers = self.futures(layout)  # (S, C, 2)
+        steps = centers.shape[0]
+        t = (jnp.arange(steps) + 1.0) * self.sample_every * cfg.control_period_s  # (S,)
+        decay = jnp.exp(-t / self.tau_s)[None, :, None]
+        # p(t) = xy + c t + (v0 - c) tau (1 - e^(-t/tau)) under dv/dt = (c - v) / tau.
+        paths = (xy + commands[:, None] * t[None, :, None]
+                 + (velocity - commands)[:, None] * self.tau_s * (1.0 - decay))  # (K, S, 2)
+
+        def clearance(center, p):  # the obstacles at one time, the K places then
+            lay = layout.replace(cyl_center=center)
+            d = jax.vmap(lambda q: arena.distance_to_obstacles(lay, q))(p)
+            inside = jax.vmap(lambda q: arena.in_bounds(lay, q))(p)
+            return jnp.where(inside, d - cfg.arena.vehicle_radius_m, -1.0)
+
+        clear = jax.vmap(clearance, in_axes=(0, 1), out_axes=1)(centers, paths)  # (K, S)
+        unsafe = clear < self.margin_m
+        first = jnp.argmax(unsafe, axis=1)  # first unsafe sample (0 if none; masked below)
+        conflict = jnp.where(jnp.any(unsafe, axis=1),
+                             self.collision_cost * (1.0 - 0.5 * first / steps), 0.0)
+        to_go = planners.sample_field(plan.field, plan.origin, plan.cell_m, paths[:, -1])
+        return conflict + to_go
+
+    def command(self, plan: FieldPlan, layout: arena.Layout, xy, velocity) -> jax.Array:
+        """(2,) action in [-1, 1] for one env, in `layout` as it is now (true positions)."""
+        best = self.candidates()[jnp.argmin(self.costs(plan, layout, xy, velocity))]
+        return jnp.clip(best / self.env_config.max_speed_cmd_mps, -1.0, 1.0)
+
+    # Actor interface (batched)
+    def init(self, params, layouts, obs):
+        return jax.vmap(self.plan)(layouts)
+
+    def act(self, params, carry, obs, info, key):
+        nav = info["nav"]
+        return jax.vmap(self.command)(carry, nav.layout, nav.prev_xy, nav.prev_velocity), carry
+
+
 PLANNERS = {**planners.PLANNERS, "lidar-dynamic": DynamicLidarPlanner,
-            "privileged-dynamic": DynamicPrivilegedPlanner}
+            "privileged-dynamic": DynamicPrivilegedPlanner, "oracle-dynamic": DynamicOraclePlanner}
 """Every reference planner by its `--planner` name."""
 
 
