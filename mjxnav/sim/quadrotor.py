@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 from flax import struct
 from mujoco import mjx
+from mujoco.mjx.warp import types as warp_types  # MJX's own table; warp-lang itself not needed
 
 from mjxnav.config import EnvConfig
 from mjxnav.sim import control, rotations
@@ -151,8 +152,6 @@ def _warp_shared_leaves(data: mjx.Data) -> frozenset[str]:
     """The key paths (`jax.tree_util.keystr`) of the leaves of a MuJoCo Warp Data that every
     world shares: MJX's Warp marshalling (`mujoco.mjx.warp.types._NDIM`) gives them their
     unbatched rank, where a per-world leaf has one more."""
-    from mujoco.mjx.warp import types as warp_types  # the `cuda` extra's warp-lang
-
     ndim = warp_types._NDIM["Data"]
     shared = set()
     for path, leaf in jax.tree_util.tree_leaves_with_path(data):
