@@ -288,3 +288,25 @@ def test_pool_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
     assert policy.networks.actor.encoder.beams == 10
     assert policy.params.actor["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == 42 + 6
     _assert_same_actor_everywhere_and_it_flies(run_dir, policy, from_ckpt)
+
+
+@pytest.mark.slow
+def test_eval_warmup_compiles_even_when_its_thread_starts_late(tmp_path, monkeypatch):
+    """The warm-up's thread may run only after the run has recorded it (here it waits 0.3 s
+    first): it must still fly the evaluation, not wait for itself."""
+    import time
+
+    from mjxnav.runs import training
+
+    run = training.EvalWarmup._run
+
+    def late(self, evaluate):
+        time.sleep(0.3)
+        run(self, evaluate)
+
+    monkeypatch.setattr(training.EvalWarmup, "_run", late)
+    code, run_dir = _run(tmp_path, "late", "--eval-every-chunks", "1", "--no-compile-cache")
+    assert code == 0
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["eval_warmup_error"] is None
+    assert summary["eval_warmup_s"] is not None and summary["eval_warmup_s"] > 0.3

@@ -368,9 +368,11 @@ def _train(cfg: TrainConfig, run_dir: Path, built: Built, meta: dict, state, pri
         return time.time() - started
     warm = {"wait_s": 0.0}
 
-    def evaluate(params) -> dict:
-        """The held-out evaluation of a policy mean: `evaluate.summarize`'s figures."""
-        if "warmup" in warm:
+    def evaluate(params, warming: bool = False) -> dict:
+        """The held-out evaluation of a policy mean: `evaluate.summarize`'s figures. Except in
+        the warm-up itself (`warming`), it first waits for the warm-up to end: the warm-up's
+        thread may find itself in `warm` already, and joining itself would fail."""
+        if "warmup" in warm and not warming:
             warm["wait_s"] += warm["warmup"].wait()
         policy = ckpt.Policy(trainer.networks, params, cfg.env, cfg.ppo, str(run_dir))
         results, _ = evaluation.evaluate(policy, (cfg.eval_scenario,), cfg.eval_trials, cfg.eval_seed, env=env)
@@ -381,7 +383,7 @@ def _train(cfg: TrainConfig, run_dir: Path, built: Built, meta: dict, state, pri
 
     if cfg.eval_warmup and jax.process_count() == 1:
         initial = host_params(state)
-        warm["warmup"] = EvalWarmup(lambda: evaluate(initial))
+        warm["warmup"] = EvalWarmup(lambda: evaluate(initial, warming=True))
 
     def timing() -> dict:
         """The run's time so far, over every segment."""
@@ -493,6 +495,8 @@ def _train(cfg: TrainConfig, run_dir: Path, built: Built, meta: dict, state, pri
                  "since_start_s": final_at, **final},
         "eval_warmup_s": warm["warmup"].seconds if "warmup" in warm else None,
         "eval_warmup_wait_s": warm["wait_s"],
+        "eval_warmup_error": (repr(warm["warmup"].error) if "warmup" in warm
+                              and warm["warmup"].error is not None else None),
         "total_wall_s": prior["wall_s"] + clock.elapsed(),
         "since_start_s": since_start(),
     }
