@@ -275,10 +275,10 @@ def test_the_oracle_predicts_the_cylinders_where_navenv_moves_them(fresh_seed):
     predicted = np.asarray(jax.jit(oracle.futures)(layout))
     step = jax.jit(env.step)
     moved = []
-    for _ in range(12):
+    for i in range(12):
         state = step(state, jnp.zeros(2))
+        assert not bool(state.done), f"seed {fresh_seed}: the episode ended at step {i + 1}"
         moved.append(np.asarray(state.info["nav"].layout.cyl_center))
-    assert not bool(state.done), "the hovering vehicle should last 12 steps here"
     np.testing.assert_allclose(predicted, np.stack(moved)[2::3], atol=1e-5)
 
 

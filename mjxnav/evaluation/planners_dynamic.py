@@ -248,22 +248,21 @@ class DynamicPrivilegedPlanner:
 
 @dataclasses.dataclass(frozen=True)
 class DynamicOraclePlanner:
-    """Sampling model-predictive control on the obstacles' exact futures: an upper bound for
-    `dynamic` that no planner reading the present alone can match.
+    """Sampling model-predictive control with the full state and the exact obstacle model: it
+    shows what can be flown on `dynamic` (a method that flies it, not a bound on the level).
 
-    Every step it predicts the cylinders `horizon_steps` control periods ahead with the very
-    motion the environment runs (`mjxnav.sim.motion.advance`: bounces off the walls and each
-    other included), and flies each of `headings` x 2 constant velocity commands (at
-    `cruise_mps` and `slow_fraction` of it) plus hovering through a first-order model of the
-    cascade's velocity response (time constant `tau_s`, from the vehicle's velocity now). A
-    command whose path comes within `margin_m` of any obstacle (moving or not) or leaves the
-    arena costs `collision_cost` x (1 - half the time to that point / the horizon), plus the
-    static cost-to-go (`DynamicPrivilegedPlanner.plan`) where its path ends; the cheapest is
-    flown, and the choice is made again at the next step.
-
-    The defaults were picked on 200 `dynamic` layouts of seed 77 (12 cylinder slots), never on
-    the reported ones: a 0.8 s horizon with tau 0.3 s flew 89 %, 1.2 s 96 %, 1.8 s 96 %, a
-    0.2 m margin 83 %, 1.2 s with tau 0.2 s 98 % (experiments/results/levels/README.md)."""
+    Every step it reads the cylinders' true positions and velocities and rolls them
+    `horizon_steps` control periods ahead with the very motion the environment runs
+    (`mjxnav.sim.motion.Moving`: bounces off the walls and each other included). It flies each
+    of `headings` x 2 constant velocity commands (at `cruise_mps` and `slow_fraction` of it,
+    clipped per axis to `EnvConfig.max_speed_cmd_mps` as the action is) plus hovering through a
+    first-order model of the cascade's velocity response (time constant `tau_s`, from the
+    vehicle's velocity now), placed every `sample_every` periods. A command whose path comes
+    within `margin_m` of any obstacle (moving or not) or leaves the arena at its k-th of S places
+    costs `collision_cost` x (1 - 0.5 k / S); the static cost-to-go
+    (`DynamicPrivilegedPlanner.plan`) where its path ends is added. The cheapest is flown, and
+    the choice is made again at the next step. experiments/results/levels/README.md gives the
+    seeds its defaults were picked on."""
 
     env_config: EnvConfig = dataclasses.field(default_factory=EnvConfig)
     headings: int = 24
@@ -281,7 +280,8 @@ class DynamicOraclePlanner:
     margin_m: float = 0.1
     """Clearance a predicted path must keep from every obstacle."""
     collision_cost: float = 100.0
-    """Cost (m of cost-to-go) of a command whose path conflicts at once; half at the horizon."""
+    """Cost (m of cost-to-go) of a command whose path conflicts at its first place, falling
+    linearly to about half at its last (class docstring)."""
 
     @property
     def source(self) -> str:
@@ -299,16 +299,18 @@ class DynamicOraclePlanner:
         """(K, 2) m/s: the commands tried, `headings` at each of the two speeds, then hovering."""
         angles = jnp.arange(self.headings) * (2 * jnp.pi / self.headings)
         dirs = jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=-1)
-        return jnp.concatenate([self.cruise_mps * dirs, self.slow_fraction * self.cruise_mps * dirs,
-                                jnp.zeros((1, 2))])
+        limit = self.env_config.max_speed_cmd_mps
+        return jnp.clip(jnp.concatenate([self.cruise_mps * dirs,
+                                         self.slow_fraction * self.cruise_mps * dirs,
+                                         jnp.zeros((1, 2))]), -limit, limit)
 
     def futures(self, layout: arena.Layout) -> jax.Array:
-        """(S, C, 2) m: the cylinders' centers at every `sample_every`-th of the next
-        `horizon_steps` control periods."""
-        cfg = self.env_config
+        """(S, C, 2) m: the cylinders' centers after every `sample_every`-th of the next
+        `horizon_steps` control periods (`sample_every`, 2 `sample_every`, ... periods ahead)."""
+        moving = motion.stage(self.env_config, moving=True)
 
         def body(lay, _):
-            lay = motion.advance(lay, cfg.control_period_s, cfg.arena.wall_thickness_m)
+            lay = moving.advance(lay)
             return lay, lay.cyl_center
 
         centers = jax.lax.scan(body, layout, None, self.horizon_steps)[1]
