@@ -179,6 +179,6 @@ def test_warp_env_step_matches_jax():
 
         flown[impl] = jax.tree_util.tree_map(np.asarray, jax.jit(rollout)(keys, actions))
     (p_jax, d_jax), (p_warp, d_warp) = flown["jax"], flown["warp"]
-    assert d_jax.sum() >= BATCH, "every environment should have reset at least once"
+    assert (d_jax.sum(axis=0) >= 1).all(), "every environment should have reset at least once"
     np.testing.assert_array_equal(d_warp, d_jax)
     np.testing.assert_allclose(p_warp, p_jax, atol=1e-5, err_msg=f"seed {seed}")

@@ -150,13 +150,14 @@ def _repeat(block, count: int, carry, unroll: int = 1):
 
 def _warp_shared_leaves(data: mjx.Data) -> frozenset[str]:
     """The key paths (`jax.tree_util.keystr`) of the leaves of a MuJoCo Warp Data that every
-    world shares: MJX's Warp marshalling (`mujoco.mjx.warp.types._NDIM`) gives them their
-    unbatched rank, where a per-world leaf has one more."""
-    ndim = warp_types._NDIM["Data"]
+    world shares: those MJX's Warp marshalling marks unbatched
+    (`mujoco.mjx.warp.types._BATCH_DIM["Data"]`, private to mujoco-mjx 3.17.0, which
+    pyproject.toml pins)."""
+    batched = warp_types._BATCH_DIM["Data"]
     shared = set()
-    for path, leaf in jax.tree_util.tree_leaves_with_path(data):
+    for path, _ in jax.tree_util.tree_leaves_with_path(data):
         name = jax.tree_util.keystr(path).replace("._impl.", ".").lstrip(".")
-        if name in ndim and ndim[name] == np.ndim(leaf):
+        if batched.get(name) is False:
             shared.add(jax.tree_util.keystr(path))
     return frozenset(shared)
 
@@ -296,10 +297,9 @@ class Quadrotor:
         """The physics state `new` where `where` (a () bool), else `old`, leaf by leaf.
 
         MuJoCo Warp keeps some of its Data shared by every world (the contact buffer and its
-        counters: the leaves whose `mujoco.mjx.warp.types._NDIM` rank is their unbatched
-        rank); those come from `old` unselected, as a select under vmap would batch them and
-        MJX's Warp FFI then fails (an UnexpectedTracerError under jit + vmap). The vehicle has
-        no contacts, so they hold nothing."""
+        counters, `_warp_shared_leaves`); those come from `old` unselected, as a select under
+        vmap would batch them and MJX's Warp FFI then fails (an UnexpectedTracerError under
+        jit + vmap). The vehicle has no contacts, so they hold nothing."""
         select = lambda a, b: jnp.where(where, a, b)
         if self._warp_shared is None:
             return jax.tree_util.tree_map(select, new, old)
