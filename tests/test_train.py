@@ -5,6 +5,7 @@ import json
 import shutil
 import subprocess
 import sys
+import time
 
 import jax
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 
 from mjxnav.learn import checkpoint as ckpt
 from mjxnav.learn import ppo
+from mjxnav.runs import training
 from mjxnav.task import observation
 from mjxnav import errors
 from mjxnav.cli import train as train_cli
@@ -292,21 +294,23 @@ def test_pool_encoder_trains_and_its_policy_loads_and_evaluates(tmp_path):
 
 @pytest.mark.slow
 def test_eval_warmup_compiles_even_when_its_thread_starts_late(tmp_path, monkeypatch):
-    """The warm-up's thread may run only after the run has recorded it (here it waits 0.3 s
-    first): it must still fly the evaluation, not wait for itself."""
-    import time
-
-    from mjxnav.runs import training
-
+    """The warm-up's thread may run only after the run has recorded it, even after the first
+    chunk (which takes the state it was started from by donation) has run: here it waits
+    until the first chunk's record is written. It must still fly the evaluation, without
+    waiting for itself (before the fix it joined its own thread and compiled nothing)."""
     run = training.EvalWarmup._run
+    metrics = tmp_path / "late" / "metrics.jsonl"
 
     def late(self, evaluate):
-        time.sleep(0.3)
+        deadline = time.time() + 120.0
+        while not metrics.exists() and time.time() < deadline:
+            time.sleep(0.05)
         run(self, evaluate)
 
     monkeypatch.setattr(training.EvalWarmup, "_run", late)
-    code, run_dir = _run(tmp_path, "late", "--eval-every-chunks", "1", "--no-compile-cache")
+    code, run_dir = _run(tmp_path, "late", "--eval-every-chunks", "0", "--no-compile-cache")
     assert code == 0
+    assert metrics.exists()
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["eval_warmup_error"] is None
-    assert summary["eval_warmup_s"] is not None and summary["eval_warmup_s"] > 0.3
+    assert summary["eval_warmup_s"] is not None

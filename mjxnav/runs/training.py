@@ -382,7 +382,9 @@ def _train(cfg: TrainConfig, run_dir: Path, built: Built, meta: dict, state, pri
         return trainer.to_host(state).params if trainer.num_devices > 1 else state.params
 
     if cfg.eval_warmup and jax.process_count() == 1:
-        initial = host_params(state)
+        # A copy: the first chunk donates the state's buffers, these parameters among them,
+        # possibly before the warm-up's rollout has read them.
+        initial = jax.tree_util.tree_map(jnp.copy, host_params(state))
         warm["warmup"] = EvalWarmup(lambda: evaluate(initial, warming=True))
 
     def timing() -> dict:
