@@ -282,16 +282,6 @@ def test_the_oracle_predicts_the_cylinders_where_navenv_moves_them(fresh_seed):
     np.testing.assert_allclose(predicted, np.stack(moved)[2::3], atol=1e-5)
 
 
-class _Hover:
-    """An Actor that holds the vehicle still (zero velocity command)."""
-
-    def init(self, params, layouts, obs):
-        return ()
-
-    def act(self, params, carry, obs, info, key):
-        return jnp.zeros((obs.shape[0], 2)), carry
-
-
 @pytest.mark.slow
 def test_the_oracle_dodges_a_cylinder_that_hits_a_hovering_vehicle():
     """A cylinder 1.6 m ahead of the start, coming at 1.2 m/s: hovering is hit within a
